@@ -1,0 +1,292 @@
+"""Gait planner: phase clock, duty factor, rhythmic gait tables, latching, NumPy reference."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jp
+import numpy as np
+import pytest
+
+from vkhex import gait
+from vkhex.constants import LEGS, NUM_LEGS
+
+DT = 0.002  # physics substep, s
+SUBSTEPS = 5  # 100 Hz policy over 500 Hz physics
+GRID = 240  # samples per cycle for the rhythmic gait tables
+
+# Neighbouring legs: consecutive on a side, and across the body.
+NEIGHBOURS = [
+    ("RF", "RM"),
+    ("RM", "RR"),
+    ("LF", "LM"),
+    ("LM", "LR"),
+    ("RF", "LF"),
+    ("RM", "LM"),
+    ("RR", "LR"),
+]
+IDX = {name: i for i, name in enumerate(LEGS)}
+
+
+@pytest.fixture(scope="module")
+def gp() -> gait.GaitParams:
+    return gait.GaitParams.from_config(gait.default_config())
+
+
+@pytest.fixture(scope="module")
+def run_constant(gp):
+    """jit(vmap) over commands: states after each of n steps at a constant command."""
+
+    def run(cmd: gait.GaitCommand, n: int) -> gait.GaitState:
+        def body(state, _):
+            state = gait.step(state, cmd, gp, DT)
+            return state, state
+
+        return jax.lax.scan(body, gait.init_state(cmd, gp), None, length=n)[1]
+
+    return jax.jit(jax.vmap(run, in_axes=(0, None)), static_argnums=1)
+
+
+@pytest.fixture(scope="module")
+def run_actions(gp):
+    """jit(vmap) over sequences: actions [T, 7] and headings [T, 2] held for SUBSTEPS each.
+
+    Returns (states before each substep, commands of each substep), leaves [T*SUBSTEPS, ...].
+    """
+
+    def run(actions: jax.Array, headings: jax.Array):
+        cmds = jax.vmap(gait.action_to_command, in_axes=(0, 0, None))(actions, headings, gp)
+        cmds = jax.tree.map(lambda x: jp.repeat(x, SUBSTEPS, axis=0), cmds)
+        first = jax.tree.map(lambda x: x[0], cmds)
+
+        def body(state, cmd):
+            return gait.step(state, cmd, gp, DT), state
+
+        return jax.lax.scan(body, gait.init_state(first, gp), cmds)[1], cmds
+
+    return jax.jit(jax.vmap(run))
+
+
+def _random_actions(rng: np.random.Generator, batch: int, ticks: int):
+    """Uniform actions in [-1, 1]^7 (half the batch bang-bang at ±1) and unit headings."""
+    actions = rng.uniform(-1.0, 1.0, (batch, ticks, gait.ACTION_SIZE))
+    actions[: batch // 2] = np.sign(actions[: batch // 2])
+    angle = rng.uniform(-np.pi, np.pi, (batch, ticks))
+    headings = np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+    return jp.asarray(actions, jp.float32), jp.asarray(headings, jp.float32)
+
+
+def _stack_commands(cmds: list[gait.GaitCommand]) -> gait.GaitCommand:
+    return jax.tree.map(lambda *x: jp.stack(x), *cmds)
+
+
+def test_from_config_validates():
+    cfg = gait.default_config()
+    gait.GaitParams.from_config(cfg)
+    bad = gait.default_config()
+    bad.offset_slew_rate = 1.0 / bad.cycle_time
+    with pytest.raises(ValueError, match="backwards"):
+        gait.GaitParams.from_config(bad)
+    bad = gait.default_config()
+    bad.duty_min, bad.duty_max = 0.6, 0.4
+    with pytest.raises(ValueError):
+        gait.GaitParams.from_config(bad)
+    # The rhythmic gaits must be expressible as actions inside the range.
+    for duty, _ in gait.RHYTHMIC_GAITS.values():
+        assert cfg.duty_min <= duty <= cfg.duty_max
+
+
+def test_wrap01_never_returns_one():
+    x = jp.array([-1e-9, -1e-30, 0.0, 1.0, 2.0 - 1e-9, 3.5, -0.25], jp.float32)
+    r = np.asarray(gait.wrap01(x))
+    assert np.all((r >= 0.0) & (r < 1.0))
+    np.testing.assert_allclose(r[[2, 3, 5, 6]], [0.0, 0.0, 0.5, 0.75])
+
+
+def test_action_command_roundtrip(gp):
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1.0, 1.0, (32, gait.ACTION_SIZE)).astype(np.float32)
+    heading = jp.array([1.0, 0.0])
+    to_cmd = jax.vmap(gait.action_to_command, in_axes=(0, None, None))
+    back = jax.vmap(gait.command_to_action, in_axes=(0, None))(to_cmd(actions, heading, gp), gp)
+    np.testing.assert_allclose(np.asarray(back), actions, atol=1e-6)
+
+    lo = gait.action_to_command(-jp.ones(gait.ACTION_SIZE), heading, gp)
+    hi = gait.action_to_command(jp.ones(gait.ACTION_SIZE), heading, gp)
+    np.testing.assert_allclose([lo.duty, hi.duty], [gp.duty_min, gp.duty_max], rtol=1e-6)
+    np.testing.assert_allclose([lo.step_length, hi.step_length], [0.0, gp.step_length_max])
+    np.testing.assert_allclose(np.asarray(hi.offsets), 0.0)  # a = 1 wraps to offset 0
+
+    for name, (duty, offsets) in gait.RHYTHMIC_GAITS.items():
+        cmd = gait.rhythmic_command(name, 0.1, heading)
+        again = gait.action_to_command(gait.command_to_action(cmd, gp), heading, gp)
+        np.testing.assert_allclose(again.duty, duty, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(again.offsets), offsets, atol=1e-6)
+        np.testing.assert_allclose(again.step_length, 0.1, atol=1e-6)
+
+
+def test_phase_wraps_and_stays_in_range(gp, run_constant):
+    cycles = 3.3
+    n = int(round(cycles * gp.cycle_time / DT))
+    cmds = _stack_commands(
+        [gait.rhythmic_command(name, 0.1, jp.array([1.0, 0.0])) for name in gait.RHYTHMIC_GAITS]
+    )
+    states = run_constant(cmds, n)
+    clock = np.asarray(states.clock)  # [G, n, 6]
+    phi = np.asarray(jax.vmap(jax.vmap(gait.leg_phase))(states))
+    assert np.all((clock >= 0.0) & (clock < 1.0))
+    assert np.all((phi >= 0.0) & (phi < 2.0))
+
+    dphi = np.diff(phi, axis=1)
+    wraps = dphi < 0.0
+    # Each wrap goes from the end of support (φ near 2) to the start of swing.
+    assert np.all(phi[:, :-1][wraps] > 1.9) and np.all(phi[:, 1:][wraps] < 0.1)
+    # Otherwise φ only moves forward, by the clock increment over P or 1 - P.
+    assert np.all(dphi[~wraps] > 0.0)
+    # Sample k is the clock after step k + 1, o + (k + 1) dt / T (mod 1): count the
+    # whole cycles passed between the first and the last sample.
+    offsets = np.asarray(jax.vmap(lambda c: gait.init_state(c, gp).offsets)(cmds))
+    rate = DT / gp.cycle_time
+    expected = np.floor(offsets + n * rate) - np.floor(offsets + rate)
+    np.testing.assert_array_equal(wraps.sum(axis=1), expected)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_duty_fraction_over_one_cycle(gp, run_constant, seed):
+    duties = [gp.duty_min, 1 / 6, 0.25, 1 / 3, 0.41, 1 / 2, gp.duty_max]
+    rng = np.random.default_rng(seed)
+    cmds = _stack_commands(
+        [
+            gait.GaitCommand(
+                duty=jp.float32(d),
+                offsets=jp.asarray(rng.uniform(0.0, 1.0, NUM_LEGS - 1), jp.float32),
+                step_length=jp.float32(0.1),
+                heading=jp.array([1.0, 0.0]),
+            )
+            for d in duties
+        ]
+    )
+    n = int(round(gp.cycle_time / DT))
+    states = run_constant(cmds, n)
+    frac = np.asarray(jax.vmap(jax.vmap(gait.in_swing))(states)).mean(axis=1)  # [P, 6]
+    err = np.abs(frac - np.asarray(duties)[:, None])
+    assert err.max() <= DT / gp.cycle_time + 1e-9, err.max()
+
+
+def _cycle_masks(name: str, gp: gait.GaitParams) -> np.ndarray:
+    """[GRID, 6] swing masks at reference clocks (k + 1/2) / GRID, away from every boundary."""
+    state = gait.init_state(gait.rhythmic_command(name, 0.1, jp.array([1.0, 0.0])), gp)
+    ref = (jp.arange(GRID) + 0.5) / GRID
+
+    def at(c1):
+        return gait.in_swing(state.replace(clock=gait.wrap01(c1 + state.offsets)))
+
+    return np.asarray(jax.vmap(at)(ref))
+
+
+def _onsets(masks: np.ndarray) -> np.ndarray:
+    """[6] fraction of the cycle at which each leg lifts off."""
+    rise = masks & ~np.roll(masks, 1, axis=0)
+    assert np.all(rise.sum(axis=0) == 1), "each leg swings exactly once per cycle"
+    return np.argmax(rise, axis=0) / GRID
+
+
+@pytest.mark.parametrize(("name", "n_swing"), [("tripod", 3), ("quadruped", 2), ("wave", 1)])
+def test_rhythmic_gait_tables(gp, name, n_swing):
+    masks = _cycle_masks(name, gp)
+    duty, _ = gait.RHYTHMIC_GAITS[name]
+    assert n_swing == round(NUM_LEGS * duty)
+    np.testing.assert_array_equal(masks.sum(axis=1), n_swing)
+    np.testing.assert_array_equal((~masks).sum(axis=1), NUM_LEGS - n_swing)
+    np.testing.assert_allclose(masks.mean(axis=0), duty, atol=1.0 / GRID)
+    for a, b in NEIGHBOURS:
+        assert not np.any(masks[:, IDX[a]] & masks[:, IDX[b]]), (name, a, b)
+
+
+def test_tripod_groups(gp):
+    m = _cycle_masks("tripod", gp)
+    odd, even = [IDX[n] for n in ("RF", "RR", "LM")], [IDX[n] for n in ("RM", "LR", "LF")]
+    for group in (odd, even):
+        assert np.all(m[:, group] == m[:, group[:1]])
+    np.testing.assert_array_equal(m[:, odd[0]], ~m[:, even[0]])
+
+
+def test_quadruped_pairs(gp):
+    m = _cycle_masks("quadruped", gp)
+    for a, b in [("RF", "LR"), ("RR", "LM"), ("RM", "LF")]:
+        np.testing.assert_array_equal(m[:, IDX[a]], m[:, IDX[b]])
+
+
+@pytest.mark.parametrize("name", ["quadruped", "wave"])
+def test_back_to_front_wave_on_each_side(gp, name):
+    on = _onsets(_cycle_masks(name, gp))
+    for rear, mid, front in (("RR", "RM", "RF"), ("LR", "LM", "LF")):
+        # After the rear leg lifts off, the middle one follows before the front one.
+        to_mid = (on[IDX[mid]] - on[IDX[rear]]) % 1.0
+        to_front = (on[IDX[front]] - on[IDX[rear]]) % 1.0
+        assert 0.0 < to_mid < to_front, (name, rear, mid, front)
+
+
+# Lift-off time of each leg as a fraction of the cycle after leg 1 (RF).
+LIFTOFF_TIMES = {
+    "tripod": {"RF": 0, "RR": 0, "LM": 0, "RM": 1 / 2, "LR": 1 / 2, "LF": 1 / 2},
+    "quadruped": {"RF": 0, "LR": 0, "RR": 1 / 3, "LM": 1 / 3, "RM": 2 / 3, "LF": 2 / 3},
+    "wave": {"RF": 0, "LR": 1 / 6, "LM": 2 / 6, "LF": 3 / 6, "RR": 4 / 6, "RM": 5 / 6},
+}
+
+
+@pytest.mark.parametrize("name", list(LIFTOFF_TIMES))
+def test_liftoff_schedule(gp, name):
+    on = _onsets(_cycle_masks(name, gp))
+    # Sample k (onset k / GRID) is taken at (k + 1/2) / GRID, after the exact time.
+    want = np.array([LIFTOFF_TIMES[name][leg] for leg in LEGS])
+    np.testing.assert_allclose((on - want + 0.5) % 1.0 - 0.5, 0.0, atol=0.5 / GRID + 1e-9)
+
+
+def _np_step(state: dict, cmd: dict, gp: gait.GaitParams, dt: float) -> dict:
+    """Plain NumPy, leg by leg, of the documented gait rule (float64)."""
+    new = {k: np.array(v, np.float64) for k, v in state.items()}
+    ref = (state["clock"][0] + dt / gp.cycle_time) % 1.0
+    s = min(max(cmd["step_length"], 0.0), gp.step_length_max)
+    heading = np.asarray(cmd["heading"], np.float64)
+    touchdown = 0.5 * s * heading / max(1.0, float(np.linalg.norm(heading)))
+    duty = min(max(cmd["duty"], gp.duty_min), gp.duty_max)
+    for i in range(NUM_LEGS):
+        target = 0.0 if i == 0 else cmd["offsets"][i - 1] % 1.0
+        diff = (target - state["offsets"][i] + 0.5) % 1.0 - 0.5
+        limit = gp.offset_slew_rate * dt
+        new["offsets"][i] = (state["offsets"][i] + min(max(diff, -limit), limit)) % 1.0
+        new["clock"][i] = (ref + new["offsets"][i]) % 1.0
+        if new["clock"][i] < state["clock"][i]:
+            new["liftoff"][i] = -np.asarray(state["touchdown"][i])
+            new["touchdown"][i] = touchdown
+            new["duty"][i] = duty
+    return new
+
+
+def _np_phase(clock: np.ndarray, duty: np.ndarray) -> np.ndarray:
+    return np.where(clock < duty, clock / duty, 1.0 + (clock - duty) / (1.0 - duty))
+
+
+def test_matches_numpy_reference(gp, run_actions):
+    """One-step comparison along jitted, vmapped random-action rollouts."""
+    actions, headings = _random_actions(np.random.default_rng(3), batch=4, ticks=100)
+    states, cmds = run_actions(actions, headings)
+    states = jax.tree.map(np.asarray, states)
+    cmds = jax.tree.map(np.asarray, cmds)
+    fields = ("clock", "offsets", "duty", "touchdown", "liftoff")
+    n_lift = 0
+    for b in range(actions.shape[0]):
+        for k in range(states.clock.shape[1] - 1):
+            prev = {f: getattr(states, f)[b, k] for f in fields}
+            cmd = {f: getattr(cmds, f)[b, k] for f in ("duty", "offsets", "step_length", "heading")}
+            want = _np_step(prev, cmd, gp, DT)
+            for f in fields:
+                np.testing.assert_allclose(
+                    getattr(states, f)[b, k + 1], want[f], atol=2e-6, err_msg=f"{f} b={b} k={k}"
+                )
+            n_lift += int(np.sum(want["clock"] < prev["clock"]))
+    assert n_lift > 20  # the comparison covered many latch events
+    phi = np.asarray(jax.jit(jax.vmap(jax.vmap(gait.leg_phase)))(states))
+    np.testing.assert_allclose(phi, _np_phase(states.clock, states.duty), atol=1e-5)
+    # Offsets were actually slewed (not just copied), and clocks never ran backwards.
+    assert np.any(np.abs(states.offsets[:, 1:, 1:] - states.offsets[:, :-1, 1:]) > 1e-7)

@@ -1,0 +1,331 @@
+"""Gait planner: per-leg phase clock and gait modulator (paper eqs. 1-2, SPEC §2).
+
+Each leg ``i`` runs a clock ``c_i ∈ [0, 1)`` that is linear in time and advances
+at ``1/T`` cycles per second (``T = cycle_time``, config; not in the action).
+Leg 1 (RF) is the reference; the target clock of leg ``i`` is
+``c_1 + Δφ_i (mod 1)``, so a positive offset puts a leg ahead of leg 1 and it
+lifts off ``(1 - Δφ_i) T`` after leg 1 does. The paper's eq. 2,
+``φ_i = φ_1 + Δφ_i``, is read with ``Δφ_i`` as a *fraction of the cycle* in
+``[0, 1)``; the paper's
+``φ ∈ [0, 2)`` is the per-leg swing/support phase derived from the clock and the
+leg's duty factor ``P = P_swing = T_sw / T`` (eq. 1)::
+
+    c < P:   swing,   φ = c / P                 ∈ [0, 1)
+    c >= P:  support, φ = 1 + (c - P) / (1 - P)  ∈ [1, 2)
+
+Continuity rule. The policy acts at 100 Hz and may change any parameter on any
+tick, but no foot target may jump:
+
+1. Each leg latches duty factor, step length and heading at its own lift-off
+   (the instant its clock wraps from ~1 to 0). The swing then runs from where
+   the support ended to the new touchdown point, so position is continuous.
+2. Realized offsets are slewed toward the commanded ones along the shortest
+   way round the circle at no more than ``offset_slew_rate`` cycles/s, with
+   ``offset_slew_rate < 1/T`` so that no clock ever runs backwards: a leg can
+   never cross its lift-off (where the latch happens) or its touchdown
+   backwards, and its phase moves continuously. Leg 1's offset is always 0.
+
+With both, the foot speed stays below a bound set by ``step_length_max``, the
+step height and the shortest swing (``duty_min * T``); ``tests/test_trajectory.py``
+derives it and drives random action sequences against it.
+
+Everything here is for one robot (six legs); vmap over environments.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import jax
+import jax.numpy as jp
+import ml_collections
+from flax import struct
+
+from vkhex.constants import NUM_LEGS
+
+ACTION_SIZE = 1 + (NUM_LEGS - 1) + 1  # duty, offsets of legs 2..6, step length
+
+
+def default_config() -> ml_collections.ConfigDict:
+    """Gait planner config. The paper gives none of these numbers; each is a vkhex choice."""
+    cfg = ml_collections.ConfigDict()
+    # Gait cycle T_sw + T_st, s. Not in the paper's action (SPEC §2); the body
+    # speed then follows from v = s / T_st.
+    cfg.cycle_time = 0.6
+    # Max rate at which realized phase offsets follow the command, cycles/s. Must
+    # stay below 1/cycle_time so clocks never run backwards; 0.5 lets a leg move
+    # half a cycle (tripod <-> wave neighbour) in one second while the fastest
+    # clock runs at most (1/T + rate) * T = 1.3x nominal.
+    cfg.offset_slew_rate = 0.5
+    # Duty factor range P_swing that the action [-1, 1] maps onto. Includes the
+    # three rhythmic gaits (wave 1/6, quadruped 1/3, tripod 1/2) strictly inside,
+    # so a tanh policy can express them without saturating. Below ~0.15 the
+    # swing gets too fast for the servos; above 0.55 fewer than three legs are
+    # on the ground on average.
+    cfg.duty_min = 0.15
+    cfg.duty_max = 0.55
+    # Step length range, m: the action's last entry maps onto [0, step_length_max].
+    # 0.6 m/s (the paper's top training speed) in a tripod at T = 0.6 s needs
+    # s = v * T_st = 0.18 m.
+    cfg.step_length_max = 0.2
+    return cfg
+
+
+@struct.dataclass
+class GaitParams:
+    """Static gait planner parameters (see ``default_config``).
+
+    cycle_time: T, s. offset_slew_rate: cycles/s, < 1/T. duty_min, duty_max:
+    range of P_swing, in (0, 1). step_length_max: m.
+    """
+
+    cycle_time: float = struct.field(pytree_node=False)
+    offset_slew_rate: float = struct.field(pytree_node=False)
+    duty_min: float = struct.field(pytree_node=False)
+    duty_max: float = struct.field(pytree_node=False)
+    step_length_max: float = struct.field(pytree_node=False)
+
+    @classmethod
+    def from_config(cls, cfg: ml_collections.ConfigDict) -> GaitParams:
+        """Builds and validates params; raises ValueError on an unsafe config."""
+        params = cls(
+            cycle_time=float(cfg.cycle_time),
+            offset_slew_rate=float(cfg.offset_slew_rate),
+            duty_min=float(cfg.duty_min),
+            duty_max=float(cfg.duty_max),
+            step_length_max=float(cfg.step_length_max),
+        )
+        if params.cycle_time <= 0.0:
+            raise ValueError(f"cycle_time must be > 0, got {params.cycle_time}")
+        if not 0.0 <= params.offset_slew_rate < 1.0 / params.cycle_time:
+            raise ValueError(
+                "offset_slew_rate must be in [0, 1/cycle_time) so that no leg clock runs "
+                f"backwards; got {params.offset_slew_rate} with 1/T = {1.0 / params.cycle_time}"
+            )
+        if not 0.0 < params.duty_min <= params.duty_max < 1.0:
+            raise ValueError(
+                f"need 0 < duty_min <= duty_max < 1, got {params.duty_min}, {params.duty_max}"
+            )
+        if params.step_length_max < 0.0:
+            raise ValueError(f"step_length_max must be >= 0, got {params.step_length_max}")
+        return params
+
+    @property
+    def clock_rate_max(self) -> float:
+        """Fastest any leg clock can run, cycles/s (nominal rate plus offset slew)."""
+        return 1.0 / self.cycle_time + self.offset_slew_rate
+
+
+@struct.dataclass
+class GaitCommand:
+    """What the gait planner is asked for, for one robot.
+
+    duty: [] P_swing = T_sw / T (clipped to [duty_min, duty_max] when latched).
+    offsets: [NUM_LEGS - 1] phase offsets of legs 2..6 relative to leg 1, cycles, [0, 1).
+    step_length: [] s, m (clipped to [0, step_length_max] when latched).
+    heading: [2] body-frame xy direction of the commanded velocity, |heading| <= 1
+        (a unit vector; a longer one is scaled down to unit length).
+    """
+
+    duty: jax.Array
+    offsets: jax.Array
+    step_length: jax.Array
+    heading: jax.Array
+
+
+@struct.dataclass
+class GaitState:
+    """Gait planner state for one robot; per-leg arrays in ``constants.LEGS`` order.
+
+    clock: [NUM_LEGS] c_i ∈ [0, 1), cycles.
+    offsets: [NUM_LEGS] realized offsets c_i - c_1 (mod 1), cycles; offsets[0] = 0.
+    duty: [NUM_LEGS] latched P_swing.
+    touchdown: [NUM_LEGS, 2] latched touchdown xy offset from the nominal foothold,
+        body frame, m (= step_length * heading / 2); the support runs from
+        +touchdown to -touchdown.
+    liftoff: [NUM_LEGS, 2] xy offset where the current swing started, m.
+    """
+
+    clock: jax.Array
+    offsets: jax.Array
+    duty: jax.Array
+    touchdown: jax.Array
+    liftoff: jax.Array
+
+
+RHYTHMIC_GAITS: Mapping[str, tuple[float, tuple[float, ...]]] = {
+    # name -> (P_swing, offsets Δφ of legs 2..6 = RM, RR, LR, LM, LF, cycles).
+    # With eq. 2 (c_i = c_1 + Δφ_i) an offset puts a leg *ahead* of leg 1, so a
+    # leg with offset Δφ lifts off (1 - Δφ) T after leg 1; the lift-off times
+    # are given in the comments.
+    # Tripod: {RF, RR, LM} lift off at 0, {RM, LR, LF} half a cycle later.
+    "tripod": (1 / 2, (1 / 2, 0.0, 1 / 2, 0.0, 1 / 2)),
+    # Tetrapod: pairs {RF, LR} lift off at 0, {RR, LM} at 1/3, {RM, LF} at 2/3:
+    # a back-to-front wave on each side; no two neighbouring legs swing together.
+    "quadruped": (1 / 3, (1 / 3, 2 / 3, 0.0, 2 / 3, 1 / 3)),
+    # Wave: one leg at a time, back to front on each side; lift-off at
+    # RF 0, LR 1/6, LM 2/6, LF 3/6, RR 4/6, RM 5/6.
+    "wave": (1 / 6, (1 / 6, 2 / 6, 5 / 6, 4 / 6, 3 / 6)),
+}
+
+
+def wrap01(x: jax.Array) -> jax.Array:
+    """x mod 1 into [0, 1), guarding the float case where x - floor(x) rounds to 1."""
+    r = x - jp.floor(x)
+    return jp.where(r >= 1.0, r - 1.0, r)
+
+
+def _wrap_half(x: jax.Array) -> jax.Array:
+    """x mod 1 into [-1/2, 1/2): the signed shortest way round the circle, cycles."""
+    return x - jp.floor(x + 0.5)
+
+
+def _full_offsets(cmd: GaitCommand) -> jax.Array:
+    """[NUM_LEGS] commanded offsets with leg 1's fixed 0, wrapped into [0, 1)."""
+    offsets = jp.asarray(cmd.offsets)
+    return jp.concatenate([jp.zeros((1,), offsets.dtype), wrap01(offsets)])
+
+
+def _touchdown(cmd: GaitCommand, params: GaitParams) -> jax.Array:
+    """[2] touchdown xy offset, m, from a command, clipped to the configured ranges."""
+    s = jp.clip(cmd.step_length, 0.0, params.step_length_max)
+    heading = jp.asarray(cmd.heading)
+    # Scaling down (never up) keeps |touchdown| <= step_length_max / 2 without a
+    # division by zero for a zero heading.
+    heading = heading / jp.maximum(1.0, jp.linalg.norm(heading))
+    return 0.5 * s * heading
+
+
+def _duty(cmd: GaitCommand, params: GaitParams) -> jax.Array:
+    return jp.clip(cmd.duty, params.duty_min, params.duty_max)
+
+
+def init_state(cmd: GaitCommand, params: GaitParams) -> GaitState:
+    """The robot standing: clocks at the command's offsets, all latched steps zero.
+
+    Every leg steps in place until its first lift-off, where it takes the command.
+    Args: cmd, one robot's command. Returns GaitState (shapes in its docstring).
+    """
+    offsets = _full_offsets(cmd)
+    zeros = jp.zeros((NUM_LEGS, 2), offsets.dtype)
+    return GaitState(
+        clock=offsets,
+        offsets=offsets,
+        duty=jp.full((NUM_LEGS,), _duty(cmd, params), offsets.dtype),
+        touchdown=zeros,
+        liftoff=zeros,
+    )
+
+
+def step(state: GaitState, cmd: GaitCommand, params: GaitParams, dt: float) -> GaitState:
+    """Advances the gait planner by dt seconds (pure).
+
+    Requires dt * params.clock_rate_max < 1 (the clock moves less than a cycle per
+    call); at the physics rate it is ~0.005.
+    Args: state, cmd for one robot; dt in s. Returns the next GaitState.
+    """
+    ref = wrap01(state.clock[0] + dt / params.cycle_time)
+    max_slew = params.offset_slew_rate * dt
+    slew = jp.clip(_wrap_half(_full_offsets(cmd) - state.offsets), -max_slew, max_slew)
+    offsets = wrap01(state.offsets + slew)
+    offsets = offsets.at[0].set(0.0)
+    clock = wrap01(ref + offsets)
+    # Every clock moves forward by at least dt * (1/T - slew rate) > 0 and by less
+    # than a cycle, so a decrease is exactly a wrap, i.e. this leg's lift-off.
+    lift = clock < state.clock
+    liftoff = jp.where(lift[:, None], -state.touchdown, state.liftoff)
+    touchdown = jp.where(lift[:, None], _touchdown(cmd, params)[None, :], state.touchdown)
+    duty = jp.where(lift, _duty(cmd, params), state.duty)
+    return GaitState(clock=clock, offsets=offsets, duty=duty, touchdown=touchdown, liftoff=liftoff)
+
+
+def duty_factor(state: GaitState) -> jax.Array:
+    """[NUM_LEGS] latched P_swing of each leg."""
+    return state.duty
+
+
+def in_swing(state: GaitState) -> jax.Array:
+    """[NUM_LEGS] bool, True where the leg is in swing (c < P)."""
+    return state.clock < state.duty
+
+
+def in_support(state: GaitState) -> jax.Array:
+    """[NUM_LEGS] bool, True where the leg is in support (c >= P)."""
+    return ~in_swing(state)
+
+
+def leg_tau(state: GaitState) -> jax.Array:
+    """[NUM_LEGS] progress τ ∈ [0, 1) within the current swing or support."""
+    c, p = state.clock, state.duty
+    tau = jp.where(c < p, c / p, (c - p) / (1.0 - p))
+    return jp.clip(tau, 0.0, jp.nextafter(jp.ones((), tau.dtype), 0.0))
+
+
+def leg_phase(state: GaitState) -> jax.Array:
+    """[NUM_LEGS] paper phase φ ∈ [0, 2): [0, 1) swing, [1, 2) support."""
+    return jp.where(in_swing(state), 0.0, 1.0) + leg_tau(state)
+
+
+def leg_phase_rate(state: GaitState, params: GaitParams) -> jax.Array:
+    """[NUM_LEGS] dφ/dt, 1/s, at the nominal clock rate 1/T.
+
+    Offset slewing changes a clock's rate by at most ±offset_slew_rate, which this
+    ignores (it is meant as a feed-forward term).
+    """
+    return (1.0 / params.cycle_time) / jp.where(in_swing(state), state.duty, 1.0 - state.duty)
+
+
+def action_to_command(action: jax.Array, heading: jax.Array, params: GaitParams) -> GaitCommand:
+    """Maps a policy action to a command.
+
+    action: [ACTION_SIZE] in [-1, 1] (clipped): duty, offsets of legs 2..6, step length.
+    heading: [2] body-frame unit xy direction of the commanded velocity.
+    Duty maps linearly onto [duty_min, duty_max], offsets (a + 1) / 2 onto [0, 1)
+    (a = 1 wraps to 0), step length onto [0, step_length_max] m.
+    """
+    u = 0.5 * (jp.clip(action, -1.0, 1.0) + 1.0)
+    return GaitCommand(
+        duty=params.duty_min + u[0] * (params.duty_max - params.duty_min),
+        offsets=wrap01(u[1:NUM_LEGS]),
+        step_length=u[NUM_LEGS] * params.step_length_max,
+        heading=jp.asarray(heading),
+    )
+
+
+def command_to_action(cmd: GaitCommand, params: GaitParams) -> jax.Array:
+    """Inverse of ``action_to_command``: [ACTION_SIZE] action in [-1, 1] (offsets in [-1, 1)).
+
+    A command outside the configured ranges is clipped to them.
+    """
+    duty_span = max(params.duty_max - params.duty_min, 1e-12)
+    duty = (jp.clip(cmd.duty, params.duty_min, params.duty_max) - params.duty_min) / duty_span
+    length = jp.clip(cmd.step_length, 0.0, params.step_length_max) / max(
+        params.step_length_max, 1e-12
+    )
+    u = jp.concatenate(
+        [jp.atleast_1d(duty), wrap01(jp.asarray(cmd.offsets)), jp.atleast_1d(length)]
+    )
+    return 2.0 * u - 1.0
+
+
+def rhythmic_command(name: str, step_length: float | jax.Array, heading: jax.Array) -> GaitCommand:
+    """The fixed command of a rhythmic gait in ``RHYTHMIC_GAITS`` (tripod, quadruped, wave).
+
+    step_length: m. heading: [2] body-frame unit xy direction.
+    """
+    duty, offsets = RHYTHMIC_GAITS[name]
+    return GaitCommand(
+        duty=jp.asarray(duty, jp.float32),
+        offsets=jp.asarray(offsets, jp.float32),
+        step_length=jp.asarray(step_length, jp.float32),
+        heading=jp.asarray(heading, jp.float32),
+    )
+
+
+def heading_from_velocity(velocity: jax.Array, min_speed: float) -> jax.Array:
+    """[2] unit xy direction of a body-frame velocity [..., 2+] m/s; +x below min_speed m/s."""
+    v = jp.asarray(velocity)[..., :2]
+    speed = jp.linalg.norm(v, axis=-1, keepdims=True)
+    forward = jp.zeros_like(v).at[..., 0].set(1.0)
+    safe = jp.maximum(speed, max(min_speed, 1e-9))
+    return jp.where(speed > min_speed, v / safe, forward)
