@@ -1,0 +1,1 @@
+"""Evaluation scripts: reproduction of the paper's figures and controller checks."""
