@@ -147,8 +147,9 @@ def _cycle_rollout(gp, tp):
         return state, (tr.foot_offsets(state, tp), tr.foot_velocities(state, gp, tp))
 
     state = gait.init_state(cmd, gp)
-    # Warm up one cycle so every leg has latched the command.
-    state = jax.lax.scan(lambda s, _: (gait.step(s, cmd, gp, DT), None), state, None, 300)[0]
+    # Warm up over a cycle so every leg has latched the command.
+    warmup = round(1.5 * gp.cycle_time / DT)
+    state = jax.lax.scan(lambda s, _: (gait.step(s, cmd, gp, DT), None), state, None, warmup)[0]
     return jax.lax.scan(body, state, None, length=300)[1]
 
 

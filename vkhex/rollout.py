@@ -1,0 +1,333 @@
+"""Batched evaluation rollouts of the env under a fixed gait or a policy.
+
+Library code (no file I/O) behind ``python -m eval.rollout``, ``python -m
+eval.gait_sweep`` and the tests.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jp
+import ml_collections
+import numpy as np
+
+from vkhex import env as env_lib
+from vkhex import gait
+from vkhex.env import SimState, VkHexEnv
+
+Policy = Callable[[jax.Array], jax.Array]  # obs [17] -> action [7]
+Rollout = Callable[..., dict[str, jax.Array]]
+
+_GRAVITY = 9.81
+
+
+def eval_config(
+    randomize: bool = False, initial_gait: str | None = None
+) -> ml_collections.ConfigDict:
+    """Env config for evaluation.
+
+    randomize=False: nominal model, no sensor noise, no pushes (a clean measurement).
+    randomize=True: paper Table 3 randomization (applied by ``make_rollout(...,
+    randomize=True)``), Table 4 sensor noise and §4.1 pushes, as in training.
+    initial_gait: the rhythmic gait the planner holds at reset (default: config's),
+    so that a rhythmic-gait rollout does not start with a slew from another gait.
+    """
+    cfg = env_lib.default_config()
+    cfg.noise.enabled = randomize
+    cfg.push.enabled = randomize
+    cfg.randomization.enabled = randomize
+    if initial_gait is not None:
+        cfg.initial_gait = initial_gait
+    return cfg
+
+
+def rhythmic_action(env: VkHexEnv, name: str, speed: float) -> jax.Array:
+    """Fixed 7-D action of a rhythmic gait walking at ``speed`` m/s.
+
+    The planner's speed is v = s / T_st with T_st = (1 - P_swing) T (SPEC §2), so
+    the step length is s = v (1 - P_swing) T.
+    """
+    duty, _ = gait.RHYTHMIC_GAITS[name]
+    params = env._gait_params
+    step = speed * (1.0 - duty) * params.cycle_time
+    if step > params.step_length_max + 1e-9:
+        raise ValueError(
+            f"{name} at {speed} m/s needs a {step:.3f} m step, over step_length_max "
+            f"{params.step_length_max} m"
+        )
+    cmd = gait.rhythmic_command(name, step, jp.array([1.0, 0.0]))
+    return gait.command_to_action(cmd, params)
+
+
+def make_rollout(
+    env: VkHexEnv, policy: Policy | None, num_steps: int, *, randomize: bool = False
+) -> Rollout:
+    """Returns jitted ``run(keys [B, 2], commands [B, 3], actions=None) -> dict of [T, B, ...]``.
+
+    actions: optional [B, 7] fixed open-loop action per rollout; when given it
+    replaces ``policy`` (which may then be None), so one compiled function serves
+    a whole speed sweep. randomize: each rollout runs on its own Table 3 model
+    drawn by ``env.randomization_fn`` from its key (Brax's
+    ``DomainRandomizationVmapWrapper`` pattern: the env's step reads ``env.sys``,
+    which is swapped for the per-rollout model while tracing). The env's config
+    decides noise and pushes (see ``eval_config``). After a fall the robot is left
+    where it lies (no auto-reset), and ``done`` marks every terminated step.
+    """
+    if randomize and env.randomization_fn is None:
+        raise ValueError("randomize=True needs an env with config.randomization.enabled")
+
+    def one(key: jax.Array, command: jax.Array, fixed: jax.Array | None):
+        state = env.set_command(env.reset(key), command)
+
+        def body(state, _):
+            action = fixed if fixed is not None else policy(state.obs)
+            nxt = env.step(state, action)
+            sim: SimState = nxt.pipeline_state
+            out = {
+                "done": nxt.done,
+                "speed": nxt.metrics["speed"],
+                "power": nxt.metrics["power"],
+                "cot": nxt.metrics["cot"],
+                "reward": nxt.reward,
+                "action": action,
+                "swing": gait.in_swing(sim.gait),
+                "duty": sim.gait.duty,
+                "offsets": sim.gait.offsets,
+                "qpos": sim.data.qpos,
+                "x": sim.data.qpos[:3],
+                # Summed here, not read from the nominal mj_model, so CoT uses the
+                # randomized mass of each rollout.
+                "mass": jp.sum(env.sys.body_mass),
+            }
+            return nxt.replace(done=jp.zeros_like(nxt.done)), out
+
+        _, traj = jax.lax.scan(body, state, None, length=num_steps)
+        return traj
+
+    if randomize:
+
+        def batched(keys, commands, actions):
+            k_sys, k_env = jax.vmap(lambda k: tuple(jax.random.split(k)))(keys)
+            sys_v, in_axes = env.randomization_fn(env.sys, k_sys)
+
+            def with_sys(sys, key, command, fixed):
+                nominal = env.sys
+                env.sys = sys
+                try:
+                    return one(key, command, fixed)
+                finally:
+                    env.sys = nominal
+
+            return jax.vmap(with_sys, in_axes=(in_axes, 0, 0, 0), out_axes=1)(
+                sys_v, k_env, commands, actions
+            )
+
+    else:
+        batched = jax.vmap(one, in_axes=(0, 0, 0), out_axes=1)
+
+    jitted = jax.jit(batched)
+
+    def run(keys: jax.Array, commands: jax.Array, actions: jax.Array | None = None):
+        if actions is None and policy is None:
+            raise ValueError("make_rollout(policy=None) needs per-rollout actions")
+        return jitted(keys, commands, actions)
+
+    return run
+
+
+def summarize(
+    traj: dict[str, np.ndarray], mass: float, dt: float, warmup_steps: int
+) -> list[dict[str, float]]:
+    """Per-rollout figures from ``make_rollout`` output (arrays [T, B, ...]).
+
+    mean_speed: along the commanded heading (body frame) after warm-up, m/s;
+    fell: any termination (fall_time: end of the first terminated step, s);
+    cot: sum |tau w| dt / (m g distance) over the same window (mass in kg;
+    traj["mass"] [T, B], the rollout's own model mass, overrides it where present);
+    duty_factor and phase_offsets: time-averaged latched values (offsets as a
+    circular mean, cycles in [0, 1), legs 2..6); world_speed_x: world-frame x
+    displacement over the window / its duration, m/s (a check on heading drift).
+    """
+    traj = {k: np.asarray(v) for k, v in traj.items()}
+    out = []
+    for b in range(traj["done"].shape[1]):
+        done = traj["done"][:, b] > 0
+        fell = bool(done.any())
+        w = slice(warmup_steps, None)
+        m = float(traj["mass"][0, b]) if "mass" in traj else mass
+        speed = traj["speed"][w, b]
+        energy = float(np.sum(traj["power"][w, b]) * dt)
+        distance = float(np.sum(speed) * dt)
+        cot = energy / (m * _GRAVITY * distance) if distance > 1e-6 else float("inf")
+        off = traj["offsets"][w, b]
+        mean_off = (np.angle(np.mean(np.exp(2j * np.pi * off), axis=0)) / (2 * np.pi)) % 1.0
+        row = {
+            "mean_speed": float(np.mean(speed)),
+            "fell": fell,
+            "fall_time": float((np.argmax(done) + 1) * dt) if fell else None,
+            "cot": cot,
+            "duty_factor": float(np.mean(traj["duty"][w, b])),
+            "phase_offsets": [float(x) for x in mean_off[1:]],
+            "distance": distance,
+        }
+        if "x" in traj:
+            x = traj["x"][:, b, 0]
+            start = x[warmup_steps - 1] if warmup_steps > 0 else x[0]
+            span = (len(x) - max(warmup_steps, 1)) * dt
+            row["world_speed_x"] = float((x[-1] - start) / span) if span > 0 else float("nan")
+        out.append(row)
+    return out
+
+
+def _mean_sd(values: Sequence[float]) -> tuple[float | None, float | None]:
+    """Mean and sample S.D. (ddof=1; 0 for one value); None where a value is not finite."""
+    v = np.asarray(values, dtype=np.float64)
+    if v.size == 0 or not np.all(np.isfinite(v)):
+        return None, None
+    sd = float(np.std(v, ddof=1)) if v.size > 1 else 0.0
+    return float(np.mean(v)), sd
+
+
+def aggregate(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Mean and S.D. over rollouts of ``summarize`` rows.
+
+    fell: True if any rollout fell (fell_fraction gives how many); cot: None where
+    any rollout did not move (infinite CoT); phase_offsets: circular mean, cycles.
+    """
+    out: dict[str, Any] = {}
+    for key in ("mean_speed", "cot", "duty_factor", "world_speed_x"):
+        if all(key in r for r in rows):
+            out[key], out[f"{key}_sd"] = _mean_sd([r[key] for r in rows])
+    fells = [bool(r["fell"]) for r in rows]
+    out["fell"] = any(fells)
+    out["fell_fraction"] = float(np.mean(fells)) if fells else 0.0
+    off = np.asarray([r["phase_offsets"] for r in rows], dtype=np.float64)
+    mean_off = (np.angle(np.mean(np.exp(2j * np.pi * off), axis=0)) / (2 * np.pi)) % 1.0
+    out["phase_offsets"] = [float(x) for x in mean_off]
+    return out
+
+
+def rollout_keys(seed: int, num_rollouts: int) -> jax.Array:
+    """[num_rollouts, 2] keys; rollout i of seed s is the same in every call."""
+    return jax.random.split(jax.random.PRNGKey(seed), num_rollouts)
+
+
+def evaluate(
+    env: VkHexEnv,
+    run: Rollout,
+    command: Sequence[float],
+    *,
+    seed: int = 0,
+    num_rollouts: int = 1,
+    warmup_seconds: float = 2.0,
+    action: jax.Array | None = None,
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Runs ``num_rollouts`` rollouts at one command and summarizes them.
+
+    command: [3] body-frame target velocity, m/s. action: optional [7] fixed
+    action (for a ``make_rollout(env, None, ...)`` run). warmup_seconds is clipped
+    to half the rollout. Returns (report, traj): report holds the ``aggregate``
+    figures plus command, seed, warmup_seconds and the per-rollout list
+    ``rollouts``; traj the raw [T, B, ...] arrays as NumPy.
+    """
+    keys = rollout_keys(seed, num_rollouts)
+    commands = jp.tile(jp.asarray(command, jp.float32)[None], (num_rollouts, 1))
+    actions = None if action is None else jp.tile(jp.asarray(action)[None], (num_rollouts, 1))
+    traj = jax.tree.map(np.asarray, run(keys, commands, actions))
+    num_steps = traj["done"].shape[0]
+    warmup = min(int(round(warmup_seconds / env.dt)), num_steps // 2)
+    mass = float(np.sum(env.mj_model.body_mass))
+    rows = summarize(traj, mass, env.dt, warmup)
+    report = aggregate(rows)
+    report.update(
+        command=[float(c) for c in command],
+        seed=int(seed),
+        num_rollouts=int(num_rollouts),
+        warmup_seconds=warmup * env.dt,
+        rollouts=rows,
+    )
+    return report, traj
+
+
+def json_safe(obj: Any) -> Any:
+    """Replaces non-finite floats by None, recursively (strict JSON has no inf/nan)."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def sweep_speeds(
+    env: VkHexEnv,
+    run: Rollout,
+    name: str,
+    speeds: Sequence[float],
+    *,
+    seeds: Sequence[int] = (0,),
+    warmup_seconds: float = 2.0,
+) -> list[dict[str, Any]]:
+    """One rhythmic gait at many commanded speeds, all in one ``run`` call.
+
+    run: ``make_rollout(env, None, ...)`` (fixed per-rollout actions). Each speed
+    runs once per seed (key ``PRNGKey(seed)`` folded with the speed's index, so
+    adding a speed does not change the others). A speed whose step would exceed
+    ``step_length_max`` is not run; its row says so under ``skipped``. Returns one
+    row per speed: cmd (m/s) plus ``aggregate`` figures over its seeds.
+    """
+    rows: list[dict[str, Any]] = []
+    keys, commands, actions, owner = [], [], [], []
+    for i, v in enumerate(speeds):
+        try:
+            action = rhythmic_action(env, name, float(v))
+        except ValueError as e:
+            rows.append({"cmd": float(v), "skipped": str(e)})
+            continue
+        rows.append({"cmd": float(v)})
+        for s in seeds:
+            keys.append(jax.random.fold_in(jax.random.PRNGKey(s), i))
+            commands.append(jp.array([v, 0.0, 0.0], jp.float32))
+            actions.append(action)
+            owner.append(len(rows) - 1)
+    if not keys:
+        return rows
+    traj = jax.tree.map(np.asarray, run(jp.stack(keys), jp.stack(commands), jp.stack(actions)))
+    num_steps = traj["done"].shape[0]
+    warmup = min(int(round(warmup_seconds / env.dt)), num_steps // 2)
+    per = summarize(traj, float(np.sum(env.mj_model.body_mass)), env.dt, warmup)
+    for r, row in enumerate(rows):
+        mine = [p for p, o in zip(per, owner, strict=True) if o == r]
+        if mine:
+            row.update(aggregate(mine))
+            row["num_rollouts"] = len(mine)
+    return rows
+
+
+def tracks(row: dict[str, Any], tolerance: float) -> bool:
+    """True where a sweep row ran, never fell, and |mean_speed - cmd| <= tolerance * cmd."""
+    if "skipped" in row or row.get("fell", True) or row.get("mean_speed") is None:
+        return False
+    return abs(row["mean_speed"] - row["cmd"]) <= tolerance * row["cmd"]
+
+
+def tracking_range(rows: Sequence[dict[str, Any]], tolerance: float = 0.15) -> dict[str, Any]:
+    """Commanded speeds (m/s) where ``tracks`` holds: min, max, the list, and whether
+    every run speed between min and max passes (contiguous)."""
+    run_rows = [r for r in rows if "skipped" not in r]
+    ok = [tracks(r, tolerance) for r in run_rows]
+    passing = [r["cmd"] for r, good in zip(run_rows, ok, strict=True) if good]
+    if not passing:
+        return {"min": None, "max": None, "speeds": [], "contiguous": False}
+    idx = [i for i, good in enumerate(ok) if good]
+    return {
+        "min": min(passing),
+        "max": max(passing),
+        "speeds": passing,
+        "contiguous": all(ok[idx[0] : idx[-1] + 1]),
+    }
