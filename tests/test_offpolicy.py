@@ -1,0 +1,496 @@
+"""Off-policy agents: losses vs NumPy, replay buffer, wrapper, learning, resume, retrace."""
+
+import dataclasses
+import math
+import time
+
+import jax
+import jax.numpy as jp
+import numpy as np
+import pytest
+from brax.training.acme import running_statistics
+from toy_env import PointMass
+
+from vkhex.agents import (
+    PRESETS,
+    OffPolicyConfig,
+    deterministic_policy,
+    losses,
+    make_config,
+    make_evaluator,
+    make_train,
+    networks_from_config,
+    replay,
+    train,
+    transition_from_step,
+    wrap_env,
+)
+from vkhex.agents.networks import tanh_gaussian_log_prob
+
+B, A, OBS, N = 32, 3, 5, 2
+GAMMA = 0.97
+EPISODE = 50
+
+
+def _rng(seed: int = 0) -> np.random.Generator:
+    return np.random.default_rng(seed)
+
+
+def _np_tanh_gauss_logp(u, mean, log_std):
+    z = (u - mean) / np.exp(log_std)
+    gauss = -0.5 * z**2 - log_std - 0.5 * np.log(2 * np.pi)
+    return np.sum(gauss - np.log(1.0 - np.tanh(u) ** 2), axis=-1)
+
+
+# ---------------------------------------------------------------- array-level losses
+
+
+def test_soft_and_td_targets_match_numpy():
+    r = _rng()
+    reward, discount = r.normal(size=B), r.integers(0, 2, B).astype(np.float32)
+    next_q, logp, alpha = r.normal(size=(B, N)), r.normal(size=B), 0.3
+    got = losses.soft_target(reward, discount, next_q, logp, alpha, GAMMA, reward_scale=2.0)
+    want = 2.0 * reward + GAMMA * discount * (next_q.min(-1) - alpha * logp)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    got = losses.td_target(reward, discount, next_q, GAMMA)
+    np.testing.assert_allclose(got, reward + GAMMA * discount * next_q.min(-1), rtol=1e-5)
+    # Terminal transitions must not bootstrap at all.
+    got = losses.td_target(reward, np.zeros(B), next_q, GAMMA)
+    np.testing.assert_allclose(got, reward, rtol=1e-6)
+
+
+def test_critic_and_actor_objectives_match_numpy():
+    r = _rng(1)
+    q, y, logp = r.normal(size=(B, N)), r.normal(size=B), r.normal(size=B)
+    want = 0.5 * sum(np.mean((q[:, i] - y) ** 2) for i in range(N))
+    np.testing.assert_allclose(losses.critic_mse(q, y), want, rtol=1e-5)
+    want = np.mean(0.2 * logp - q.min(-1))
+    np.testing.assert_allclose(losses.sac_actor_objective(q, logp, 0.2), want, rtol=1e-5)
+    np.testing.assert_allclose(losses.deterministic_actor_objective(q), -q[:, 0].mean(), rtol=1e-5)
+
+
+def test_alpha_objective_value_and_gradient():
+    logp = _rng(2).normal(size=B)
+    target = -float(A)
+    value, grad = jax.value_and_grad(losses.alpha_objective)(jp.float32(0.4), logp, target)
+    np.testing.assert_allclose(value, -0.4 * np.mean(logp + target), rtol=1e-5)
+    np.testing.assert_allclose(grad, -np.mean(logp + target), rtol=1e-5)
+
+
+def test_smoothed_target_action_and_polyak_match_numpy():
+    r = _rng(3)
+    a, eps = np.tanh(r.normal(size=(B, A))), r.normal(size=(B, A))
+    got = losses.smoothed_target_action(a, eps, 0.4, 0.5)
+    np.testing.assert_allclose(got, np.clip(a + np.clip(0.4 * eps, -0.5, 0.5), -1, 1), rtol=1e-6)
+    target = {"w": r.normal(size=(4, 3)), "b": [r.normal(size=3)]}
+    online = {"w": r.normal(size=(4, 3)), "b": [r.normal(size=3)]}
+    got = losses.polyak(target, online, 0.05)
+    np.testing.assert_allclose(got["w"], 0.95 * target["w"] + 0.05 * online["w"], rtol=1e-6)
+    np.testing.assert_allclose(got["b"][0], 0.95 * target["b"][0] + 0.05 * online["b"][0])
+
+
+def test_tanh_gaussian_log_prob_matches_numpy():
+    r = _rng(4)
+    u, mean, log_std = r.normal(size=(B, A)), r.normal(size=(B, A)), r.normal(size=(B, A)) * 0.5
+    got = tanh_gaussian_log_prob(jp.asarray(u), jp.asarray(mean), jp.asarray(log_std))
+    np.testing.assert_allclose(got, _np_tanh_gauss_logp(u, mean, log_std), rtol=1e-4, atol=1e-4)
+
+
+# ---------------------------------------------------------------- network-level losses
+
+
+@pytest.fixture(scope="module")
+def loss_setup():
+    """Small SAC and TD3 networks, a non-trivial normalizer and a random batch."""
+    r = _rng(5)
+    cfg_sac = make_config("paper", "sac", actor_hidden_sizes=(8,), critic_hidden_sizes=(8,))
+    cfg_td3 = make_config("paper", "td3", actor_hidden_sizes=(8,), critic_hidden_sizes=(8,))
+    sac = networks_from_config(cfg_sac, OBS, A)
+    td3 = networks_from_config(cfg_td3, OBS, A)
+    norm = running_statistics.init_state(jp.zeros((OBS,)))
+    norm = running_statistics.update(norm, jp.asarray(r.normal(2.0, 3.0, (64, OBS)), jp.float32))
+    batch = replay.Transition(
+        obs=jp.asarray(r.normal(size=(B, OBS)), jp.float32),
+        action=jp.asarray(np.tanh(r.normal(size=(B, A))), jp.float32),
+        reward=jp.asarray(r.normal(size=B), jp.float32),
+        discount=jp.asarray(r.integers(0, 2, B), jp.float32),
+        next_obs=jp.asarray(r.normal(size=(B, OBS)), jp.float32),
+        truncation=jp.zeros(B),
+    )
+    keys = jax.random.split(jax.random.PRNGKey(0), 4)
+    return dict(sac=sac, td3=td3, norm=norm, batch=batch, keys=keys)
+
+
+def test_networks_normalize_observations(loss_setup):
+    nets, norm, obs = loss_setup["sac"], loss_setup["norm"], loss_setup["batch"].obs
+    want = (np.asarray(obs) - np.asarray(norm.mean)) / np.asarray(norm.std)
+    np.testing.assert_allclose(nets.preprocess(norm, obs), want, rtol=1e-5, atol=1e-5)
+    assert float(np.min(norm.std)) > 2.0  # the statistics are not the identity
+
+
+def test_sac_losses_match_numpy(loss_setup):
+    s = loss_setup
+    nets, norm, batch, (k_net, k_tgt, k_crit, k_act) = s["sac"], s["norm"], s["batch"], s["keys"]
+    actor, critic = nets.init(k_net)
+    _, target = nets.init(k_tgt)
+    cfg = losses.LossConfig(GAMMA, 1.0, -float(A), 0.0, 0.5)
+    alpha = 0.2
+
+    def np_sample(obs, key):
+        out = np.asarray(nets.actor_apply(norm, actor, obs))
+        mean, log_std = out[:, :A], np.clip(out[:, A:], nets.log_std_min, nets.log_std_max)
+        u = mean + np.exp(log_std) * np.asarray(jax.random.normal(key, mean.shape))
+        return np.tanh(u), _np_tanh_gauss_logp(u, mean, log_std)
+
+    a2, logp2 = np_sample(batch.next_obs, k_crit)
+    next_q = np.asarray(nets.critic_apply(norm, target, batch.next_obs, a2))
+    y = np.asarray(batch.reward) + GAMMA * np.asarray(batch.discount) * (
+        next_q.min(-1) - alpha * logp2
+    )
+    q = np.asarray(nets.critic_apply(norm, critic, batch.obs, batch.action))
+    want = 0.5 * np.sum(np.mean((q - y[:, None]) ** 2, axis=0))
+    got, _ = losses.sac_critic_loss(critic, nets, cfg, target, actor, norm, alpha, batch, k_crit)
+    np.testing.assert_allclose(got, want, rtol=1e-4)
+
+    a, logp = np_sample(batch.obs, k_act)
+    q_pi = np.asarray(nets.critic_apply(norm, critic, batch.obs, a))
+    want = np.mean(alpha * logp - q_pi.min(-1))
+    got, _ = losses.sac_actor_loss(actor, nets, critic, norm, alpha, batch.obs, k_act)
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+
+    want = -np.log(alpha) * np.mean(logp + cfg.target_entropy)
+    got = losses.sac_alpha_loss(jp.log(alpha), nets, cfg, actor, norm, batch.obs, k_act)
+    np.testing.assert_allclose(got, want, rtol=1e-4)
+
+
+def test_td3_losses_match_numpy(loss_setup):
+    s = loss_setup
+    nets, norm, batch, (k_net, k_tgt, k_noise, _) = s["td3"], s["norm"], s["batch"], s["keys"]
+    actor, critic = nets.init(k_net)
+    target_actor, target_critic = nets.init(k_tgt)
+    cfg = losses.LossConfig(GAMMA, 1.0, 0.0, target_noise=0.2, target_noise_clip=0.3)
+
+    mode = np.tanh(np.asarray(nets.actor_apply(norm, target_actor, batch.next_obs)))
+    eps = np.asarray(jax.random.normal(k_noise, mode.shape))
+    a2 = np.clip(mode + np.clip(0.2 * eps, -0.3, 0.3), -1, 1)
+    next_q = np.asarray(nets.critic_apply(norm, target_critic, batch.next_obs, a2))
+    y = np.asarray(batch.reward) + GAMMA * np.asarray(batch.discount) * next_q.min(-1)
+    q = np.asarray(nets.critic_apply(norm, critic, batch.obs, batch.action))
+    want = 0.5 * np.sum(np.mean((q - y[:, None]) ** 2, axis=0))
+    got, _ = losses.td3_critic_loss(
+        critic, nets, cfg, target_critic, target_actor, norm, batch, k_noise
+    )
+    np.testing.assert_allclose(got, want, rtol=1e-4)
+
+    a = np.tanh(np.asarray(nets.actor_apply(norm, actor, batch.obs)))
+    want = -np.mean(np.asarray(nets.critic_apply(norm, critic, batch.obs, a))[:, 0])
+    got = losses.deterministic_actor_loss(actor, nets, critic, norm, batch.obs)
+    np.testing.assert_allclose(got, want, rtol=1e-4)
+
+
+# ---------------------------------------------------------------- replay buffer
+
+
+def _transitions(start: int, n: int) -> replay.Transition:
+    v = np.arange(start, start + n, dtype=np.float32)
+    return replay.Transition(
+        obs=np.stack([v, -v], -1),
+        action=v[:, None],
+        reward=v,
+        discount=np.ones(n, np.float32),
+        next_obs=np.stack([v + 0.5, -v], -1),
+        truncation=np.zeros(n, np.float32),
+    )
+
+
+def test_replay_insert_wraps_around_like_a_ring():
+    cap, n = 7, 3
+    example = jax.tree.map(lambda x: x[0], _transitions(0, 1))
+    state = replay.replay_init(example, cap)
+    insert = jax.jit(replay.replay_insert)
+    ring = np.zeros(cap, np.float32)
+    for step in range(5):
+        state = insert(state, _transitions(100 * step, n))
+        for j in range(n):
+            ring[(step * n + j) % cap] = 100 * step + j
+        np.testing.assert_array_equal(state.data.reward, ring)
+        np.testing.assert_array_equal(state.data.obs[:, 1], -ring)
+        assert int(state.size) == min((step + 1) * n, cap)
+        assert int(state.position) == ((step + 1) * n) % cap
+    with pytest.raises(ValueError):
+        replay.replay_insert(state, _transitions(0, cap + 1))
+
+
+def test_replay_sample_is_uniform_over_valid_rows():
+    example = jax.tree.map(lambda x: x[0], _transitions(0, 1))
+    state = replay.replay_insert(replay.replay_init(example, 100), _transitions(10, 4))
+    batch = jax.jit(replay.replay_sample, static_argnums=2)(state, jax.random.PRNGKey(1), 4000)
+    vals, counts = np.unique(np.asarray(batch.reward), return_counts=True)
+    np.testing.assert_array_equal(vals, [10, 11, 12, 13])  # never an empty slot
+    assert np.all(np.abs(counts / 4000 - 0.25) < 0.04)
+    np.testing.assert_array_equal(batch.next_obs[:, 0], batch.reward + 0.5)  # rows stay whole
+
+
+# ---------------------------------------------------------------- env wrapper
+
+
+def test_truncation_bootstraps_from_final_obs_and_termination_does_not():
+    num_envs, length = 4, 3
+    env = wrap_env(PointMass(), num_envs, length)
+    state = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(0), num_envs))
+    step = jax.jit(env.step)
+    action = jp.full((num_envs, 2), 0.5)
+    raw = PointMass()
+    raw_state = jax.vmap(raw.reset)(jax.random.split(jax.random.PRNGKey(0), num_envs))
+    for _ in range(length):
+        obs = state.obs
+        state = step(state, action)
+        raw_state = jax.vmap(raw.step)(raw_state, action)
+        tr = transition_from_step(obs, action, state)
+        np.testing.assert_allclose(tr.next_obs, raw_state.obs, rtol=1e-6)
+    np.testing.assert_array_equal(state.done, 1.0)
+    np.testing.assert_array_equal(tr.truncation, 1.0)
+    np.testing.assert_array_equal(tr.discount, 1.0)
+    np.testing.assert_allclose(state.obs, state.info["first_obs"])  # auto-reset happened
+    assert not np.allclose(state.obs, tr.next_obs)
+
+    # A goal radius covering the arena terminates on the first step: discount 0.
+    env = wrap_env(PointMass(goal_radius=10.0), num_envs, length)
+    state = env.reset(jax.random.split(jax.random.PRNGKey(0), num_envs))
+    nstate = env.step(state, action)
+    tr = transition_from_step(state.obs, action, nstate)
+    np.testing.assert_array_equal(tr.discount, 0.0)
+    np.testing.assert_array_equal(tr.truncation, 0.0)
+
+
+def test_randomization_fn_gives_each_env_its_own_system():
+    num_envs = 4
+
+    def randomize(sys, rng):
+        # Env i gets max_accel = i: env 0 cannot move at all.
+        del rng
+        return {"max_accel": jp.arange(num_envs, dtype=jp.float32)}, {"max_accel": 0}
+
+    env = wrap_env(PointMass(), num_envs, EPISODE, randomization_fn=randomize)
+    state = env.reset(jax.random.split(jax.random.PRNGKey(0), num_envs))
+    nstate = env.step(state, jp.ones((num_envs, 2)))
+    speed = np.linalg.norm(np.asarray(nstate.obs[:, 2:4]), axis=-1)
+    np.testing.assert_allclose(speed, np.arange(num_envs) * 0.1 * np.sqrt(2), rtol=1e-5)
+
+
+# ---------------------------------------------------------------- configs
+
+
+def test_presets_and_algorithm_settings():
+    paper = PRESETS["paper"]
+    assert paper.actor_learning_rate == paper.critic_learning_rate == 3e-4
+    assert (paper.buffer_size, paper.discount, paper.alpha) == (100_000, 0.99, 0.005)
+    assert paper.actor_hidden_sizes == (256, 256) and paper.actor_activation == "tanh"
+    assert paper.critic_hidden_sizes == (400, 300)
+    assert paper.grad_updates_per_step == 1 and paper.utd == 1.0
+    fast = PRESETS["fast"]
+    assert fast.alpha is None and fast.replay_ratio == 16.0
+    td3 = make_config("paper", "td3")
+    assert (td3.num_critics, td3.policy_delay, td3.target_noise) == (2, 2, 0.2)
+    ddpg = make_config("fast", "ddpg", batch_size=64)
+    assert (ddpg.num_critics, ddpg.policy_delay, ddpg.batch_size) == (1, 1, 64)
+    with pytest.raises(ValueError):
+        OffPolicyConfig(algorithm="ppo")
+
+
+# ---------------------------------------------------------------- training runs
+
+CHUNKS, CHUNK_ITERS = 4, 500
+
+
+def _toy_config(algorithm: str, **overrides):
+    settings = dict(
+        num_envs=16,
+        episode_length=EPISODE,
+        actor_hidden_sizes=(64, 64),
+        critic_hidden_sizes=(64, 64),
+        actor_learning_rate=1e-3,
+        critic_learning_rate=1e-3,
+        batch_size=128,
+        buffer_size=20_000,
+        learning_starts=512,
+        num_eval_envs=64,
+        alpha=None,
+        init_alpha=0.1,
+    )
+    return make_config("paper", algorithm, **{**settings, **overrides})
+
+
+def _random_policy_return(num_envs: int = 64) -> float:
+    env = wrap_env(PointMass(), num_envs, EPISODE)
+
+    @jax.jit
+    def rollout(key):
+        k_reset, k_act = jax.random.split(key)
+        state = env.reset(jax.random.split(k_reset, num_envs))
+
+        def body(carry, k):
+            state, active, ret = carry
+            state = env.step(state, jax.random.uniform(k, (num_envs, 2), minval=-1, maxval=1))
+            return (state, active * (1 - state.done), ret + active * state.reward), None
+
+        init = (state, jp.ones(num_envs), jp.zeros(num_envs))
+        (_, _, ret), _ = jax.lax.scan(body, init, jax.random.split(k_act, EPISODE))
+        return jp.mean(ret)
+
+    return float(rollout(jax.random.PRNGKey(7)))
+
+
+@pytest.fixture(scope="module")
+def random_return() -> float:
+    return _random_policy_return()
+
+
+_RUNS: dict = {}
+
+
+def _run(algorithm: str) -> dict:
+    """Trains `algorithm` on the toy env for CHUNKS chunks, once per test module."""
+    if algorithm in _RUNS:
+        return _RUNS[algorithm]
+    t0 = time.perf_counter()
+    cfg = _toy_config(algorithm)
+    env = PointMass()
+    init_fn, train_chunk = make_train(env, cfg)
+    evaluate = make_evaluator(env, networks_from_config(cfg, 6, 2), cfg)
+    key = jax.random.PRNGKey(42)
+    state0 = init_fn(jax.random.PRNGKey(cfg.seed))
+    eval0 = float(evaluate(state0.policy_params, key)["eval/episode_reward"])
+    states, metrics = [state0], []
+    for _ in range(CHUNKS):
+        state, m = train_chunk(states[-1], CHUNK_ITERS)
+        states.append(state)
+        metrics.append(jax.device_get(m))
+    final = jax.device_get(evaluate(states[-1].policy_params, key))
+    _RUNS[algorithm] = dict(
+        cfg=cfg,
+        env=env,
+        states=states,
+        metrics=metrics,
+        eval0=eval0,
+        final=final,
+        cache_size=train_chunk._cache_size(),
+        seconds=time.perf_counter() - t0,
+    )
+    return _RUNS[algorithm]
+
+
+@pytest.mark.parametrize("algorithm", ["sac", "td3", "ddpg"])
+def test_learns_point_mass(algorithm, random_return):
+    run = _run(algorithm)
+    final = float(run["final"]["eval/episode_reward"])
+    print(
+        f"{algorithm}: random {random_return:.1f}, init {run['eval0']:.1f}, "
+        f"after {CHUNKS * CHUNK_ITERS * run['cfg'].num_envs} steps {final:.1f} "
+        f"({run['seconds']:.1f} s incl. compile)"
+    )
+    # The learned policy accumulates at most 60 % of the random policy's distance.
+    assert final > 0.6 * random_return
+    assert final > run["eval0"] + 10.0
+    last = run["metrics"][-1]
+    assert np.isfinite(last["losses/critic"]) and np.isfinite(last["losses/actor"])
+    assert "reward/distance" in last and last["charts/episodes"] > 0
+    assert set(run["final"]) >= {"eval/episode_reward", "eval/episode_length"}
+    assert "eval/episode_reward/distance" in run["final"]
+
+
+def test_td3_delays_policy_updates():
+    last = _run("td3")["metrics"][-1]
+    assert last["charts/critic_updates"] == CHUNK_ITERS
+    assert last["charts/actor_updates"] == CHUNK_ITERS // 2
+    last = _run("ddpg")["metrics"][-1]
+    assert last["charts/actor_updates"] == CHUNK_ITERS
+
+
+def test_td3_single_steps_update_targets_only_with_the_actor():
+    cfg = _toy_config(
+        "td3", num_envs=4, learning_starts=0, actor_hidden_sizes=(8,), critic_hidden_sizes=(8,)
+    )
+    init_fn, train_chunk = make_train(PointMass(), cfg)
+    s0 = init_fn(jax.random.PRNGKey(0))
+    s1, _ = train_chunk(s0, 1)
+    s2, _ = train_chunk(s1, 1)
+    same = lambda a, b: all(  # noqa: E731
+        np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+    )
+    assert not same(s0.critic_params, s1.critic_params)
+    assert same(s0.actor_params, s1.actor_params)
+    assert same(s0.target_critic_params, s1.target_critic_params)
+    assert not same(s1.actor_params, s2.actor_params)
+    want = losses.polyak(s1.target_critic_params, s2.critic_params, cfg.tau)
+    for x, y in zip(jax.tree.leaves(s2.target_critic_params), jax.tree.leaves(want), strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7)
+    want = losses.polyak(s1.target_actor_params, s2.actor_params, cfg.tau)
+    for x, y in zip(jax.tree.leaves(s2.target_actor_params), jax.tree.leaves(want), strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7)
+
+
+def test_train_chunk_compiles_once_and_keeps_types():
+    run = _run("sac")
+    assert run["cache_size"] == 1  # CHUNKS calls, one trace
+    s0, s_end = run["states"][0], run["states"][-1]
+    avals = lambda s: [(x.dtype, x.shape, x.weak_type) for x in jax.tree.leaves(s)]  # noqa: E731
+    assert jax.tree.structure(s0) == jax.tree.structure(s_end)
+    assert avals(s0) == avals(s_end)
+    assert int(s_end.env_steps) == CHUNKS * CHUNK_ITERS * run["cfg"].num_envs
+
+
+def test_train_driver_resumes_exactly_and_builds_policies():
+    chunk_steps = 16 * 100
+    cfg = _toy_config(
+        "ddpg",
+        num_timesteps=4 * chunk_steps,
+        eval_every=chunk_steps,
+        actor_hidden_sizes=(16,),
+        critic_hidden_sizes=(16,),
+        num_eval_envs=8,
+    )
+    seen, saved = [], {}
+    make_policy, params, metrics = train(
+        PointMass(),
+        cfg,
+        progress_fn=lambda step, m: seen.append(step),
+        checkpoint_fn=lambda step, state: saved.update({step: jax.device_get(state)}),
+    )
+    assert seen == [0, 1600, 3200, 4800, 6400]
+    assert sorted(saved) == [1600, 3200, 4800, 6400]
+    assert {"charts/sps", "losses/critic", "reward/distance", "eval/episode_reward"} <= set(metrics)
+
+    # N chunks == N/2 chunks, then a host copy of the state fed back to a new run.
+    resumed = []
+    _, params_resumed, _ = train(
+        PointMass(),
+        cfg,
+        progress_fn=lambda step, m: resumed.append(step),
+        init_state=jax.tree.map(jp.asarray, saved[3200]),
+    )
+    assert resumed == [4800, 6400]
+    for x, y in zip(jax.tree.leaves(params_resumed), jax.tree.leaves(params), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+    final = saved[6400]
+    assert int(final.env_steps) == 6400 and int(final.update_steps) > 0
+
+    policy = make_policy(params, deterministic=True)
+    obs = jp.zeros((5, 6))
+    action, _ = policy(obs, jax.random.PRNGKey(0))
+    assert action.shape == (5, 2) and bool(jp.all(jp.abs(action) <= 1.0))
+    np.testing.assert_allclose(deterministic_policy(nets_for(cfg), params)(obs), action)
+    noisy, _ = make_policy(params, deterministic=False)(obs, jax.random.PRNGKey(0))
+    assert not np.allclose(noisy, action)
+    assert math.isfinite(metrics["eval/episode_reward"])
+
+
+def nets_for(cfg):
+    return networks_from_config(cfg, PointMass().observation_size, PointMass().action_size)
+
+
+def test_config_is_hashable_and_frozen():
+    cfg = _toy_config("sac")
+    hash(cfg)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.num_envs = 3  # type: ignore[misc]

@@ -1,0 +1,1 @@
+"""Training entry points: python -m train.sac | ppo | td3 | ddpg."""

@@ -1,0 +1,11 @@
+"""python -m train.ppo: train the VkHex gait policy with PPO. See --help."""
+
+from vkhex import experiment
+
+
+def main(argv: list[str] | None = None) -> None:
+    experiment.run("ppo", argv)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,11 @@
+"""python -m train.td3: train the VkHex gait policy with TD3. See --help."""
+
+from vkhex import experiment
+
+
+def main(argv: list[str] | None = None) -> None:
+    experiment.run("td3", argv)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,42 @@
+"""Off-policy agents (SAC, TD3, DDPG) for vectorized Brax envs.
+
+Modules: `config` (OffPolicyConfig, PRESETS), `networks`, `losses`, `replay`,
+`wrappers` (env wrapping), `offpolicy` (make_train, make_evaluator, train).
+"""
+
+from vkhex.agents.config import (
+    ALGORITHM_SETTINGS,
+    ALGORITHMS,
+    PRESETS,
+    OffPolicyConfig,
+    make_config,
+    networks_from_config,
+)
+from vkhex.agents.networks import (
+    OffPolicyNetworks,
+    deterministic_policy,
+    make_inference_fn,
+    make_networks,
+)
+from vkhex.agents.offpolicy import TrainState, make_evaluator, make_train, train
+from vkhex.agents.wrappers import FinalObsAutoResetWrapper, transition_from_step, wrap_env
+
+__all__ = [
+    "ALGORITHMS",
+    "ALGORITHM_SETTINGS",
+    "PRESETS",
+    "FinalObsAutoResetWrapper",
+    "OffPolicyConfig",
+    "OffPolicyNetworks",
+    "TrainState",
+    "deterministic_policy",
+    "make_config",
+    "make_evaluator",
+    "make_inference_fn",
+    "make_networks",
+    "make_train",
+    "networks_from_config",
+    "train",
+    "transition_from_step",
+    "wrap_env",
+]

@@ -1,0 +1,140 @@
+"""Off-policy hyperparameters: `OffPolicyConfig`, named presets, per-algorithm settings.
+
+Semantics of the loop counters (see vkhex.agents.offpolicy): one iteration = one
+vectorized env step of `num_envs` envs followed by `grad_updates_per_step`
+gradient steps of `batch_size` samples each. Table 2's "update frequency 1,
+gradient steps 1" (SB3 `train_freq=1, gradient_steps=1`) is `num_envs=1,
+grad_updates_per_step=1`; with N envs the vectorized step counts as one step, so
+there is one gradient step per N transitions (`utd == 1/N`).
+"""
+
+import dataclasses
+from typing import Any
+
+from vkhex.agents.networks import OffPolicyNetworks, make_networks
+
+ALGORITHMS = ("sac", "td3", "ddpg")
+
+
+@dataclasses.dataclass(frozen=True)
+class OffPolicyConfig:
+    """Off-policy training hyperparameters; the defaults are the paper's Table 2 (SAC)."""
+
+    algorithm: str = "sac"  # one of ALGORITHMS
+    # Run size. The paper does not state a run length; SAC converges after ~150k steps (Fig. 8).
+    num_envs: int = 1
+    num_timesteps: int = 300_000
+    episode_length: int = 1000
+    action_repeat: int = 1
+    seed: int = 0
+    # Optimization (Table 2: lr 3e-4, discount 0.99, buffer 1e5, 1 update per step).
+    actor_learning_rate: float = 3e-4
+    critic_learning_rate: float = 3e-4
+    alpha_learning_rate: float = 3e-4
+    discount: float = 0.99
+    tau: float = 0.005  # not in Table 2: Stable-Baselines3 default
+    batch_size: int = 256  # not in Table 2: Stable-Baselines3 default
+    buffer_size: int = 100_000
+    grad_updates_per_step: int = 1
+    learning_starts: int = 100  # not in Table 2: Stable-Baselines3 default
+    reward_scale: float = 1.0
+    # SAC. alpha: fixed entropy coefficient (Table 2: 0.005); None tunes it automatically.
+    alpha: float | None = 0.005
+    init_alpha: float = 1.0  # start value when alpha is None
+    target_entropy: float | None = None  # None: -action_size
+    log_std_min: float = -20.0
+    log_std_max: float = 2.0
+    # TD3 / DDPG (ignored by SAC). Set per algorithm by ALGORITHM_SETTINGS.
+    policy_delay: int = 1
+    exploration_noise: float = 0.1  # Gaussian sigma on the [-1, 1] action
+    target_noise: float = 0.0
+    target_noise_clip: float = 0.5
+    # Networks (Table 2: policy [256, 256] tanh, critic [400, 300]).
+    actor_hidden_sizes: tuple[int, ...] = (256, 256)
+    actor_activation: str = "tanh"
+    critic_hidden_sizes: tuple[int, ...] = (400, 300)
+    critic_activation: str = "relu"
+    num_critics: int = 2
+    # Not in Table 2: running mean/std normalization of observations (vkhex addition).
+    normalize_observations: bool = True
+    # Evaluation with the deterministic policy on a separate env, every eval_every env steps.
+    eval_every: int = 10_000
+    num_eval_envs: int = 16
+
+    def __post_init__(self):
+        if self.algorithm not in ALGORITHMS:
+            raise ValueError(f"algorithm {self.algorithm!r} not in {ALGORITHMS}")
+        if self.buffer_size < self.num_envs:
+            raise ValueError("buffer_size must hold at least one vectorized step")
+        if min(self.num_critics, self.policy_delay, self.grad_updates_per_step) < 1:
+            raise ValueError("num_critics, policy_delay and grad_updates_per_step must be >= 1")
+
+    @property
+    def steps_per_iteration(self) -> int:
+        """Env transitions collected by one loop iteration."""
+        return self.num_envs * self.action_repeat
+
+    @property
+    def utd(self) -> float:
+        """Gradient steps per env transition."""
+        return self.grad_updates_per_step / self.steps_per_iteration
+
+    @property
+    def replay_ratio(self) -> float:
+        """Sampled transitions per collected transition."""
+        return self.grad_updates_per_step * self.batch_size / self.steps_per_iteration
+
+
+PRESETS: dict[str, OffPolicyConfig] = {
+    # Table 2 with one env: exactly one gradient step of 256 samples per env step.
+    "paper": OffPolicyConfig(),
+    # Wall-clock preset for thousands of GPU envs (not tuned on the hexapod yet): large
+    # batches, several updates per vectorized step, a buffer holding ~1000 vectorized steps,
+    # automatic entropy tuning.
+    "fast": OffPolicyConfig(
+        num_envs=1024,
+        num_timesteps=20_000_000,
+        batch_size=4096,
+        grad_updates_per_step=4,
+        buffer_size=1 << 20,
+        learning_starts=16_384,
+        tau=0.01,
+        alpha=None,
+        init_alpha=0.1,
+        eval_every=500_000,
+        num_eval_envs=128,
+    ),
+}
+
+# Per-algorithm settings applied over a preset by make_config.
+ALGORITHM_SETTINGS: dict[str, dict[str, Any]] = {
+    "sac": {"num_critics": 2, "policy_delay": 1, "target_noise": 0.0},
+    # Fujimoto et al. 2018: twin critics, delayed actor, target smoothing 0.2 clipped at 0.5.
+    "td3": {"num_critics": 2, "policy_delay": 2, "target_noise": 0.2, "target_noise_clip": 0.5},
+    "ddpg": {"num_critics": 1, "policy_delay": 1, "target_noise": 0.0},
+}
+
+
+def make_config(preset: str = "paper", algorithm: str = "sac", **overrides: Any) -> OffPolicyConfig:
+    """PRESETS[preset] with ALGORITHM_SETTINGS[algorithm] and then `overrides` applied."""
+    settings = {**ALGORITHM_SETTINGS[algorithm], **overrides}
+    return dataclasses.replace(PRESETS[preset], algorithm=algorithm, **settings)
+
+
+def networks_from_config(
+    config: OffPolicyConfig, obs_size: int, action_size: int
+) -> OffPolicyNetworks:
+    return make_networks(
+        obs_size,
+        action_size,
+        stochastic=config.algorithm == "sac",
+        actor_hidden_sizes=config.actor_hidden_sizes,
+        critic_hidden_sizes=config.critic_hidden_sizes,
+        actor_activation=config.actor_activation,
+        critic_activation=config.critic_activation,
+        num_critics=config.num_critics,
+        normalize_observations=config.normalize_observations,
+        log_std_min=config.log_std_min,
+        log_std_max=config.log_std_max,
+        exploration_noise=config.exploration_noise,
+    )

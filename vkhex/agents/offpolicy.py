@@ -1,0 +1,469 @@
+"""SAC, TD3 and DDPG on vectorized Brax envs: the jitted training loop and driver.
+
+Shape of the loop (purejaxrl / Brax): `make_train(env, config)` returns
+`init_fn(rng) -> TrainState` and `train_chunk(state, num_iterations)`; one
+iteration is
+
+  1. one vectorized env step: `num_envs` transitions (x `action_repeat` physics
+     steps), behaviour actions uniform in [-1, 1] while
+     `env_steps < learning_starts`, then from the policy;
+  2. insert the `num_envs` transitions into the replay buffer and update the
+     observation statistics;
+  3. once `env_steps >= learning_starts`: `grad_updates_per_step` gradient
+     steps, each on its own uniform sample of `batch_size` transitions.
+
+"Update frequency 1, gradient steps 1" of the paper's Table 2 (Stable-Baselines3
+`train_freq=1, gradient_steps=1`) is this with `num_envs=1`: one gradient step
+per env transition. With N parallel envs the whole vectorized step counts as one
+step, so `grad_updates_per_step=1` gives one gradient step per N transitions
+(`OffPolicyConfig.utd == 1/N`); `replay_ratio` says how often each stored
+transition is replayed on average. `env_steps` counts transitions (all envs,
+all action repeats), like Brax's `num_timesteps`.
+
+Episode ends: a terminated transition has discount 0; a time-limit truncation
+(`state.info['truncation']` from Brax's EpisodeWrapper) keeps discount 1 and
+bootstraps from the true final observation, which `FinalObsAutoResetWrapper`
+saves in `state.info['final_obs']` before the auto-reset replaces `obs`.
+"""
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jp
+import numpy as np
+import optax
+from brax.envs.base import Env, State
+from brax.training.acme import running_statistics
+from flax import struct
+
+from vkhex.agents import losses
+from vkhex.agents.config import OffPolicyConfig, networks_from_config
+from vkhex.agents.networks import (
+    NormalizerParams,
+    OffPolicyNetworks,
+    Params,
+    PolicyParams,
+    make_inference_fn,
+)
+from vkhex.agents.replay import ReplayState, Transition, replay_init, replay_insert, replay_sample
+from vkhex.agents.wrappers import RandomizationFn, transition_from_step, wrap_env
+
+Metrics = dict[str, Any]
+
+
+@struct.dataclass
+class TrainState:
+    """Everything needed to resume training exactly."""
+
+    actor_params: Params
+    critic_params: Params
+    target_actor_params: Params  # TD3/DDPG only; {} for SAC
+    target_critic_params: Params
+    log_alpha: jax.Array  # float32 []; fixed at log(alpha) when alpha is not tuned
+    actor_opt_state: optax.OptState
+    critic_opt_state: optax.OptState
+    alpha_opt_state: optax.OptState
+    normalizer: NormalizerParams
+    buffer: ReplayState
+    env_state: State
+    rng: jax.Array
+    env_steps: jax.Array  # int32 [], env transitions collected (wraps past 2**31)
+    update_steps: jax.Array  # int32 [], gradient steps taken
+
+    @property
+    def policy_params(self) -> PolicyParams:
+        return (self.normalizer, self.actor_params)
+
+
+# Keys of the per-gradient-step metrics, and which update count each is averaged over.
+_CRITIC_KEYS = ("losses/critic", "losses/alpha", "charts/alpha", "charts/q_mean")
+_ACTOR_KEYS = ("losses/actor", "charts/entropy")
+
+
+def _zero_update_metrics() -> dict[str, jax.Array]:
+    keys = (*_CRITIC_KEYS, *_ACTOR_KEYS, "critic_updates", "actor_updates")
+    return {k: jp.zeros((), jp.float32) for k in keys}
+
+
+def _apply_gradients(
+    tx: optax.GradientTransformation, grads: Params, opt_state: optax.OptState, params: Params
+) -> tuple[Params, optax.OptState]:
+    updates, opt_state = tx.update(grads, opt_state, params)
+    return optax.apply_updates(params, updates), opt_state
+
+
+InitFn = Callable[[jax.Array], TrainState]
+TrainChunkFn = Callable[[TrainState, int], tuple[TrainState, Metrics]]
+
+
+def make_train(
+    env: Env,
+    config: OffPolicyConfig,
+    randomization_fn: RandomizationFn | None = None,
+) -> tuple[InitFn, TrainChunkFn]:
+    """Builds the jitted `init_fn(rng)` and `train_chunk(state, num_iterations)`.
+
+    env: an unwrapped, unbatched Brax Env (obs [O], action [A] in [-1, 1]).
+    train_chunk runs `num_iterations` loop iterations (see module docstring) as
+    one `lax.scan`; num_iterations is static (one compile per distinct value).
+    Off CPU the input state's buffers are donated: use only the returned state.
+    Returned metrics are float32 scalars: `losses/*`, `charts/*`, and the chunk
+    mean of every `state.metrics` entry of the env under its own name.
+    """
+    cfg = config
+    train_env = wrap_env(
+        env,
+        cfg.num_envs,
+        cfg.episode_length,
+        cfg.action_repeat,
+        randomization_fn,
+        key=jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 1),
+    )
+    obs_size, action_size = env.observation_size, env.action_size
+    if not isinstance(obs_size, int):
+        raise NotImplementedError("off-policy agents need a flat observation vector")
+    nets = networks_from_config(cfg, obs_size, action_size)
+    is_sac = cfg.algorithm == "sac"
+    auto_alpha = is_sac and cfg.alpha is None
+    loss_cfg = losses.LossConfig(
+        gamma=cfg.discount,
+        reward_scale=cfg.reward_scale,
+        target_entropy=(
+            -float(action_size) if cfg.target_entropy is None else float(cfg.target_entropy)
+        ),
+        target_noise=cfg.target_noise,
+        target_noise_clip=cfg.target_noise_clip,
+    )
+    actor_tx = optax.adam(cfg.actor_learning_rate)
+    critic_tx = optax.adam(cfg.critic_learning_rate)
+    alpha_tx = optax.adam(cfg.alpha_learning_rate)
+
+    def init_fn(rng: jax.Array) -> TrainState:
+        k_net, k_env, k_state = jax.random.split(rng, 3)
+        actor_params, critic_params = nets.init(k_net)
+        alpha0 = cfg.init_alpha if auto_alpha else (cfg.alpha if is_sac else 1.0)
+        log_alpha = jp.asarray(math.log(alpha0), jp.float32)
+        obs0 = jp.zeros((obs_size,), jp.float32)
+        scalar = jp.zeros((), jp.float32)
+        example = Transition(
+            obs=obs0,
+            action=jp.zeros((action_size,), jp.float32),
+            reward=scalar,
+            discount=scalar,
+            next_obs=obs0,
+            truncation=scalar,
+        )
+        return TrainState(
+            actor_params=actor_params,
+            critic_params=critic_params,
+            target_actor_params={} if is_sac else actor_params,
+            target_critic_params=critic_params,
+            log_alpha=log_alpha,
+            actor_opt_state=actor_tx.init(actor_params),
+            critic_opt_state=critic_tx.init(critic_params),
+            alpha_opt_state=alpha_tx.init(log_alpha),
+            normalizer=running_statistics.init_state(obs0),
+            buffer=replay_init(example, cfg.buffer_size),
+            env_state=train_env.reset(jax.random.split(k_env, cfg.num_envs)),
+            rng=k_state,
+            env_steps=jp.zeros((), jp.int32),
+            update_steps=jp.zeros((), jp.int32),
+        )
+
+    def sac_grad_step(ts: TrainState, key: jax.Array) -> tuple[TrainState, dict]:
+        k_sample, k_alpha, k_critic, k_actor = jax.random.split(key, 4)
+        batch = replay_sample(ts.buffer, k_sample, cfg.batch_size)
+        # Critic and actor use the coefficient from before this step's alpha update (SB3).
+        alpha = jp.exp(ts.log_alpha)
+        log_alpha, alpha_opt_state = ts.log_alpha, ts.alpha_opt_state
+        alpha_loss = jp.zeros((), jp.float32)
+        if auto_alpha:
+            alpha_loss, grad = jax.value_and_grad(losses.sac_alpha_loss)(
+                ts.log_alpha, nets, loss_cfg, ts.actor_params, ts.normalizer, batch.obs, k_alpha
+            )
+            log_alpha, alpha_opt_state = _apply_gradients(
+                alpha_tx, grad, alpha_opt_state, log_alpha
+            )
+        (critic_loss, c_aux), grad = jax.value_and_grad(losses.sac_critic_loss, has_aux=True)(
+            ts.critic_params,
+            nets,
+            loss_cfg,
+            ts.target_critic_params,
+            ts.actor_params,
+            ts.normalizer,
+            alpha,
+            batch,
+            k_critic,
+        )
+        critic_params, critic_opt_state = _apply_gradients(
+            critic_tx, grad, ts.critic_opt_state, ts.critic_params
+        )
+        (actor_loss, a_aux), grad = jax.value_and_grad(losses.sac_actor_loss, has_aux=True)(
+            ts.actor_params, nets, critic_params, ts.normalizer, alpha, batch.obs, k_actor
+        )
+        actor_params, actor_opt_state = _apply_gradients(
+            actor_tx, grad, ts.actor_opt_state, ts.actor_params
+        )
+        ts = ts.replace(
+            actor_params=actor_params,
+            critic_params=critic_params,
+            target_critic_params=losses.polyak(ts.target_critic_params, critic_params, cfg.tau),
+            log_alpha=log_alpha,
+            actor_opt_state=actor_opt_state,
+            critic_opt_state=critic_opt_state,
+            alpha_opt_state=alpha_opt_state,
+            update_steps=ts.update_steps + 1,
+        )
+        metrics = {
+            "losses/critic": critic_loss,
+            "losses/alpha": alpha_loss,
+            "charts/alpha": alpha,
+            "charts/q_mean": c_aux["q_mean"],
+            "losses/actor": actor_loss,
+            "charts/entropy": a_aux["entropy"],
+            "critic_updates": jp.ones((), jp.float32),
+            "actor_updates": jp.ones((), jp.float32),
+        }
+        return ts, metrics
+
+    def td3_grad_step(ts: TrainState, key: jax.Array) -> tuple[TrainState, dict]:
+        k_sample, k_critic = jax.random.split(key)
+        batch = replay_sample(ts.buffer, k_sample, cfg.batch_size)
+        (critic_loss, c_aux), grad = jax.value_and_grad(losses.td3_critic_loss, has_aux=True)(
+            ts.critic_params,
+            nets,
+            loss_cfg,
+            ts.target_critic_params,
+            ts.target_actor_params,
+            ts.normalizer,
+            batch,
+            k_critic,
+        )
+        critic_params, critic_opt_state = _apply_gradients(
+            critic_tx, grad, ts.critic_opt_state, ts.critic_params
+        )
+        update_steps = ts.update_steps + 1
+
+        def actor_update(ts: TrainState) -> tuple[TrainState, jax.Array]:
+            actor_loss, grad = jax.value_and_grad(losses.deterministic_actor_loss)(
+                ts.actor_params, nets, ts.critic_params, ts.normalizer, batch.obs
+            )
+            actor_params, actor_opt_state = _apply_gradients(
+                actor_tx, grad, ts.actor_opt_state, ts.actor_params
+            )
+            ts = ts.replace(
+                actor_params=actor_params,
+                actor_opt_state=actor_opt_state,
+                target_actor_params=losses.polyak(ts.target_actor_params, actor_params, cfg.tau),
+                target_critic_params=losses.polyak(
+                    ts.target_critic_params, ts.critic_params, cfg.tau
+                ),
+            )
+            return ts, actor_loss
+
+        ts = ts.replace(
+            critic_params=critic_params,
+            critic_opt_state=critic_opt_state,
+            update_steps=update_steps,
+        )
+        if cfg.policy_delay == 1:
+            ts, actor_loss = actor_update(ts)
+            did_actor = jp.ones((), jp.float32)
+        else:
+            did_actor = (update_steps % cfg.policy_delay == 0).astype(jp.float32)
+            ts, actor_loss = jax.lax.cond(
+                did_actor > 0, actor_update, lambda s: (s, jp.zeros((), jp.float32)), ts
+            )
+        metrics = {
+            "losses/critic": critic_loss,
+            "losses/alpha": jp.zeros((), jp.float32),
+            "charts/alpha": jp.zeros((), jp.float32),
+            "charts/q_mean": c_aux["q_mean"],
+            "losses/actor": actor_loss * did_actor,
+            "charts/entropy": jp.zeros((), jp.float32),
+            "critic_updates": jp.ones((), jp.float32),
+            "actor_updates": did_actor,
+        }
+        return ts, metrics
+
+    grad_step = sac_grad_step if is_sac else td3_grad_step
+
+    def updates(ts: TrainState, key: jax.Array) -> tuple[TrainState, dict]:
+        ts, metrics = jax.lax.scan(grad_step, ts, jax.random.split(key, cfg.grad_updates_per_step))
+        return ts, jax.tree.map(jp.sum, metrics)
+
+    def iteration(ts: TrainState, _: None) -> tuple[TrainState, dict]:
+        rng, k_act, k_random, k_update = jax.random.split(ts.rng, 4)
+        obs = ts.env_state.obs
+        action = nets.explore(nets.actor_apply(ts.normalizer, ts.actor_params, obs), k_act)
+        random_action = jax.random.uniform(k_random, action.shape, minval=-1.0, maxval=1.0)
+        action = jp.where(ts.env_steps < cfg.learning_starts, random_action, action)
+        nstate = train_env.step(ts.env_state, action)
+        transition = transition_from_step(obs, action, nstate)
+        normalizer = ts.normalizer
+        if cfg.normalize_observations:
+            normalizer = running_statistics.update(normalizer, obs)
+        ts = ts.replace(
+            buffer=replay_insert(ts.buffer, transition),
+            normalizer=normalizer,
+            env_state=nstate,
+            rng=rng,
+            env_steps=ts.env_steps + cfg.steps_per_iteration,
+        )
+        ts, update_metrics = jax.lax.cond(
+            ts.env_steps >= cfg.learning_starts,
+            updates,
+            lambda s, _: (s, _zero_update_metrics()),
+            ts,
+            k_update,
+        )
+        done = nstate.done
+        episode = nstate.info["episode_metrics"]
+        metrics = {
+            **update_metrics,
+            **{k: jp.mean(v) for k, v in nstate.metrics.items()},
+            "episodes": jp.sum(done),
+            "episode_reward_sum": jp.sum(done * episode["sum_reward"]),
+            "episode_length_sum": jp.sum(done * episode["length"]),
+        }
+        return ts, metrics
+
+    def train_chunk(ts: TrainState, num_iterations: int) -> tuple[TrainState, Metrics]:
+        ts, per_step = jax.lax.scan(iteration, ts, None, length=num_iterations)
+        total = jax.tree.map(jp.sum, per_step)
+        n_critic = jp.maximum(total["critic_updates"], 1.0)
+        n_actor = jp.maximum(total["actor_updates"], 1.0)
+        n_episodes = jp.maximum(total["episodes"], 1.0)
+        metrics = {k: total[k] / n_critic for k in _CRITIC_KEYS}
+        metrics.update({k: total[k] / n_actor for k in _ACTOR_KEYS})
+        metrics.update({k: jp.mean(per_step[k]) for k in nstate_metric_keys})
+        metrics["charts/critic_updates"] = total["critic_updates"]
+        metrics["charts/actor_updates"] = total["actor_updates"]
+        metrics["charts/episodes"] = total["episodes"]
+        metrics["charts/episode_reward"] = total["episode_reward_sum"] / n_episodes
+        metrics["charts/episode_length"] = total["episode_length_sum"] / n_episodes
+        metrics["charts/buffer_size"] = ts.buffer.size.astype(jp.float32)
+        return ts, metrics
+
+    nstate_metric_keys = tuple(
+        jax.eval_shape(
+            lambda: train_env.reset(jax.random.split(jax.random.PRNGKey(0), cfg.num_envs))
+        ).metrics.keys()
+    )
+    donate = () if jax.default_backend() == "cpu" else (0,)
+    return jax.jit(init_fn), jax.jit(train_chunk, static_argnums=1, donate_argnums=donate)
+
+
+def make_evaluator(
+    env: Env,
+    networks: OffPolicyNetworks,
+    config: OffPolicyConfig,
+    randomization_fn: RandomizationFn | None = None,
+) -> Callable[[PolicyParams, jax.Array], Metrics]:
+    """Jitted `evaluate(policy_params, key)`: one episode per eval env, deterministic policy.
+
+    Returns `eval/episode_reward` (mean return), `eval/episode_reward_std`,
+    `eval/episode_length` and `eval/episode_<k>` (episode sum of state.metrics[k]).
+    """
+    n = config.num_eval_envs
+    eval_env = wrap_env(
+        env,
+        n,
+        config.episode_length,
+        config.action_repeat,
+        randomization_fn,
+        key=jax.random.fold_in(jax.random.PRNGKey(config.seed), 2),
+    )
+
+    def evaluate(params: PolicyParams, key: jax.Array) -> Metrics:
+        normalizer, actor_params = params
+        state = eval_env.reset(jax.random.split(key, n))
+
+        def step(carry, _):
+            state, active, ret, length, sums = carry
+            action = networks.mode(networks.actor_apply(normalizer, actor_params, state.obs))
+            state = eval_env.step(state, action)
+            ret = ret + active * state.reward
+            length = length + active * config.action_repeat
+            sums = {k: sums[k] + active * state.metrics[k] for k in sums}
+            active = active * (1.0 - state.done)
+            return (state, active, ret, length, sums), None
+
+        zeros = jp.zeros((n,), jp.float32)
+        sums = {k: zeros for k in state.metrics}
+        carry = (state, jp.ones((n,), jp.float32), zeros, zeros, sums)
+        (_, _, ret, length, sums), _ = jax.lax.scan(
+            step, carry, None, length=config.episode_length // config.action_repeat
+        )
+        metrics = {
+            "eval/episode_reward": jp.mean(ret),
+            "eval/episode_reward_std": jp.std(ret),
+            "eval/episode_length": jp.mean(length),
+        }
+        metrics.update({f"eval/episode_{k}": jp.mean(v) for k, v in sums.items()})
+        return metrics
+
+    return jax.jit(evaluate)
+
+
+def train(
+    env: Env,
+    config: OffPolicyConfig,
+    progress_fn: Callable[[int, Metrics], None] | None = None,
+    eval_env: Env | None = None,
+    checkpoint_fn: Callable[[int, TrainState], None] | None = None,
+    init_state: TrainState | None = None,
+    randomization_fn: RandomizationFn | None = None,
+) -> tuple[Callable[..., Any], PolicyParams, Metrics]:
+    """Trains for config.num_timesteps env transitions; returns (make_policy, params, metrics).
+
+    Runs chunks of `eval_every // steps_per_iteration` iterations, the total rounded
+    up to whole chunks. After each chunk: evaluation (if num_eval_envs > 0),
+    `progress_fn(env_steps, metrics)`, `checkpoint_fn(env_steps, state)`.
+    `init_state` (e.g. a state given to checkpoint_fn) resumes from its env_steps.
+    `params` is `(normalizer, actor_params)` for `make_policy(params, deterministic)`.
+    """
+    init_fn, train_chunk = make_train(env, config, randomization_fn)
+    nets = networks_from_config(config, env.observation_size, env.action_size)
+    evaluate = None
+    if config.num_eval_envs > 0:
+        evaluate = make_evaluator(eval_env or env, nets, config, randomization_fn)
+    eval_key = jax.random.fold_in(jax.random.PRNGKey(config.seed), 3)
+    state = init_state if init_state is not None else init_fn(jax.random.PRNGKey(config.seed))
+
+    spi = config.steps_per_iteration
+    chunk = max(1, config.eval_every // spi)
+    total_iterations = math.ceil(math.ceil(config.num_timesteps / spi) / chunk) * chunk
+    iteration = int(state.env_steps) // spi
+
+    def run_eval(step: int) -> Metrics:
+        if evaluate is None:
+            return {}
+        result = evaluate(state.policy_params, jax.random.fold_in(eval_key, step))
+        return {k: float(v) for k, v in jax.device_get(result).items()}
+
+    metrics: Metrics = {}
+    if iteration == 0 and evaluate is not None:
+        metrics = run_eval(0)
+        if progress_fn is not None:
+            progress_fn(0, metrics)
+    while iteration < total_iterations:
+        t0 = time.perf_counter()
+        state, chunk_metrics = train_chunk(state, chunk)
+        chunk_metrics = jax.device_get(chunk_metrics)
+        seconds = time.perf_counter() - t0
+        iteration += chunk
+        step = int(state.env_steps)
+        metrics = {k: float(np.asarray(v)) for k, v in chunk_metrics.items()}
+        metrics["charts/sps"] = chunk * spi / seconds
+        metrics["charts/env_steps"] = float(step)
+        metrics["charts/update_steps"] = float(state.update_steps)
+        metrics.update(run_eval(step))
+        if progress_fn is not None:
+            progress_fn(step, metrics)
+        if checkpoint_fn is not None:
+            checkpoint_fn(step, state)
+    return make_inference_fn(nets), state.policy_params, metrics

@@ -1,0 +1,90 @@
+"""Env wrapping for off-policy training: vmap, episode limits, auto-reset keeping final obs."""
+
+import functools
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jp
+from brax.envs.base import Env, State, Wrapper
+from brax.envs.wrappers import training as brax_training
+
+from vkhex.agents.replay import Transition
+
+
+class FinalObsAutoResetWrapper(Wrapper):
+    """Brax-style auto-reset (to the cached first state) that keeps the pre-reset obs.
+
+    After each step `info['final_obs']` is the observation the step produced, and
+    `obs` is the reset observation where `done`; off-policy targets need the former.
+    """
+
+    def reset(self, rng: jax.Array) -> State:
+        state = self.env.reset(rng)
+        state.info["first_pipeline_state"] = state.pipeline_state
+        state.info["first_obs"] = state.obs
+        state.info["final_obs"] = state.obs
+        return state
+
+    def step(self, state: State, action: jax.Array) -> State:
+        info = dict(state.info)
+        if "steps" in info:
+            info["steps"] = jp.where(state.done, jp.zeros_like(info["steps"]), info["steps"])
+        state = self.env.step(state.replace(info=info, done=jp.zeros_like(state.done)), action)
+
+        def select(first: jax.Array, current: jax.Array) -> jax.Array:
+            done = jp.reshape(state.done, state.done.shape + (1,) * (current.ndim - 1))
+            return jp.where(done, first, current)
+
+        pipeline_state = jax.tree.map(
+            select, state.info["first_pipeline_state"], state.pipeline_state
+        )
+        info = dict(state.info)
+        info["final_obs"] = state.obs
+        obs = select(info["first_obs"], state.obs)
+        return state.replace(pipeline_state=pipeline_state, obs=obs, info=info)
+
+
+def transition_from_step(obs: jax.Array, action: jax.Array, nstate: State) -> Transition:
+    """Replay transition of a step of a `wrap_env` env; obs, action: [N, O], [N, A].
+
+    discount is 0 only on termination: a time-limit truncation bootstraps from
+    `info['final_obs']`, the observation before the auto-reset.
+    """
+    truncation = nstate.info["truncation"]
+    return Transition(
+        obs=obs,
+        action=action,
+        reward=nstate.reward,
+        discount=1.0 - nstate.done * (1.0 - truncation),
+        next_obs=nstate.info["final_obs"],
+        truncation=truncation,
+    )
+
+
+RandomizationFn = Callable[..., tuple[Any, Any]]
+
+
+def wrap_env(
+    env: Env,
+    num_envs: int,
+    episode_length: int,
+    action_repeat: int = 1,
+    randomization_fn: RandomizationFn | None = None,
+    key: jax.Array | None = None,
+) -> Env:
+    """Vmap (or domain-randomized vmap) + EpisodeWrapper + FinalObsAutoResetWrapper.
+
+    randomization_fn follows Brax's `train(randomization_fn=...)`:
+    `randomization_fn(sys, rng[num_envs, 2]) -> (sys_v, in_axes)`; it is given
+    `num_envs` keys split from `key`. The returned env's reset takes rng [num_envs, 2].
+    """
+    if randomization_fn is None:
+        inner = brax_training.VmapWrapper(env)
+    else:
+        keys = jax.random.split(key if key is not None else jax.random.PRNGKey(0), num_envs)
+        inner = brax_training.DomainRandomizationVmapWrapper(
+            env, functools.partial(randomization_fn, rng=keys)
+        )
+    inner = brax_training.EpisodeWrapper(inner, episode_length, action_repeat)
+    return FinalObsAutoResetWrapper(inner)

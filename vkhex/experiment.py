@@ -1,0 +1,333 @@
+"""Everything a training entry point does besides the algorithm itself.
+
+Command line (one parser for all four trainers), env-config overrides, the run
+directory (``config.json``, TensorBoard events, checkpoints), the live progress
+line, evaluation cadence, resume and Ctrl-C. ``train/*.py`` only call
+``run(algorithm, argv)``.
+
+Run directory::
+
+    RUN_DIR/config.json     everything that defined the run (algorithm, agent, env, versions)
+    RUN_DIR/tb/             TensorBoard scalars: eval/..., reward/<term>, losses/..., charts/sps
+    RUN_DIR/checkpoints/    orbax: <env_step>/{state, policy} (see vkhex.checkpoint)
+    RUN_DIR/metrics.jsonl   the same scalars as JSON lines (one per report)
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import datetime
+import json
+import math
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import jax
+import ml_collections
+
+from vkhex import checkpoint as ckpt
+from vkhex import env as vkenv
+
+ALGORITHMS = ("sac", "td3", "ddpg", "ppo")
+
+
+# --------------------------------------------------------------------- command line
+@dataclasses.dataclass(frozen=True)
+class RunArgs:
+    """The flags every trainer takes (``python -m train.<algo> --help``)."""
+
+    algorithm: str
+    preset: str = "auto"
+    num_envs: int | None = None
+    num_timesteps: int | None = None
+    seed: int = 0
+    out: str | None = None
+    resume: str | None = None
+    eval_every: int | None = None
+    checkpoint_buffer: bool = True
+    env_overrides: tuple[tuple[str, Any], ...] = ()
+    agent_overrides: tuple[tuple[str, Any], ...] = ()
+
+
+def _literal(text: str) -> Any:
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        return text
+
+
+def parse_args(algorithm: str, argv: Sequence[str] | None, presets: Sequence[str]) -> RunArgs:
+    p = argparse.ArgumentParser(
+        prog=f"python -m train.{algorithm}",
+        description=f"Train the VkHex gait policy with {algorithm.upper()}.",
+        epilog=(
+            "Overrides: --env.KEY=VALUE sets a key of vkhex.env.default_config() "
+            "(e.g. --env.reward.vel_k=4 --env.randomization.enabled=False); "
+            "--agent.KEY=VALUE sets a field of the algorithm's config "
+            "(e.g. --agent.batch_size=512). VALUE is a Python literal."
+        ),
+    )
+    p.add_argument(
+        "--preset",
+        default="auto",
+        choices=("auto", *presets),
+        help="named hyperparameters; auto = 'cpu' without a GPU, else 'fast'",
+    )
+    p.add_argument("--num_envs", "--num-envs", type=int, help="parallel environments")
+    p.add_argument("--num_timesteps", "--num-timesteps", type=int, help="env transitions")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", help="run directory (default runs/<algo>-<time>)")
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its checkpoint")
+    p.add_argument("--eval_every", "--eval-every", type=int, help="env transitions")
+    p.add_argument(
+        "--no-checkpoint-buffer",
+        dest="checkpoint_buffer",
+        action="store_false",
+        help="leave the replay buffer out of checkpoints (resume refills it)",
+    )
+    args, rest = p.parse_known_args(argv)
+    env_ov, agent_ov = [], []
+    i = 0
+    while i < len(rest):
+        flag = rest[i]
+        if not flag.startswith(("--env.", "--agent.")):
+            p.error(f"unrecognized argument {flag!r}")
+        if "=" in flag:
+            key, value = flag[2:].split("=", 1)
+        elif i + 1 < len(rest):
+            key, value = flag[2:], rest[i + 1]
+            i += 1
+        else:
+            p.error(f"{flag} needs a value")
+        group, _, path = key.partition(".")
+        (env_ov if group == "env" else agent_ov).append((path, _literal(value)))
+        i += 1
+    return RunArgs(
+        algorithm=algorithm,
+        preset=args.preset,
+        num_envs=args.num_envs,
+        num_timesteps=args.num_timesteps,
+        seed=args.seed,
+        out=args.out,
+        resume=args.resume,
+        eval_every=args.eval_every,
+        checkpoint_buffer=args.checkpoint_buffer,
+        env_overrides=tuple(env_ov),
+        agent_overrides=tuple(agent_ov),
+    )
+
+
+def resolve_preset(preset: str) -> str:
+    if preset != "auto":
+        return preset
+    return "cpu" if jax.default_backend() == "cpu" else "fast"
+
+
+def apply_overrides(
+    cfg: ml_collections.ConfigDict, overrides: Sequence[tuple[str, Any]]
+) -> ml_collections.ConfigDict:
+    """Sets dotted keys; unknown keys are an error (a typo must not pass silently)."""
+    cfg = ml_collections.ConfigDict(cfg.to_dict())
+    for path, value in overrides:
+        node = cfg
+        *parents, leaf = path.split(".")
+        for name in parents:
+            node = node[name]
+        if leaf not in node:
+            raise KeyError(f"--env.{path}: no such config key")
+        old = node[leaf]
+        if isinstance(old, tuple) and isinstance(value, list):
+            value = tuple(value)
+        if isinstance(old, float) and isinstance(value, int):
+            value = float(value)
+        node[leaf] = value
+    return cfg
+
+
+# --------------------------------------------------------------------- run directory
+def _git_commit() -> str | None:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            cwd=pathlib.Path(__file__).parent,
+            timeout=5,
+        )
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def _versions() -> dict[str, str]:
+    import brax
+    import flax
+    import mujoco
+    import optax
+
+    return {
+        "jax": jax.__version__,
+        "mujoco": mujoco.__version__,
+        "brax": brax.__version__,
+        "flax": flax.__version__,
+        "optax": optax.__version__,
+        "python": sys.version.split()[0],
+        "device": jax.devices()[0].device_kind,
+    }
+
+
+def default_run_dir(algorithm: str) -> pathlib.Path:
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return pathlib.Path("runs") / f"{algorithm}-{stamp}"
+
+
+def write_config(run_dir: pathlib.Path, record: dict[str, Any]) -> None:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    record = {**record, "versions": _versions(), "git_commit": _git_commit()}
+    (run_dir / "config.json").write_text(json.dumps(record, indent=2, default=str))
+
+
+def read_config(run_dir: str | pathlib.Path) -> dict[str, Any]:
+    path = pathlib.Path(run_dir) / "config.json"
+    if not path.exists():
+        raise FileNotFoundError(f"{path} not found: is {run_dir} a vkhex run directory?")
+    return json.loads(path.read_text())
+
+
+class Logger:
+    """TensorBoard + metrics.jsonl; scalars only."""
+
+    def __init__(self, run_dir: pathlib.Path):
+        from tensorboardX import SummaryWriter
+
+        self._tb = SummaryWriter(str(run_dir / "tb"))
+        self._jsonl = open(run_dir / "metrics.jsonl", "a")  # noqa: SIM115
+
+    def log(self, step: int, metrics: dict[str, float]) -> None:
+        for k, v in metrics.items():
+            if isinstance(v, int | float) and math.isfinite(v):
+                self._tb.add_scalar(k, v, step)
+        self._tb.flush()
+        self._jsonl.write(json.dumps({"step": step, **metrics}) + "\n")
+        self._jsonl.flush()
+
+    def close(self) -> None:
+        self._tb.close()
+        self._jsonl.close()
+
+
+class Progress:
+    """One live line: steps, %, steps/s, ETA, recent return. Plain lines when not a TTY."""
+
+    def __init__(self, total: int, label: str, start: int = 0, stream=sys.stdout):
+        self.total, self.label, self.start = total, label, start
+        self.t0 = time.perf_counter()
+        self.stream = stream
+        self.tty = stream.isatty()
+
+    def update(self, step: int, metrics: dict[str, float]) -> None:
+        elapsed = time.perf_counter() - self.t0
+        done = max(step - self.start, 0)
+        sps = done / elapsed if elapsed > 0 else 0.0
+        eta = (self.total - step) / sps if sps > 0 else float("inf")
+        ret = metrics.get("eval/episode_reward", metrics.get("charts/episode_reward"))
+        ep_len = metrics.get("eval/episode_length", metrics.get("charts/episode_length"))
+        frac = min(step / max(self.total, 1), 1.0)
+        bar = "#" * int(20 * frac) + "-" * (20 - int(20 * frac))
+        parts = [
+            f"[{self.label}] [{bar}] {step:,}/{self.total:,} ({100 * frac:.0f}%)",
+            f"{sps:,.0f} steps/s",
+            f"ETA {_fmt_seconds(eta)}",
+        ]
+        if ret is not None:
+            parts.append(f"return {ret:.1f}")
+        if ep_len is not None:
+            parts.append(f"ep_len {ep_len:.0f}")
+        line = "  ".join(parts)
+        if self.tty:
+            self.stream.write("\r" + line.ljust(120))
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+def _fmt_seconds(s: float) -> str:
+    if not math.isfinite(s):
+        return "?"
+    s = int(s)
+    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
+
+
+# --------------------------------------------------------------------- running
+@dataclasses.dataclass
+class RunContext:
+    """What a trainer backend gets from ``run``."""
+
+    args: RunArgs
+    preset: str
+    run_dir: pathlib.Path
+    env_config: ml_collections.ConfigDict
+    logger: Logger
+    progress_factory: Callable[[int, int], Progress]
+    checkpointer: ckpt.Checkpointer
+    resume_dir: pathlib.Path | None
+
+
+def env_config_for(args: RunArgs, resume_cfg: dict[str, Any] | None) -> ml_collections.ConfigDict:
+    if resume_cfg is not None:
+        base = ml_collections.ConfigDict(resume_cfg["env"])
+    else:
+        base = vkenv.default_config()
+    return apply_overrides(base, args.env_overrides)
+
+
+def run(algorithm: str, argv: Sequence[str] | None = None) -> pathlib.Path:
+    """Parse, set up the run directory, train, save. Returns the run directory."""
+    if algorithm == "ppo":
+        from vkhex import ppo as backend
+    else:
+        from vkhex import offpolicy_runner as backend
+
+    args = parse_args(algorithm, argv, backend.preset_names())
+    resume_cfg = read_config(args.resume) if args.resume else None
+    preset = resume_cfg["preset"] if resume_cfg else resolve_preset(args.preset)
+    run_dir = pathlib.Path(args.resume or args.out or default_run_dir(algorithm))
+    env_cfg = env_config_for(args, resume_cfg)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    logger = Logger(run_dir)
+    ctx = RunContext(
+        args=args,
+        preset=preset,
+        run_dir=run_dir,
+        env_config=env_cfg,
+        logger=logger,
+        progress_factory=lambda total, start: Progress(total, algorithm, start),
+        checkpointer=ckpt.Checkpointer(run_dir),
+        resume_dir=pathlib.Path(args.resume) if args.resume else None,
+    )
+    print(
+        f"vkhex {algorithm}: preset {preset!r} on {jax.devices()[0].device_kind}, "
+        f"run dir {run_dir}",
+        flush=True,
+    )
+    previous = signal.getsignal(signal.SIGINT)
+    try:
+        backend.train(ctx)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        logger.close()
+        ctx.checkpointer.close()
+    print(f"done: {run_dir}", flush=True)
+    return run_dir

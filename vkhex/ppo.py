@@ -1,0 +1,195 @@
+"""The PPO backend of ``vkhex.experiment.run``: Brax's PPO trainer, unchanged.
+
+Hyperparameters are named presets (data, not code). Networks follow the
+paper's sizes: policy [256, 256] tanh (Fig. 4, Table 2), value [400, 300].
+
+Resume: Brax's ``ppo.train`` takes ``restore_params`` (observation normalizer,
+policy and value parameters) but has no way to hand it the Adam moments or its
+step counter, so a PPO resume restarts the optimizer moments from zero and
+counts steps from the checkpoint's step. The off-policy trainers resume exactly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any
+
+import jax
+import jax.numpy as jp
+from brax.training.acme import running_statistics
+from brax.training.agents.ppo import networks as ppo_networks
+from brax.training.agents.ppo import train as brax_ppo
+from flax import linen
+
+from vkhex import env as vkenv
+from vkhex import experiment
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """Arguments of ``brax.training.agents.ppo.train.train`` that vkhex sets."""
+
+    num_envs: int = 2048
+    num_timesteps: int = 50_000_000
+    episode_length: int = 1000
+    learning_rate: float = 3e-4  # Table 2 (given for SAC; kept for all four)
+    discounting: float = 0.99  # Table 2
+    entropy_cost: float = 1e-3
+    unroll_length: int = 20
+    batch_size: int = 512
+    num_minibatches: int = 32
+    num_updates_per_batch: int = 4
+    gae_lambda: float = 0.95
+    clipping_epsilon: float = 0.2
+    reward_scaling: float = 1.0
+    max_grad_norm: float = 1.0
+    normalize_observations: bool = True
+    policy_hidden_sizes: tuple[int, ...] = (256, 256)
+    value_hidden_sizes: tuple[int, ...] = (400, 300)
+    num_evals: int = 20
+    num_eval_envs: int = 128
+    seed: int = 0
+
+
+PRESETS: dict[str, PPOConfig] = {
+    # PPO has no Table 2 of its own in the paper; "paper" keeps Table 2's shared
+    # settings (lr, discount, network sizes) with standard Brax-scale batching.
+    "paper": PPOConfig(),
+    # Thousands of GPU envs, tuned for wall-clock time to a walking gait.
+    "fast": PPOConfig(num_envs=4096, num_timesteps=30_000_000, batch_size=1024),
+    # The 2-core CPU default: few envs, short unrolls, a few minutes.
+    "cpu": PPOConfig(
+        num_envs=64,
+        num_timesteps=300_000,
+        unroll_length=16,
+        batch_size=64,
+        num_minibatches=8,
+        num_updates_per_batch=4,
+        num_evals=10,
+        num_eval_envs=16,
+    ),
+}
+
+
+def preset_names() -> tuple[str, ...]:
+    return tuple(PRESETS)
+
+
+def _config_from_json(record: dict[str, Any]) -> PPOConfig:
+    names = {f.name for f in dataclasses.fields(PPOConfig)}
+    return PPOConfig(
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in record.items() if k in names}
+    )
+
+
+def make_networks(cfg: PPOConfig, obs_size: int, action_size: int):
+    return ppo_networks.make_ppo_networks(
+        obs_size,
+        action_size,
+        preprocess_observations_fn=running_statistics.normalize,
+        policy_hidden_layer_sizes=cfg.policy_hidden_sizes,
+        value_hidden_layer_sizes=cfg.value_hidden_sizes,
+        activation=linen.tanh,
+    )
+
+
+def policy_like(record: dict[str, Any], obs_size: int, action_size: int):
+    """(networks, a pytree shaped like (normalizer, policy params)) for restoring."""
+    cfg = _config_from_json(record["agent"])
+    nets = make_networks(cfg, obs_size, action_size)
+    normalizer = running_statistics.init_state(jp.zeros((obs_size,)))
+    return nets, (normalizer, nets.policy_network.init(jax.random.PRNGKey(0)))
+
+
+def deterministic_policy(nets, params):
+    make_policy = ppo_networks.make_inference_fn(nets)
+    policy = make_policy(params, deterministic=True)
+    return lambda obs: policy(obs, jax.random.PRNGKey(0))[0]
+
+
+def train(ctx: experiment.RunContext) -> None:
+    a = ctx.args
+    resume = experiment.read_config(ctx.resume_dir) if ctx.resume_dir else None
+    cfg = _config_from_json(resume["agent"]) if resume else PRESETS[ctx.preset]
+    overrides: dict[str, Any] = dict(a.agent_overrides)
+    if resume is None:
+        overrides.setdefault("episode_length", int(ctx.env_config.episode_length))
+        overrides.setdefault("seed", a.seed)
+    for name, value in (("num_envs", a.num_envs), ("num_timesteps", a.num_timesteps)):
+        if value is not None:
+            overrides[name] = value
+    cfg = dataclasses.replace(cfg, **overrides)
+    env = vkenv.VkHexEnv(ctx.env_config)
+    experiment.write_config(
+        ctx.run_dir,
+        {
+            "algorithm": "ppo",
+            "preset": ctx.preset,
+            "agent": dataclasses.asdict(cfg),
+            "env": ctx.env_config.to_dict(),
+        },
+    )
+
+    restore, start = None, 0
+    if resume is not None:
+        nets = make_networks(cfg, env.observation_size, env.action_size)
+        normalizer = running_statistics.init_state(jp.zeros((env.observation_size,)))
+        k = jax.random.PRNGKey(0)
+        like = (normalizer, nets.policy_network.init(k), nets.value_network.init(k))
+        start, restore = ctx.checkpointer.restore("state", like)
+        print(f"resumed from env step {start:,} (optimizer moments restart)", flush=True)
+
+    total = start + cfg.num_timesteps
+    progress = ctx.progress_factory(total, start)
+
+    def progress_fn(step: int, metrics: dict[str, Any]) -> None:
+        m = {k: float(v) for k, v in metrics.items() if jp.ndim(v) == 0}
+        if "training/sps" in m:
+            m["charts/sps"] = m["training/sps"]
+        ctx.logger.log(start + step, m)
+        progress.update(start + step, m)
+
+    def policy_params_fn(step: int, make_policy, params) -> None:
+        if step == 0 and start == 0:
+            return
+        ctx.checkpointer.save(start + step, params, (params[0], params[1]))
+
+    network_factory = functools.partial(
+        ppo_networks.make_ppo_networks,
+        policy_hidden_layer_sizes=cfg.policy_hidden_sizes,
+        value_hidden_layer_sizes=cfg.value_hidden_sizes,
+        activation=linen.tanh,
+    )
+    try:
+        brax_ppo.train(
+            environment=env,
+            num_timesteps=cfg.num_timesteps,
+            num_envs=cfg.num_envs,
+            episode_length=cfg.episode_length,
+            randomization_fn=env.randomization_fn,
+            learning_rate=cfg.learning_rate,
+            entropy_cost=cfg.entropy_cost,
+            discounting=cfg.discounting,
+            unroll_length=cfg.unroll_length,
+            batch_size=cfg.batch_size,
+            num_minibatches=cfg.num_minibatches,
+            num_updates_per_batch=cfg.num_updates_per_batch,
+            gae_lambda=cfg.gae_lambda,
+            clipping_epsilon=cfg.clipping_epsilon,
+            reward_scaling=cfg.reward_scaling,
+            max_grad_norm=cfg.max_grad_norm,
+            normalize_observations=cfg.normalize_observations,
+            network_factory=network_factory,
+            num_evals=cfg.num_evals,
+            num_eval_envs=cfg.num_eval_envs,
+            seed=cfg.seed,
+            progress_fn=progress_fn,
+            policy_params_fn=policy_params_fn,
+            restore_params=restore,
+        )
+    except KeyboardInterrupt:
+        steps = ctx.checkpointer.steps()
+        print(f"\ninterrupted: last checkpoint at env step {steps[-1] if steps else 0:,}")
+    finally:
+        progress.close()
