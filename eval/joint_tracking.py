@@ -24,7 +24,8 @@ import mujoco
 import numpy as np
 
 from vkhex import constants as C
-from vkhex import control, kinematics
+from vkhex import control, export, kinematics
+from vkhex.deploy import kinematics as dkin
 
 TAU_MAX = 2.697  # N·m: 27.5 kg·cm servo stall torque (paper Table 1)
 
@@ -40,59 +41,23 @@ def nominal_stance() -> np.ndarray:
     return np.array([cfg.stance_hip, cfg.stance_knee, cfg.stance_ankle], dtype=np.float64)
 
 
-@dataclasses.dataclass(frozen=True)
-class LegGeometry:
-    """Per-leg mounts read from the model. hip_pos: [6, 3] body frame m; yaw: [6] rad."""
-
-    hip_pos: np.ndarray
-    yaw: np.ndarray
-    l1: float
-    l2: float
-    l3: float
-    foot_radius: float
+# The deploy runtime's NumPy kinematics (float64), read from the model by vkhex.kinematics.
+LegGeometry = dkin.LegGeometry
 
 
 def leg_geometry(model: mujoco.MjModel) -> LegGeometry:
-    """Reads hip mounts and link lengths from the (compiled) model."""
-    hip_pos, yaw = [], []
-    for name in C.HIP_BODIES:
-        b = model.body(name)
-        hip_pos.append(np.array(b.pos))
-        w, _, _, z = b.quat
-        yaw.append(2.0 * np.arctan2(z, w))
-    leg = C.LEGS[0]
-    return LegGeometry(
-        hip_pos=np.array(hip_pos),
-        yaw=np.array(yaw),
-        l1=float(model.body(f"{leg}_femur").pos[0]),
-        l2=float(model.body(f"{leg}_tibia").pos[0]),
-        l3=float(model.site(C.FOOT_SITES[0]).pos[0]),
-        foot_radius=float(model.geom(C.FOOT_GEOMS[0]).size[0]),
-    )
+    """Hip mounts, link lengths and joint limits of the (compiled) model."""
+    return LegGeometry.from_dict(export.geometry_dict(model))
 
 
 def leg_fk(geo: LegGeometry, q: np.ndarray) -> np.ndarray:
     """Foot centres in the body frame. q: [6, 3] rad. Returns [6, 3] m."""
-    h, k, a = q[:, 0], q[:, 1], q[:, 2]
-    r = geo.l1 + geo.l2 * np.cos(k) + geo.l3 * np.cos(k + a)
-    z = geo.l2 * np.sin(k) + geo.l3 * np.sin(k + a)
-    ang = geo.yaw + h
-    return geo.hip_pos + np.stack([r * np.cos(ang), r * np.sin(ang), z], axis=-1)
+    return dkin.fk_body(np.asarray(q, np.float64).reshape(-1), geo)
 
 
 def leg_ik(geo: LegGeometry, foot: np.ndarray) -> np.ndarray:
-    """Knee-up IK branch (the stance's). foot: [6, 3] body frame m. Returns q [6, 3] rad."""
-    d = foot - geo.hip_pos
-    c, s = np.cos(-geo.yaw), np.sin(-geo.yaw)
-    x = c * d[:, 0] - s * d[:, 1]
-    y = s * d[:, 0] + c * d[:, 1]
-    hip = np.arctan2(y, x)
-    r = np.hypot(x, y) - geo.l1
-    z = d[:, 2]
-    cos_a = (r**2 + z**2 - geo.l2**2 - geo.l3**2) / (2 * geo.l2 * geo.l3)
-    ankle = -np.arccos(np.clip(cos_a, -1.0, 1.0))
-    knee = np.arctan2(z, r) - np.arctan2(geo.l3 * np.sin(ankle), geo.l2 + geo.l3 * np.cos(ankle))
-    return np.stack([hip, knee, ankle], axis=-1)
+    """Knee-up IK (the stance's), clamped. foot: [6, 3] body frame m. Returns q [6, 3] rad."""
+    return dkin.ik_body(np.asarray(foot, np.float64), geo).reshape(C.NUM_LEGS, -1)
 
 
 def air_model() -> mujoco.MjModel:

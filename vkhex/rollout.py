@@ -102,6 +102,7 @@ def make_rollout(
                 # Summed here, not read from the nominal mj_model, so CoT uses the
                 # randomized mass of each rollout.
                 "mass": jp.sum(env.sys.body_mass),
+                **{k: v for k, v in nxt.metrics.items() if k.startswith("term/")},
             }
             return nxt.replace(done=jp.zeros_like(nxt.done)), out
 
@@ -139,13 +140,21 @@ def make_rollout(
     return run
 
 
+def _fall_reason(traj: dict[str, np.ndarray], b: int, t: int) -> str | None:
+    """Termination terms active at step t of rollout b, joined by "+" (None if not logged)."""
+    names = [k.removeprefix("term/") for k in traj if k.startswith("term/") and k != "term/fell"]
+    hit = [n for n in names if traj[f"term/{n}"][t, b] > 0]
+    return "+".join(hit) if names else None
+
+
 def summarize(
     traj: dict[str, np.ndarray], mass: float, dt: float, warmup_steps: int
 ) -> list[dict[str, float]]:
     """Per-rollout figures from ``make_rollout`` output (arrays [T, B, ...]).
 
     mean_speed: along the commanded heading (body frame) after warm-up, m/s;
-    fell: any termination (fall_time: end of the first terminated step, s);
+    fell: any termination (fall_time: end of the first terminated step, s;
+    fall_reason: its ``term/*`` conditions where traj holds them);
     cot: sum |tau w| dt / (m g distance) over the same window (mass in kg;
     traj["mass"] [T, B], the rollout's own model mass, overrides it where present);
     duty_factor and phase_offsets: time-averaged latched values (offsets as a
@@ -169,6 +178,7 @@ def summarize(
             "mean_speed": float(np.mean(speed)),
             "fell": fell,
             "fall_time": float((np.argmax(done) + 1) * dt) if fell else None,
+            "fall_reason": _fall_reason(traj, b, int(np.argmax(done))) if fell else None,
             "cot": cot,
             "duty_factor": float(np.mean(traj["duty"][w, b])),
             "phase_offsets": [float(x) for x in mean_off[1:]],
@@ -195,7 +205,8 @@ def _mean_sd(values: Sequence[float]) -> tuple[float | None, float | None]:
 def aggregate(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Mean and S.D. over rollouts of ``summarize`` rows.
 
-    fell: True if any rollout fell (fell_fraction gives how many); cot: None where
+    fell: True if any rollout fell (fell_fraction gives how many, fall_reasons the
+    distinct ``fall_reason`` strings); cot: None where
     any rollout did not move (infinite CoT); phase_offsets: circular mean, cycles.
     """
     out: dict[str, Any] = {}
@@ -205,6 +216,8 @@ def aggregate(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     fells = [bool(r["fell"]) for r in rows]
     out["fell"] = any(fells)
     out["fell_fraction"] = float(np.mean(fells)) if fells else 0.0
+    reasons = {r.get("fall_reason") for r in rows if r["fell"] and r.get("fall_reason")}
+    out["fall_reasons"] = sorted(reasons)
     off = np.asarray([r["phase_offsets"] for r in rows], dtype=np.float64)
     mean_off = (np.angle(np.mean(np.exp(2j * np.pi * off), axis=0)) / (2 * np.pi)) % 1.0
     out["phase_offsets"] = [float(x) for x in mean_off]

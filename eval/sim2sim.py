@@ -1,0 +1,445 @@
+"""Sim-to-sim: the NumPy deploy runtime (vkhex.deploy) driving native MuJoCo, no JAX.
+
+    python -m eval.sim2sim RUN_DIR [--speeds 0.1,0.2,0.3,0.4] [--seconds 8] [--randomize]
+        [--repeats 3] [--policy onnx|numpy] [--gait tripod] [--video PATH] [--json PATH]
+    python -m eval.sim2sim --bundle policy.npz --gait tripod --speeds 0.3
+
+The robot side runs exactly as it would on hardware: ``vkhex.deploy.Controller`` with
+the exported policy (ONNX Runtime or the NumPy MLP, from RUN_DIR/export/, written by
+``python -m train.export`` in a subprocess when missing, so this process never imports
+JAX), the policy at 100 Hz and the low level at every 2 ms physics step of a plain
+``mujoco.MjModel`` of assets/scene_flat.xml on the CPU. ``--gait`` replaces the policy
+by a fixed rhythmic action (the gait planner alone, walking at each speed).
+
+``--randomize``: each episode draws paper Table 3 physics (the run's env config
+``randomization`` section, applied to the MjModel fields with NumPy as
+``vkhex.randomize`` does for MJX) and adds Table 4 sensor noise (the config's ``noise``
+section) to what the controller reads. The controller keeps the nominal torque limit
+(a robot does not know its servos' spread); MuJoCo clips to the randomized one. No
+pushes. Episodes end on the env's terminations (NumPy port below).
+
+Figures per speed, over the window after ``--warmup`` s, as vkhex.rollout.summarize:
+mean speed along the command (body frame), falls, and CoT = Σ|τ ω| dt / (m g d) with
+τ the torque MuJoCo applied, m the (randomized) total mass and d = mean speed x time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import pathlib
+import subprocess
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from vkhex import constants, deploy
+from vkhex.deploy import gait as dgait
+
+_GRAVITY = 9.81
+
+
+# ------------------------------------------------------------------ model and ids
+@dataclasses.dataclass(frozen=True)
+class Ids:
+    """Addresses resolved once by name."""
+
+    qadr: np.ndarray  # [18] joint qpos addresses, JOINT_NAMES order
+    vadr: np.ndarray  # [18]
+    act: np.ndarray  # [18] actuator ids
+    root_qadr: int
+    root_vadr: int
+    torso: int
+    torso_geom: int
+    link_geoms: np.ndarray
+    foot_sites: np.ndarray
+    femur_bodies: np.ndarray
+    tibia_bodies: np.ndarray
+    neighbours: np.ndarray  # [P, 2] leg indices whose links can meet
+    femur_radius: float
+    foot_radius: float
+    leg_bodies: np.ndarray
+    friction_geoms: np.ndarray
+
+    @classmethod
+    def of(cls, m: mujoco.MjModel) -> Ids:
+        def ids(kind: mujoco.mjtObj, names: Sequence[str]) -> np.ndarray:
+            out = np.array([mujoco.mj_name2id(m, kind, n) for n in names], np.int64)
+            if np.any(out < 0):
+                raise ValueError(f"missing names in the model: {names}")
+            return out
+
+        body, geom = mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_GEOM
+        joints = ids(mujoco.mjtObj.mjOBJ_JOINT, constants.JOINT_NAMES)
+        root = m.joint(constants.ROOT_JOINT)
+        leg = {name: i for i, name in enumerate(constants.LEGS)}
+        # The same neighbour pairs as vkhex.env.VkHexEnv.
+        pairs = (("RF", "RM"), ("RM", "RR"), ("LF", "LM"), ("LM", "LR"), ("RF", "LF"), ("RR", "LR"))
+        return cls(
+            qadr=m.jnt_qposadr[joints].copy(),
+            vadr=m.jnt_dofadr[joints].copy(),
+            act=ids(mujoco.mjtObj.mjOBJ_ACTUATOR, constants.ACTUATOR_NAMES),
+            root_qadr=int(root.qposadr[0]),
+            root_vadr=int(root.dofadr[0]),
+            torso=int(ids(body, (constants.ROOT_BODY,))[0]),
+            torso_geom=int(ids(geom, (constants.BODY_GEOM,))[0]),
+            link_geoms=ids(geom, constants.LINK_GEOMS),
+            foot_sites=ids(mujoco.mjtObj.mjOBJ_SITE, constants.FOOT_SITES),
+            femur_bodies=ids(body, tuple(f"{lg}_femur" for lg in constants.LEGS)),
+            tibia_bodies=ids(body, tuple(f"{lg}_tibia" for lg in constants.LEGS)),
+            neighbours=np.array([(leg[a], leg[b]) for a, b in pairs], np.int64),
+            femur_radius=float(m.geom("RF_femur").size[0]),
+            foot_radius=float(m.geom(constants.FOOT_GEOMS[0]).size[0]),
+            leg_bodies=ids(
+                body,
+                tuple(f"{lg}_{k}" for lg in constants.LEGS for k in ("coxa", "femur", "tibia")),
+            ),
+            friction_geoms=ids(geom, (constants.FLOOR_GEOM, *constants.FOOT_GEOMS)),
+        )
+
+
+def randomize_model(
+    m: mujoco.MjModel, ids: Ids, cfg: Mapping[str, Any], rng: np.random.Generator
+) -> mujoco.MjModel:
+    """Draws paper Table 3 physics into m, in place (same fields and ranges as
+    vkhex.randomize); cfg: the env config's ``randomization`` section. Returns m."""
+    m.body_ipos[ids.torso] += rng.uniform(-cfg["com_offset"], cfg["com_offset"], 3)
+    off = cfg["link_mass_offset"]
+    m.body_mass[ids.leg_bodies] += rng.uniform(-off, off, len(ids.leg_bodies))
+    m.body_inertia[:] *= rng.uniform(*cfg["inertia_scale"], (m.nbody, 1))
+    scale = rng.uniform(*cfg["torque_scale"], (m.nu, 1))
+    m.actuator_ctrlrange[:] *= scale
+    m.actuator_forcerange[:] *= scale
+    m.geom_friction[ids.friction_geoms, 0] = rng.uniform(*cfg["friction"])
+    return m
+
+
+# ------------------------------------------------------------------ terminations
+def _segment_distance(p1, q1, p2, q2) -> np.ndarray:
+    """Closest distance between segments [p1, q1] and [p2, q2]; [..., 3] m (as vkhex.env)."""
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a = np.sum(d1 * d1, -1)
+    e = np.sum(d2 * d2, -1)
+    f = np.sum(d2 * r, -1)
+    c = np.sum(d1 * r, -1)
+    b = np.sum(d1 * d2, -1)
+    denom = np.maximum(a * e - b * b, 1e-12)
+    s = np.clip((b * f - c * e) / denom, 0.0, 1.0)
+    t = np.clip((b * s + f) / np.maximum(e, 1e-12), 0.0, 1.0)
+    s = np.clip((b * t - c) / np.maximum(a, 1e-12), 0.0, 1.0)
+    diff = (p1 + d1 * s[..., None]) - (p2 + d2 * t[..., None])
+    return np.linalg.norm(diff, axis=-1)
+
+
+def terminations(
+    m: mujoco.MjModel, d: mujoco.MjData, ids: Ids, cfg: Mapping[str, Any]
+) -> dict[str, bool]:
+    """Paper §3.5 conditions of vkhex.env.VkHexEnv._terminations on native MjData;
+    cfg: the env config's ``termination`` section. Adds ``nan`` (non-finite or
+    exploded state, cfg max_qvel)."""
+    rot = d.xmat[ids.torso].reshape(3, 3)
+    roll = np.arctan2(rot[2, 1], rot[2, 2])
+    pitch = -np.arcsin(np.clip(rot[2, 0], -1.0, 1.0))
+    roll_pitch = abs(roll) > cfg["max_roll"] or abs(pitch) > cfg["max_pitch"]
+    height = d.qpos[ids.root_qadr + 2] < cfg["min_height"]
+
+    half = m.geom_size[ids.torso_geom]
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    gmat = d.geom_xmat[ids.torso_geom].reshape(3, 3)
+    torso_low = np.min((d.geom_xpos[ids.torso_geom] + (signs * half) @ gmat.T)[:, 2])
+    radius = m.geom_size[ids.link_geoms, 0]
+    half_len = m.geom_size[ids.link_geoms, 1]
+    axis_z = d.geom_xmat[ids.link_geoms].reshape(-1, 3, 3)[:, 2, 2]
+    link_low = d.geom_xpos[ids.link_geoms, 2] - np.abs(axis_z) * half_len - radius
+    margin = cfg["ground_margin"]
+    link_ground = torso_low < margin or bool(np.any(link_low < margin))
+
+    knee, ankle = d.xpos[ids.femur_bodies], d.xpos[ids.tibia_bodies]
+    foot = d.site_xpos[ids.foot_sites]
+    segs = np.stack([np.stack([knee, ankle], 1), np.stack([ankle, foot], 1)], 1)
+    radii = np.array([ids.femur_radius, ids.foot_radius])
+    a, b = ids.neighbours[:, 0], ids.neighbours[:, 1]
+    sa, sb = segs[a][:, :, None], segs[b][:, None, :]
+    dist = _segment_distance(sa[..., 0, :], sa[..., 1, :], sb[..., 0, :], sb[..., 1, :])
+    reach = radii[:, None] + radii[None, :] + cfg["self_collision_margin"]
+    self_collision = bool(np.any(dist < reach))
+    finite = np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
+    nan = not (finite and np.all(np.abs(d.qvel) < cfg["max_qvel"]))
+    return {
+        "roll_pitch": bool(roll_pitch),
+        "height": bool(height),
+        "link_ground": bool(link_ground),
+        "self_collision": self_collision,
+        "nan": bool(nan),
+    }
+
+
+# ------------------------------------------------------------------ one episode
+@dataclasses.dataclass(frozen=True)
+class Noise:
+    """Gaussian sigmas (paper Table 4), already scaled; zeros when off."""
+
+    joint_pos: float = 0.0
+    joint_vel: float = 0.0
+    base_height: float = 0.0
+    base_linvel: float = 0.0
+    base_angvel: float = 0.0
+
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any]) -> Noise:
+        """cfg: the env config's ``noise`` section (its enabled flag is ignored here)."""
+        s = float(cfg["scale"])
+        return cls(**{f.name: s * float(cfg[f.name]) for f in dataclasses.fields(cls)})
+
+
+def run_episode(
+    bundle: deploy.Bundle,
+    policy: deploy.controller.PolicyFn | None,
+    speed: float,
+    seconds: float,
+    *,
+    randomize: bool = False,
+    seed: int = 0,
+    gait: str | None = None,
+    warmup: float = 2.0,
+    record: bool = False,
+) -> dict[str, Any]:
+    """One episode at a commanded +x speed (m/s); policy, or the fixed ``gait`` action.
+
+    Returns mean_speed (m/s), fell, fall_reason, cot, world_speed_x, seconds (walked),
+    and, with record, qpos [T, nq] per policy tick.
+    """
+    cfg = bundle.env_config
+    rng = np.random.default_rng(seed)
+    m = mujoco.MjModel.from_xml_path(str(constants.SCENE_XML))
+    ids = Ids.of(m)
+    if randomize:
+        m = randomize_model(m, ids, cfg["randomization"], rng)
+    noise = Noise.from_config(cfg["noise"]) if randomize else Noise()
+    d = mujoco.MjData(m)
+    ctrl = deploy.Controller.from_bundle(bundle, policy=policy)
+    if ctrl.physics_dt != float(m.opt.timestep):
+        raise ValueError(f"bundle physics_dt {ctrl.physics_dt} != model {m.opt.timestep}")
+    command = np.array([speed, 0.0, 0.0])
+    heading = dgait.heading(command)
+    fixed = None if gait is None else dgait.rhythmic_action(gait, speed, ctrl.gait_params)
+    q0 = ctrl.reset(command, initial_gait=gait)
+    d.qpos[:] = m.qpos0
+    d.qpos[ids.root_qadr + 2] = ctrl.stance_height
+    d.qpos[ids.qadr] = q0
+    d.qvel[:] = 0.0
+    mujoco.mj_forward(m, d)
+
+    ticks = int(round(seconds / float(cfg["ctrl_dt"])))
+    warm = min(int(round(warmup / float(cfg["ctrl_dt"]))), ticks // 2)
+    dt = ctrl.physics_dt
+    speeds, energy, qpos, x_at = [], [], [], {}
+    reason = None
+    for k in range(ticks):
+        if k == warm:
+            x_at["start"] = d.qpos[ids.root_qadr : ids.root_qadr + 2].copy()
+        rot = d.xmat[ids.torso].reshape(3, 3)
+        v_body = rot.T @ d.qvel[ids.root_vadr : ids.root_vadr + 3]
+        if fixed is not None:
+            ctrl.set_action(fixed, command)
+        else:
+            ctrl.policy_step(
+                deploy.Sensors(
+                    base_linvel=v_body + noise.base_linvel * rng.standard_normal(3),
+                    base_angvel=d.qvel[ids.root_vadr + 3 : ids.root_vadr + 6]
+                    + noise.base_angvel * rng.standard_normal(3),
+                    base_height=d.qpos[ids.root_qadr + 2]
+                    + noise.base_height * rng.standard_normal(),
+                    q=d.qpos[ids.qadr],
+                    qd=d.qvel[ids.vadr],
+                    target_vel=command,
+                )
+            )
+        e = 0.0
+        for _ in range(ctrl.n_substeps):
+            q = d.qpos[ids.qadr] + noise.joint_pos * rng.standard_normal(constants.NUM_JOINTS)
+            qd = d.qvel[ids.vadr] + noise.joint_vel * rng.standard_normal(constants.NUM_JOINTS)
+            d.ctrl[ids.act] = ctrl.substep(q, qd)
+            mujoco.mj_step(m, d)
+            e += float(np.sum(np.abs(d.actuator_force[ids.act] * d.qvel[ids.vadr]))) * dt
+        rot = d.xmat[ids.torso].reshape(3, 3)
+        v_body = rot.T @ d.qvel[ids.root_vadr : ids.root_vadr + 3]
+        speeds.append(float(v_body[:2] @ heading))
+        energy.append(e)
+        if record:
+            qpos.append(d.qpos.copy())
+        terms = terminations(m, d, ids, cfg["termination"])
+        if any(terms.values()):
+            reason = next(name for name, hit in terms.items() if hit)
+            break
+    window = slice(warm, None)
+    walked = len(speeds[window]) * float(cfg["ctrl_dt"])
+    mean_speed = float(np.mean(speeds[window])) if walked > 0 else float("nan")
+    mass = float(np.sum(m.body_mass))
+    distance = mean_speed * walked
+    cot = float(np.sum(energy[window])) / (mass * _GRAVITY * distance) if distance > 1e-6 else None
+    out = {
+        "cmd": speed,
+        "mean_speed": mean_speed,
+        "fell": reason is not None,
+        "fall_reason": reason,
+        "fall_time": (len(speeds) * float(cfg["ctrl_dt"])) if reason else None,
+        "cot": cot,
+        "world_speed_x": (
+            float((d.qpos[ids.root_qadr] - x_at["start"][0]) / walked)
+            if "start" in x_at and walked > 0
+            else None
+        ),
+        "mass": mass,
+        "seed": seed,
+    }
+    if record:
+        out["qpos"] = np.asarray(qpos)
+    return out
+
+
+def evaluate(
+    bundle: deploy.Bundle,
+    policy: deploy.controller.PolicyFn | None,
+    speeds: Sequence[float],
+    seconds: float,
+    *,
+    randomize: bool = False,
+    repeats: int = 1,
+    seed: int = 0,
+    gait: str | None = None,
+    warmup: float = 2.0,
+    record: bool = False,
+) -> list[dict[str, Any]]:
+    """One summary row per speed (mean and S.D. over repeats) plus its episodes."""
+    rows = []
+    for i, v in enumerate(speeds):
+        eps = [
+            run_episode(
+                bundle,
+                policy,
+                float(v),
+                seconds,
+                randomize=randomize,
+                seed=seed + 1000 * i + r,
+                gait=gait,
+                warmup=warmup,
+                record=record and r == 0,
+            )  # fmt: skip
+            for r in range(repeats)
+        ]
+        ms = [e["mean_speed"] for e in eps]
+        cots = [e["cot"] for e in eps if e["cot"] is not None and not e["fell"]]
+        rows.append(
+            {
+                "cmd": float(v),
+                "mean_speed": float(np.mean(ms)),
+                "speed_sd": float(np.std(ms)),
+                "falls": int(sum(e["fell"] for e in eps)),
+                "repeats": repeats,
+                "cot": float(np.mean(cots)) if cots else None,
+                "cot_sd": float(np.std(cots)) if cots else None,
+                "episodes": eps,
+            }
+        )
+    return rows
+
+
+# ------------------------------------------------------------------ CLI
+def _bundle_path(run_dir: pathlib.Path) -> pathlib.Path:
+    """RUN_DIR/export/policy.npz, exported in a subprocess when missing (keeps JAX out)."""
+    path = run_dir / "export" / "policy.npz"
+    if not path.exists():
+        cmd = [sys.executable, "-m", "train.export", str(run_dir), "--check", "0"]
+        print("exporting: " + " ".join(cmd), flush=True)
+        subprocess.run(cmd, check=True)
+    return path
+
+
+def make_policy(kind: str, npz: pathlib.Path, bundle: deploy.Bundle):
+    if kind == "onnx":
+        return deploy.OnnxPolicy(npz.with_suffix(".onnx"))
+    return deploy.NumpyPolicy(bundle)
+
+
+def _write_video(path: str, rows: list[dict], dt: float) -> None:
+    m = mujoco.MjModel.from_xml_path(str(constants.SCENE_XML))
+    qpos = np.concatenate([r["episodes"][0]["qpos"] for r in rows])
+    try:
+        from vkhex import render
+    except ImportError:
+        render = None
+    if render is not None:
+        frames, fps = render.render_rollout(m, qpos, dt)
+        render.write_video(path, frames, fps)
+        return
+    import mediapy
+
+    stride = max(1, int(round(1.0 / (dt * 50.0))))
+    data = mujoco.MjData(m)
+    with mujoco.Renderer(m, height=360, width=480) as renderer:
+        frames = []
+        for q in qpos[::stride]:
+            data.qpos[:] = q
+            mujoco.mj_forward(m, data)
+            renderer.update_scene(data)
+            frames.append(renderer.render())
+    mediapy.write_video(path, np.asarray(frames), fps=1.0 / (dt * stride))
+
+
+def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
+    p = argparse.ArgumentParser(prog="python -m eval.sim2sim", description=__doc__.splitlines()[0])
+    p.add_argument("run_dir", nargs="?", type=pathlib.Path, help="run directory")
+    p.add_argument("--bundle", type=pathlib.Path, help="deploy .npz instead of RUN_DIR")
+    p.add_argument("--speeds", default="0.1,0.2,0.3,0.4", help="commanded +x speeds, m/s")
+    p.add_argument("--seconds", type=float, default=8.0)
+    p.add_argument("--warmup", type=float, default=2.0, help="s left out of the figures")
+    p.add_argument("--randomize", action="store_true", help="Table 3 physics + Table 4 noise")
+    p.add_argument("--repeats", type=int, default=1, help="episodes per speed")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--policy", choices=("onnx", "numpy"), default="onnx")
+    p.add_argument("--gait", choices=tuple(dgait.RHYTHMIC_GAITS), help="fixed gait, no policy")
+    p.add_argument("--video", help="mp4 of each speed's first episode")
+    p.add_argument("--json", type=pathlib.Path)
+    args = p.parse_args(argv)
+    if (args.run_dir is None) == (args.bundle is None):
+        p.error("give exactly one of RUN_DIR and --bundle")
+    npz = args.bundle or _bundle_path(args.run_dir)
+    bundle = deploy.load_bundle(npz)
+    policy = None if args.gait else make_policy(args.policy, npz, bundle)
+    speeds = [float(s) for s in args.speeds.split(",")]
+    t0 = time.perf_counter()
+    rows = evaluate(
+        bundle, policy, speeds, args.seconds, randomize=args.randomize, repeats=args.repeats,
+        seed=args.seed, gait=args.gait, warmup=args.warmup, record=args.video is not None,
+    )  # fmt: skip
+    who = f"gait {args.gait}" if args.gait else f"policy ({args.policy}) {npz}"
+    mode = "randomized (Table 3 + Table 4 noise)" if args.randomize else "nominal"
+    print(f"sim2sim {who}, {mode}, {args.seconds} s, {time.perf_counter() - t0:.1f} s wall")
+    print("  cmd    speed   sd      falls  CoT")
+    for r in rows:
+        cot = f"{r['cot']:.3f}" if r["cot"] is not None else "-"
+        print(
+            f"  {r['cmd']:.3f}  {r['mean_speed']:.3f}  {r['speed_sd']:.3f}  "
+            f"{r['falls']}/{r['repeats']}    {cot}"
+        )
+    if args.video:
+        _write_video(args.video, rows, float(bundle.env_config["ctrl_dt"]))
+        print(f"wrote {args.video}")
+    if args.json:
+        clean = [
+            {**r, "episodes": [{k: v for k, v in e.items() if k != "qpos"} for e in r["episodes"]]}
+            for r in rows
+        ]
+        meta = {"who": who, "randomize": args.randomize, "seconds": args.seconds}
+        args.json.write_text(json.dumps({"meta": meta, "rows": clean}, indent=2))
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,51 @@
+"""The throughput benchmark's machinery: retrace detection, rates, and a slow smoke run."""
+
+import math
+
+import jax
+import jax.numpy as jp
+import pytest
+
+from benchmarks import env_throughput as bench
+
+
+def test_warm_accepts_a_fixed_point_signature():
+    f = jax.jit(lambda x: x * 2.0)
+    args, info = bench._warm(f, lambda out: (out,), (jp.ones(3, jp.float32),))
+    assert info["cache_size"] == 1
+    assert info["compile_s"] > 0.0
+    assert info["first_call_s"] >= info["xla_compile_s"]
+    assert args[0].shape == (3,)
+
+
+def test_warm_rejects_a_second_compile():
+    # int32 in, float32 out: the second warm-up call sees a new dtype and recompiles,
+    # the failure mode of a step whose state differs from reset's.
+    f = jax.jit(lambda x: x / 2)
+    with pytest.raises(AssertionError, match="compiled 2 times"):
+        bench._warm(f, lambda out: (out,), (jp.ones(3, jp.int32),))
+
+
+def test_rates_use_the_median_call():
+    r = bench._rates([0.5, 0.1, 0.2], batch=4, unroll=10, substeps=5)
+    assert r["call_s_median"] == 0.2
+    assert math.isclose(r["env_steps_per_s"], 4 * 10 / 0.2)
+    assert math.isclose(r["physics_steps_per_s"], 5 * 4 * 10 / 0.2)
+
+
+@pytest.mark.slow
+def test_smoke_run():
+    result = bench.run_benchmark(batch_sizes=(2,), steps=2, unroll=2)
+    (r,) = result["results"]
+    assert r["batch"] == 2 and r["timed_env_steps"] == 2 * 2
+    for part in ("env", "bare"):
+        assert r[part]["cache_size"] == 1 == r[part]["cache_size_after_timing"]
+        assert math.isfinite(r[part]["physics_steps_per_s"]) and r[part]["physics_steps_per_s"] > 0
+        assert math.isclose(
+            r[part]["physics_steps_per_s"],
+            r[part]["env_steps_per_s"] * result["config"]["substeps"],
+        )
+    assert r["reset"]["cache_size"] == 1
+    ratio = r["bare"]["physics_steps_per_s"] / r["env"]["physics_steps_per_s"]
+    assert math.isclose(r["overhead_ratio"], ratio)
+    assert "| 2 |" in bench.format_table(result)

@@ -1,0 +1,87 @@
+"""Exported policies (ONNX Runtime, NumPy bundle) against vkhex.policy.load_policy.
+
+Run directories hold randomly initialized actors and a random observation normalizer
+(vkhex.export.write_random_run), one per actor head: SAC tanh(mean), TD3 tanh(out),
+PPO tanh(loc).
+"""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import numpy as np
+import onnx
+import pytest
+
+from train import export as export_cli
+from vkhex import deploy, export, layout, policy
+
+NUM_OBS = 4096
+ALGORITHMS = ("sac", "td3", "ppo")
+
+
+@pytest.fixture(scope="module", params=ALGORITHMS)
+def run(request, tmp_path_factory):
+    run_dir = export.write_random_run(tmp_path_factory.mktemp(request.param) / "run", request.param)
+    bundle = export.make_bundle(run_dir)
+    npz = export.write_npz(bundle, run_dir / "export" / "policy.npz")
+    onnx_path = export.write_onnx(bundle, run_dir / "export" / "policy.onnx")
+    return {"dir": run_dir, "bundle": bundle, "npz": npz, "onnx": onnx_path}
+
+
+@pytest.fixture(scope="module")
+def observations():
+    return export.random_observations(np.random.default_rng(0), NUM_OBS)
+
+
+def test_parity_with_load_policy(run, observations):
+    want = np.asarray(jax.jit(policy.load_policy(run["dir"]))(observations))
+    # Random init must not leave the actions saturated, or the comparison means little.
+    assert np.mean(np.abs(want) < 0.9) > 0.3 and np.std(want) > 0.1
+    got_np = deploy.NumpyPolicy(deploy.load_bundle(run["npz"]))(observations)
+    got_onnx = deploy.OnnxPolicy(run["onnx"])(observations)
+    assert got_onnx.dtype == np.float32 and got_onnx.shape == (NUM_OBS, layout.ACTION_SIZE)
+    err_np = float(np.max(np.abs(got_np - want)))
+    err_onnx = float(np.max(np.abs(got_onnx - want)))
+    print(f"{run['bundle']['algorithm']}: numpy {err_np:.2e}, onnx {err_onnx:.2e}")
+    assert err_np <= 1e-5 and err_onnx <= 1e-5
+
+
+def test_normalizer_is_exported(run):
+    """The bundle carries the run's normalizer (write_random_run makes it non-trivial)."""
+    _, _, (normalizer, _) = policy.load_policy_params(run["dir"])
+    np.testing.assert_allclose(run["bundle"]["obs_mean"], np.asarray(normalizer.mean))
+    np.testing.assert_allclose(run["bundle"]["obs_std"], np.asarray(normalizer.std))
+    assert np.ptp(run["bundle"]["obs_std"]) > 0.1
+
+
+def test_onnx_interface(run):
+    model = onnx.load(str(run["onnx"]))
+    (inp,), (out,) = model.graph.input, model.graph.output
+    assert inp.name == "obs" and out.name == "action"
+    dims = [d.dim_param or d.dim_value for d in inp.type.tensor_type.shape.dim]
+    assert dims == ["N", layout.OBS_SIZE]
+    meta = {p.key: p.value for p in model.metadata_props}
+    assert json.loads(meta["obs_layout"]) == [list(x) for x in layout.OBS_LAYOUT]
+    assert json.loads(meta["action_layout"]) == [list(x) for x in layout.ACTION_LAYOUT]
+    session = deploy.OnnxPolicy(run["onnx"])
+    for n in (1, 3):
+        assert session(np.zeros((n, layout.OBS_SIZE))).shape == (n, layout.ACTION_SIZE)
+    assert session(np.zeros(layout.OBS_SIZE)).shape == (layout.ACTION_SIZE,)
+
+
+def test_bundle_layout_mismatch_is_rejected(run, tmp_path):
+    arrays = dict(run["bundle"])
+    arrays["obs_layout"] = np.asarray(json.dumps([["base_linvel", 3], ["other", 14]]))
+    bad = export.write_npz(arrays, tmp_path / "bad.npz")
+    with pytest.raises(ValueError, match="layouts"):
+        deploy.load_bundle(bad)
+
+
+def test_cli_writes_and_checks(tmp_path_factory):
+    run_dir = export.write_random_run(tmp_path_factory.mktemp("cli") / "run", "sac", seed=3)
+    onnx_path = run_dir / "out" / "p.onnx"
+    result = export_cli.main([str(run_dir), "--onnx", str(onnx_path), "--check", "256"])
+    assert onnx_path.exists() and (run_dir / "export" / "policy.npz").exists()
+    assert result["parity"]["numpy"] <= 1e-5 and result["parity"]["onnx"] <= 1e-5

@@ -1,0 +1,118 @@
+"""eval.sim2sim end to end on a random-init policy, and its NumPy terminations and
+randomization against the env's."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from eval import sim2sim
+from vkhex import constants, export
+from vkhex import env as vkenv
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    return export.write_random_run(tmp_path_factory.mktemp("s2s") / "run", "sac", seed=1)
+
+
+def test_end_to_end(run_dir, tmp_path):
+    """A fresh interpreter: exports in a subprocess, runs 1 s randomized, writes JSON."""
+    out = tmp_path / "s2s.json"
+    cmd = [sys.executable, "-m", "eval.sim2sim", str(run_dir), "--speeds", "0.2"]
+    cmd += ["--seconds", "1", "--warmup", "0.2", "--randomize", "--json", str(out)]
+    root = pathlib.Path(__file__).resolve().parent.parent
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=root)
+    assert res.returncode == 0, res.stderr
+    rows = json.loads(out.read_text())["rows"]
+    assert len(rows) == 1 and rows[0]["cmd"] == 0.2
+    ep = rows[0]["episodes"][0]
+    assert np.isfinite(ep["mean_speed"]) and ep["mass"] != pytest.approx(10.0, abs=1e-9)
+    assert (run_dir / "export" / "policy.onnx").exists()
+
+
+def test_tripod_walks(run_dir):
+    """The planner alone (fixed tripod action) walks at the commanded speed natively."""
+    from vkhex import deploy
+
+    bundle = deploy.load_bundle(sim2sim._bundle_path(run_dir))
+    ep = sim2sim.run_episode(bundle, None, 0.3, 3.0, gait="tripod", warmup=1.0)
+    assert not ep["fell"]
+    assert ep["mean_speed"] == pytest.approx(0.3, rel=0.1)
+    assert 0.5 < ep["cot"] < 5.0
+
+
+@pytest.fixture(scope="module")
+def env():
+    return vkenv.VkHexEnv()
+
+
+def _poses():
+    """Standing, fallen on the side, leg through the floor, crossed legs, sunk."""
+    m = mujoco.MjModel.from_xml_path(str(constants.SCENE_XML))
+    ids = sim2sim.Ids.of(m)
+    rng = np.random.default_rng(0)
+    stance = np.tile([0.0, np.deg2rad(60.0), np.deg2rad(-154.67)], constants.NUM_LEGS)
+    poses = []
+    for k in range(12):
+        qpos = m.qpos0.copy()
+        qpos[ids.root_qadr + 2] = 0.30 - 0.02 * k
+        angle = 0.15 * k * rng.uniform(-1, 1)
+        axis = rng.standard_normal(3)
+        axis /= np.linalg.norm(axis)
+        qpos[ids.root_qadr + 3 : ids.root_qadr + 7] = [
+            np.cos(angle / 2),
+            *(np.sin(angle / 2) * axis),
+        ]
+        qpos[ids.qadr] = stance + 0.4 * (k % 3) * rng.standard_normal(constants.NUM_JOINTS)
+        poses.append(qpos)
+    return m, ids, poses
+
+
+def test_terminations_match_env(env):
+    m, ids, poses = _poses()
+    cfg = env.config.termination.to_dict()
+    check = jax.jit(
+        lambda q: env._terminations(mjx.forward(env.sys, mjx.make_data(env.sys).replace(qpos=q)))
+    )
+    d = mujoco.MjData(m)
+    seen = set()
+    for qpos in poses:
+        d.qpos[:] = qpos
+        mujoco.mj_forward(m, d)
+        got = sim2sim.terminations(m, d, ids, cfg)
+        want = {k: bool(v) for k, v in check(jp.asarray(qpos)).items()}
+        assert {k: got[k] for k in want} == want
+        seen |= {k for k, v in want.items() if v}
+    assert len(seen) >= 3, f"poses trigger too few conditions: {seen}"
+
+
+def test_randomization_ranges(env):
+    """Each Table 3 field moves, within the env config's ranges."""
+    m0 = mujoco.MjModel.from_xml_path(str(constants.SCENE_XML))
+    ids = sim2sim.Ids.of(m0)
+    cfg = env.config.randomization.to_dict()
+    for seed in range(5):
+        m = sim2sim.randomize_model(
+            mujoco.MjModel.from_xml_path(str(constants.SCENE_XML)), ids, cfg,
+            np.random.default_rng(seed),
+        )  # fmt: skip
+        dcom = m.body_ipos[ids.torso] - m0.body_ipos[ids.torso]
+        assert np.all(np.abs(dcom) <= cfg["com_offset"]) and np.any(dcom != 0)
+        dm = m.body_mass[ids.leg_bodies] - m0.body_mass[ids.leg_bodies]
+        assert np.all(np.abs(dm) <= cfg["link_mass_offset"] + 1e-12)
+        scale = m.actuator_ctrlrange[:, 1] / m0.actuator_ctrlrange[:, 1]
+        assert np.all((scale >= 0.8) & (scale <= 1.2)) and np.ptp(scale) > 0
+        mu = m.geom_friction[ids.friction_geoms, 0]
+        assert np.all(mu == mu[0]) and cfg["friction"][0] <= mu[0] <= cfg["friction"][1]
+        ratio = m.body_inertia[1:] / m0.body_inertia[1:]
+        assert np.all((ratio >= 0.8 - 1e-12) & (ratio <= 1.2 + 1e-12))

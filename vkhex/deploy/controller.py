@@ -1,0 +1,193 @@
+"""The robot-side controller: policy at 100 Hz, gait -> trajectory -> IK -> SMC at 500 Hz.
+
+Two rates, two calls::
+
+    ctrl = Controller.from_bundle(load_bundle("policy.npz"), policy=OnnxPolicy("policy.onnx"))
+    ctrl.reset(target_vel)
+    every 10 ms:  ctrl.policy_step(sensors)          # builds the 17-D obs, runs the policy
+    every  2 ms:  tau = ctrl.substep(q, qd)          # joint torques (or ctrl.last.q_des)
+
+``tick(sensors)`` does both for a loop that runs only at 100 Hz (one policy step, then
+the n_substeps low-level steps on the same joint reading). The order of operations is
+the env's (``vkhex.env.VkHexEnv.step``): the action latches a gait command with the
+heading of the target velocity; every substep advances the phase clock, evaluates the
+foot trajectories at the nominal footholds, solves the IK, differentiates the joint
+targets by finite difference and runs the joint controller.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+
+from vkhex import constants, layout
+from vkhex.deploy import control, gait, kinematics, trajectory
+from vkhex.deploy.policy import Bundle, NumpyPolicy
+
+PolicyFn = Callable[[np.ndarray], np.ndarray]  # obs [17] -> action [7]
+
+_OBS = layout.slices(layout.OBS_LAYOUT)
+
+
+@dataclasses.dataclass(frozen=True)
+class Sensors:
+    """One 100 Hz reading.
+
+    base_linvel: [3] body-frame linear velocity, m/s (needs an estimator on a robot).
+    base_angvel: [3] body-frame angular velocity, rad/s (IMU gyro).
+    base_height: body-centre height above the ground, m.
+    q: [18] joint angles, rad; qd: [18] joint velocities, rad/s (JOINT_NAMES order).
+    target_vel: [3] commanded body-frame velocity, m/s.
+    """
+
+    base_linvel: np.ndarray
+    base_angvel: np.ndarray
+    base_height: float
+    q: np.ndarray
+    qd: np.ndarray
+    target_vel: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class JointCommand:
+    """One low-level step. feet: [6, 3] torso-frame foot targets, m; q_des [18] rad;
+    qd_des [18] rad/s; tau [18] N·m. From ``tick`` every field has a leading
+    [n_substeps] axis."""
+
+    feet: np.ndarray
+    q_des: np.ndarray
+    qd_des: np.ndarray
+    tau: np.ndarray
+
+
+class Controller:
+    """Stateful controller of one robot; config from the run's ``env`` config section."""
+
+    def __init__(
+        self,
+        env_config: Mapping[str, Any],
+        geometry: kinematics.LegGeometry,
+        policy: PolicyFn | None,
+        tau_max: np.ndarray | float,
+        physics_dt: float,
+    ):
+        self.config = env_config
+        self.geometry = geometry
+        self.policy = policy
+        self.tau_max = np.broadcast_to(np.asarray(tau_max, np.float64), (constants.NUM_JOINTS,))
+        self.physics_dt = float(physics_dt)
+        ctrl_dt = float(env_config["ctrl_dt"])
+        self.n_substeps = round(ctrl_dt / self.physics_dt)
+        if abs(self.n_substeps * self.physics_dt - ctrl_dt) > 1e-9:
+            raise ValueError(f"ctrl_dt {ctrl_dt} is not a multiple of physics_dt {physics_dt}")
+        self.controller_kind = env_config["controller"]
+        if self.controller_kind not in ("smc", "pd"):
+            raise ValueError(f"unknown controller {self.controller_kind!r}")
+        self.gait_params = gait.GaitParams.from_config(env_config["gait"])
+        self.traj_params = trajectory.TrajectoryParams.from_config(env_config["trajectory"])
+        self.smc_params = control.SMCParams.from_config(env_config["control"]["smc"])
+        self.pd_params = control.PDParams.from_config(env_config["control"]["pd"])
+        self.footholds = kinematics.nominal_footholds(env_config["kinematics"], geometry)
+        self.stance_height = kinematics.stance_height(env_config["kinematics"], geometry)
+        self.reset()
+
+    @classmethod
+    def from_bundle(
+        cls, bundle: Bundle, policy: PolicyFn | None | str = "numpy", **overrides: Any
+    ) -> Controller:
+        """policy: a callable, None (actions given with set_action), or "numpy"."""
+        if policy == "numpy":
+            policy = NumpyPolicy(bundle)
+        kwargs = dict(tau_max=bundle.tau_max, physics_dt=bundle.physics_dt, **overrides)
+        return cls(bundle.env_config, bundle.geometry, policy, **kwargs)
+
+    # ------------------------------------------------------------------ state
+    def initial_action(self, gait_name: str | None = None) -> np.ndarray:
+        """[7] the rhythmic gait held at reset (config ``initial_gait``), zero step."""
+        name = gait_name or self.config["initial_gait"]
+        cmd = gait.rhythmic_command(name, 0.0, np.array([1.0, 0.0]))
+        return gait.command_to_action(cmd, self.gait_params)
+
+    def reset(
+        self, target_vel: np.ndarray | None = None, initial_gait: str | None = None
+    ) -> np.ndarray:
+        """Standing start. Returns q_des [18] rad, the pose to put the robot in."""
+        self.command = np.zeros(3) if target_vel is None else np.asarray(target_vel, np.float64)
+        self.last_action = self.initial_action(initial_gait)
+        self.gait_command = gait.action_to_command(
+            self.last_action, gait.heading(self.command), self.gait_params
+        )
+        self.gait_state = gait.init_state(self.gait_command, self.gait_params)
+        feet = self.footholds + trajectory.foot_offsets(self.gait_state, self.traj_params)
+        self.q_des = kinematics.ik_body(feet, self.geometry)
+        self.smc_state = control.smc_init(constants.NUM_JOINTS)
+        self.last = JointCommand(
+            feet, self.q_des, np.zeros_like(self.q_des), np.zeros_like(self.q_des)
+        )
+        return self.q_des.copy()
+
+    # ------------------------------------------------------------------ 100 Hz
+    def observation(self, sensors: Sensors) -> np.ndarray:
+        """[17] policy observation in vkhex.layout.OBS_LAYOUT order."""
+        obs = np.empty(layout.OBS_SIZE)
+        obs[_OBS["base_linvel"]] = sensors.base_linvel
+        obs[_OBS["base_angvel"]] = sensors.base_angvel
+        obs[_OBS["base_height"]] = sensors.base_height
+        obs[_OBS["last_action"]] = self.last_action
+        obs[_OBS["target_vel"]] = sensors.target_vel
+        return obs
+
+    def set_action(self, action: np.ndarray, target_vel: np.ndarray) -> None:
+        """Latches a [7] action in [-1, 1] (clipped) for the next n_substeps substeps."""
+        action = np.clip(np.asarray(action, np.float64).reshape(layout.ACTION_SIZE), -1.0, 1.0)
+        self.command = np.asarray(target_vel, np.float64)
+        self.gait_command = gait.action_to_command(
+            action, gait.heading(self.command), self.gait_params
+        )
+        self.last_action = action
+
+    def policy_step(self, sensors: Sensors) -> np.ndarray:
+        """Runs the policy on the current reading and latches its action. Returns [7]."""
+        if self.policy is None:
+            raise ValueError("this Controller has no policy; call set_action instead")
+        action = np.asarray(self.policy(self.observation(sensors)), np.float64)
+        self.set_action(action, sensors.target_vel)
+        return self.last_action
+
+    # ------------------------------------------------------------------ 500 Hz
+    def substep(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """One physics-rate step on joint readings q [18] rad, qd [18] rad/s -> tau [18] N·m.
+
+        The step's targets are kept in ``self.last`` (feet, q_des, qd_des, tau).
+        """
+        dt = self.physics_dt
+        self.gait_state = gait.step(self.gait_state, self.gait_command, self.gait_params, dt)
+        feet = self.footholds + trajectory.foot_offsets(self.gait_state, self.traj_params)
+        q_des = kinematics.ik_body(feet, self.geometry)
+        qd_des = (q_des - self.q_des) / dt
+        if self.controller_kind == "smc":
+            tau, self.smc_state = control.smc_torque(
+                self.smc_params, self.smc_state, q_des, qd_des, q, qd, self.tau_max, dt
+            )
+        else:
+            tau = control.pd_torque(self.pd_params, q_des, qd_des, q, qd, self.tau_max)
+        self.q_des = q_des
+        self.last = JointCommand(feet, q_des, qd_des, tau)
+        return tau
+
+    def tick(self, sensors: Sensors) -> JointCommand:
+        """policy_step, then n_substeps substeps on sensors.q / sensors.qd (100 Hz loops)."""
+        self.policy_step(sensors)
+        steps = []
+        for _ in range(self.n_substeps):
+            self.substep(sensors.q, sensors.qd)
+            steps.append(self.last)
+        return JointCommand(
+            feet=np.stack([s.feet for s in steps]),
+            q_des=np.stack([s.q_des for s in steps]),
+            qd_des=np.stack([s.qd_des for s in steps]),
+            tau=np.stack([s.tau for s in steps]),
+        )
