@@ -433,6 +433,8 @@ class VkHexEnv(Env):
         metrics["joint_rmse"] = jp.sqrt(dq2 / constants.NUM_JOINTS)
 
         # Same dtypes as reset's state, or every second call would retrace.
+        # Keys a wrapper added (Brax's eval wrapper adds "reward") pass through.
+        metrics = {**state.metrics, **metrics}
         metrics = {k: jp.asarray(v).astype(jp.float32) for k, v in metrics.items()}
         reward = jp.asarray(reward).astype(jp.float32)
         info = dict(state.info)

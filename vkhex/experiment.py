@@ -236,7 +236,7 @@ class Progress:
         elapsed = time.perf_counter() - self.t0
         done = max(step - self.start, 0)
         sps = done / elapsed if elapsed > 0 else 0.0
-        eta = (self.total - step) / sps if sps > 0 else float("inf")
+        eta = max(self.total - step, 0) / sps if sps > 0 else float("inf")
         ret = metrics.get("eval/episode_reward", metrics.get("charts/episode_reward"))
         ep_len = metrics.get("eval/episode_length", metrics.get("charts/episode_length"))
         frac = min(step / max(self.total, 1), 1.0)
@@ -285,11 +285,28 @@ class RunContext:
     resume_dir: pathlib.Path | None
 
 
-def env_config_for(args: RunArgs, resume_cfg: dict[str, Any] | None) -> ml_collections.ConfigDict:
+# Env-config changes that a training preset makes on top of vkhex.env.default_config()
+# (the paper's task). With the paper's eq. 11 (k = 1, w1 = -0.1) velocity tracking is
+# worth at most ~0.03 per step, while the CoT term (eq. 12, divided by the ACTUAL
+# speed) rewards walking faster: measured on the rhythmic tripod, -0.3 CoT goes
+# from -1.44 at 0.1 m/s to -0.39 at 0.5 m/s. The paper's optimum is therefore "walk
+# fast whatever the command". The time-to-gait presets sharpen and weight the
+# tracking term so that the optimum sits at the command: with k = 25 (sigma 0.2 m/s)
+# and w1 = -2 its slope near the command exceeds the CoT term's slope at every speed
+# from 0.1 m/s up. "paper" keeps the paper's numbers.
+PRESET_ENV_OVERRIDES: dict[str, tuple[tuple[str, Any], ...]] = {
+    "paper": (),
+    "cpu": (("reward.vel_k", 25.0), ("reward.scales.vel", -2.0)),
+    "fast": (("reward.vel_k", 25.0), ("reward.scales.vel", -2.0)),
+}
+
+
+def env_config_for(
+    args: RunArgs, resume_cfg: dict[str, Any] | None, preset: str
+) -> ml_collections.ConfigDict:
     if resume_cfg is not None:
-        base = ml_collections.ConfigDict(resume_cfg["env"])
-    else:
-        base = vkenv.default_config()
+        return apply_overrides(ml_collections.ConfigDict(resume_cfg["env"]), args.env_overrides)
+    base = apply_overrides(vkenv.default_config(), PRESET_ENV_OVERRIDES.get(preset, ()))
     return apply_overrides(base, args.env_overrides)
 
 
@@ -304,7 +321,7 @@ def run(algorithm: str, argv: Sequence[str] | None = None) -> pathlib.Path:
     resume_cfg = read_config(args.resume) if args.resume else None
     preset = resume_cfg["preset"] if resume_cfg else resolve_preset(args.preset)
     run_dir = pathlib.Path(args.resume or args.out or default_run_dir(algorithm))
-    env_cfg = env_config_for(args, resume_cfg)
+    env_cfg = env_config_for(args, resume_cfg, preset)
     run_dir.mkdir(parents=True, exist_ok=True)
     logger = Logger(run_dir)
     ctx = RunContext(

@@ -17,6 +17,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jp
+import numpy as np
 from brax.training.acme import running_statistics
 from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.ppo import train as brax_ppo
@@ -24,6 +25,22 @@ from flax import linen
 
 from vkhex import env as vkenv
 from vkhex import experiment
+
+
+def _device_put_replicated(x: Any, devices: Any) -> Any:
+    """jax.device_put_replicated, removed in jax 0.10: a leading device axis, sharded."""
+    mesh = jax.sharding.Mesh(np.array(devices), ("devices",))
+    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("devices"))
+    n = len(devices)
+    return jax.tree.map(
+        lambda a: jax.device_put(jp.broadcast_to(jp.asarray(a), (n, *jp.shape(a))), sharding), x
+    )
+
+
+# Brax 0.14.2's PPO still calls jax.device_put_replicated, which jax 0.10 (the
+# pinned version, and 0.11 on the GPU image) removed; supply the equivalent.
+if not hasattr(jax, "device_put_replicated"):
+    jax.device_put_replicated = _device_put_replicated
 
 
 @dataclasses.dataclass(frozen=True)

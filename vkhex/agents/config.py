@@ -91,6 +91,19 @@ PRESETS: dict[str, OffPolicyConfig] = {
     # Wall-clock preset for thousands of GPU envs (not tuned on the hexapod yet): large
     # batches, several updates per vectorized step, a buffer holding ~1000 vectorized steps,
     # automatic entropy tuning.
+    # The 2-core CPU default (`python -m train.sac` with no flags): a few envs and
+    # several gradient steps per vectorized step, sized to finish in minutes.
+    "cpu": OffPolicyConfig(
+        num_envs=32,
+        num_timesteps=300_000,
+        batch_size=256,
+        grad_updates_per_step=4,
+        learning_starts=5_000,
+        alpha=None,
+        init_alpha=0.1,
+        eval_every=30_000,
+        num_eval_envs=8,
+    ),
     "fast": OffPolicyConfig(
         num_envs=1024,
         num_timesteps=20_000_000,
