@@ -26,7 +26,9 @@ _GRAVITY = 9.81
 
 
 def eval_config(
-    randomize: bool = False, initial_gait: str | None = None
+    randomize: bool = False,
+    initial_gait: str | None = None,
+    base: ml_collections.ConfigDict | None = None,
 ) -> ml_collections.ConfigDict:
     """Env config for evaluation.
 
@@ -35,8 +37,11 @@ def eval_config(
     randomize=True)``), Table 4 sensor noise and §4.1 pushes, as in training.
     initial_gait: the rhythmic gait the planner holds at reset (default: config's),
     so that a rhythmic-gait rollout does not start with a slew from another gait.
+    base: the config to start from (e.g. a trained run's env config, so that a
+    policy is evaluated on the planner it was trained with); default
+    ``vkhex.env.default_config()``. Copied, never modified.
     """
-    cfg = env_lib.default_config()
+    cfg = env_lib.default_config() if base is None else ml_collections.ConfigDict(base.to_dict())
     cfg.noise.enabled = randomize
     cfg.push.enabled = randomize
     cfg.randomization.enabled = randomize
@@ -99,6 +104,8 @@ def make_rollout(
                 "offsets": sim.gait.offsets,
                 "qpos": sim.data.qpos,
                 "x": sim.data.qpos[:3],
+                # The target this step tracked: with command.mode "ramp" it moves.
+                "command": sim.command,
                 # Summed here, not read from the nominal mj_model, so CoT uses the
                 # randomized mass of each rollout.
                 "mass": jp.sum(env.sys.body_mass),
@@ -344,3 +351,150 @@ def tracking_range(rows: Sequence[dict[str, Any]], tolerance: float = 0.15) -> d
         "speeds": passing,
         "contiguous": all(ok[idx[0] : idx[-1] + 1]),
     }
+
+
+def sweep_policy(
+    env: VkHexEnv,
+    run: Rollout,
+    speeds: Sequence[float],
+    *,
+    seeds: Sequence[int] = (0,),
+    warmup_seconds: float = 2.0,
+) -> list[dict[str, Any]]:
+    """A policy at many commanded speeds (+x), all in one ``run`` call.
+
+    run: ``make_rollout(env, policy, ...)``. Keys as in ``sweep_speeds``
+    (``PRNGKey(seed)`` folded with the speed's index), so with ``randomize`` a
+    policy and a rhythmic gait at the same speed and seed meet the same model.
+    Returns one row per speed: cmd (m/s), num_rollouts and ``aggregate`` figures.
+    """
+    keys = [jax.random.fold_in(jax.random.PRNGKey(s), i) for i in range(len(speeds)) for s in seeds]
+    commands = [jp.array([v, 0.0, 0.0], jp.float32) for v in speeds for _ in seeds]
+    traj = jax.tree.map(np.asarray, run(jp.stack(keys), jp.stack(commands)))
+    num_steps = traj["done"].shape[0]
+    warmup = min(int(round(warmup_seconds / env.dt)), num_steps // 2)
+    per = summarize(traj, float(np.sum(env.mj_model.body_mass)), env.dt, warmup)
+    n = len(seeds)
+    rows = []
+    for i, v in enumerate(speeds):
+        row: dict[str, Any] = {"cmd": float(v), **aggregate(per[i * n : (i + 1) * n])}
+        row["num_rollouts"] = n
+        rows.append(row)
+    return rows
+
+
+def speed_status(row: dict[str, Any], tolerance: float = 0.15) -> str:
+    """Why a sweep row's CoT is (not) comparable: "ok" (``tracks``), else
+    "step_too_long" (not run), "fell" (any rollout) or "speed_error"."""
+    if "skipped" in row:
+        return "step_too_long"
+    if row.get("fell", True):
+        return "fell"
+    return "ok" if tracks(row, tolerance) else "speed_error"
+
+
+# Weight of the duty-factor term in ``gait_distance`` (the offsets get 1 - this).
+# Duty is what the paper reads off Fig. 10 first ("a different duty cycle and
+# phase difference"), and unlike the offsets it does not depend on which of
+# several equivalent leg orders a gait uses, so it gets half the weight although
+# it is one number of six.
+GAIT_DISTANCE_DUTY_WEIGHT = 0.5
+
+
+def gait_distance(
+    duty: float,
+    offsets: Sequence[float],
+    name: str,
+    duty_weight: float = GAIT_DISTANCE_DUTY_WEIGHT,
+) -> float:
+    """Distance of a gait (P_swing, offsets of legs 2..6) to ``gait.RHYTHMIC_GAITS[name]``.
+
+    d = sqrt(w (P - P_g)^2 + (1 - w) mean_i wrap(Δφ_i - Δφ_g,i)^2), in cycles:
+    duty and offsets are both fractions of the gait cycle; wrap takes the signed
+    shortest way round the circle, [-1/2, 1/2). w = duty_weight. Between the
+    rhythmic gaits themselves (w = 1/2) d is 0.18 (wave-quadruped), 0.26
+    (quadruped-tripod) and 0.32 (wave-tripod).
+    """
+    duty_g, offsets_g = gait.RHYTHMIC_GAITS[name]
+    diff = np.asarray(offsets, np.float64) - np.asarray(offsets_g, np.float64)
+    wrapped = diff - np.floor(diff + 0.5)
+    sq = duty_weight * (duty - duty_g) ** 2 + (1.0 - duty_weight) * np.mean(wrapped**2)
+    return float(np.sqrt(sq))
+
+
+def nearest_gait(
+    duty: float, offsets: Sequence[float], duty_weight: float = GAIT_DISTANCE_DUTY_WEIGHT
+) -> tuple[str, float, dict[str, float]]:
+    """(name, distance, {name: distance}) of the rhythmic gait nearest by ``gait_distance``."""
+    dists = {n: gait_distance(duty, offsets, n, duty_weight) for n in gait.RHYTHMIC_GAITS}
+    name = min(dists, key=dists.get)
+    return name, dists[name], dists
+
+
+def gait_match_radius(duty_weight: float = GAIT_DISTANCE_DUTY_WEIGHT) -> float:
+    """Half the smallest ``gait_distance`` between two rhythmic gaits (0.091 at w = 1/2).
+
+    A gait within it of a rhythmic gait is "like" that gait in a strong sense: by
+    the triangle inequality no other rhythmic gait can be as near.
+    """
+    names = list(gait.RHYTHMIC_GAITS)
+    return 0.5 * min(
+        gait_distance(*gait.RHYTHMIC_GAITS[a], b, duty_weight)
+        for i, a in enumerate(names)
+        for b in names[i + 1 :]
+    )
+
+
+def _circular_mean(x: np.ndarray, axis: int = 0) -> np.ndarray:
+    """Circular mean of phases in cycles, into [0, 1)."""
+    return (np.angle(np.mean(np.exp(2j * np.pi * x), axis=axis)) / (2 * np.pi)) % 1.0
+
+
+def gait_cycles(
+    traj: dict[str, np.ndarray],
+    dt: float,
+    cycle_time: float,
+    b: int = 0,
+    duty_weight: float = GAIT_DISTANCE_DUTY_WEIGHT,
+) -> list[dict[str, Any]]:
+    """Per-gait-cycle figures of rollout b of ``make_rollout`` output ([T, B, ...]).
+
+    The reference clock (leg 1) starts at 0 and runs at 1/cycle_time, so cycle k
+    is [k T, (k + 1) T): leg 1 lifts off at the start of each; a trailing partial
+    cycle is left out. Per cycle: t_start, t_end (s); command and speed, the mean
+    commanded and measured speed along the heading (m/s); duty, the mean latched
+    P_swing over legs and time; offsets, the circular mean of the realized offsets
+    of legs 2..6 (cycles); swing_fraction [6], the time share each leg swung;
+    nearest_gait, distance and distances (``nearest_gait``); close, distance <=
+    ``gait_match_radius``; fell, whether a termination happened in or before the
+    cycle.
+    """
+    radius = gait_match_radius(duty_weight)
+    per = int(round(cycle_time / dt))
+    num = traj["done"].shape[0] // per
+    fell_by = np.cumsum(np.asarray(traj["done"])[:, b] > 0) > 0
+    out = []
+    for k in range(num):
+        w = slice(k * per, (k + 1) * per)
+        duty = float(np.mean(traj["duty"][w, b]))
+        offsets = [float(x) for x in _circular_mean(np.asarray(traj["offsets"][w, b, 1:]))]
+        name, dist, dists = nearest_gait(duty, offsets, duty_weight)
+        row = {
+            "cycle": k,
+            "t_start": k * per * dt,
+            "t_end": (k + 1) * per * dt,
+            "speed": float(np.mean(traj["speed"][w, b])),
+            "duty": duty,
+            "offsets": offsets,
+            "swing_fraction": [float(x) for x in np.mean(traj["swing"][w, b], axis=0)],
+            "nearest_gait": name,
+            "distance": dist,
+            "distances": dists,
+            "close": dist <= radius,
+            "fell": bool(fell_by[w.stop - 1]),
+        }
+        if "command" in traj:
+            cmd = np.asarray(traj["command"][w, b, :2])
+            row["command"] = float(np.mean(np.linalg.norm(cmd, axis=-1)))
+        out.append(row)
+    return out

@@ -20,6 +20,16 @@ step, so `grad_updates_per_step=1` gives one gradient step per N transitions
 transition is replayed on average. `env_steps` counts transitions (all envs,
 all action repeats), like Brax's `num_timesteps`.
 
+Devices: the loop runs data-parallel over a mesh of `devices` (default all of
+`jax.devices()`; see vkhex.agents.parallel): env states and the replay ring are
+split along the envs, parameters replicated, each gradient step is on the global
+`batch_size` minibatch split along the batch. `num_envs` and `batch_size` are
+global and must divide by the number of devices. One device is the mesh of one.
+
+Replay: a ring of `buffer_size // num_envs` rows of one vectorized step each
+(vkhex.agents.replay.EnvRingState); a sample is a uniform row and an env drawn
+stratified over the batch (`replay.env_ring_indices`).
+
 Episode ends: a terminated transition has discount 0; a time-limit truncation
 (`state.info['truncation']` from Brax's EpisodeWrapper) keeps discount 1 and
 bootstraps from the true final observation, which `FinalObsAutoResetWrapper`
@@ -28,8 +38,8 @@ saves in `state.info['final_obs']` before the auto-reset replaces `obs`.
 
 import math
 import time
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jp
@@ -39,7 +49,7 @@ from brax.envs.base import Env, State
 from brax.training.acme import running_statistics
 from flax import struct
 
-from vkhex.agents import losses
+from vkhex.agents import losses, parallel
 from vkhex.agents.config import OffPolicyConfig, networks_from_config
 from vkhex.agents.networks import (
     NormalizerParams,
@@ -48,7 +58,13 @@ from vkhex.agents.networks import (
     PolicyParams,
     make_inference_fn,
 )
-from vkhex.agents.replay import ReplayState, Transition, replay_init, replay_insert, replay_sample
+from vkhex.agents.replay import (
+    EnvRingState,
+    Transition,
+    env_ring_indices,
+    env_ring_init,
+    env_ring_insert,
+)
 from vkhex.agents.wrappers import RandomizationFn, transition_from_step, wrap_env
 
 Metrics = dict[str, Any]
@@ -67,7 +83,7 @@ class TrainState:
     critic_opt_state: optax.OptState
     alpha_opt_state: optax.OptState
     normalizer: NormalizerParams
-    buffer: ReplayState
+    buffer: EnvRingState  # leaves [buffer_size // num_envs, num_envs, ...]
     env_state: State
     rng: jax.Array
     env_steps: jax.Array  # int32 [], env transitions collected (wraps past 2**31)
@@ -99,29 +115,65 @@ InitFn = Callable[[jax.Array], TrainState]
 TrainChunkFn = Callable[[TrainState, int], tuple[TrainState, Metrics]]
 
 
+class Trainer(NamedTuple):
+    """What `make_trainer` builds: the jitted functions and where their state lives."""
+
+    init_fn: InitFn
+    train_chunk: TrainChunkFn
+    mesh: jax.sharding.Mesh
+    state_shardings: Any  # a TrainState of NamedShardings
+
+    def shard(self, state: TrainState) -> TrainState:
+        """`state` (e.g. restored from a checkpoint) placed as train_chunk takes it."""
+        return jax.device_put(state, self.state_shardings)
+
+
 def make_train(
     env: Env,
     config: OffPolicyConfig,
     randomization_fn: RandomizationFn | None = None,
+    devices: Sequence[jax.Device] | None = None,
 ) -> tuple[InitFn, TrainChunkFn]:
     """Builds the jitted `init_fn(rng)` and `train_chunk(state, num_iterations)`.
 
     env: an unwrapped, unbatched Brax Env (obs [O], action [A] in [-1, 1]).
+    devices: the mesh (default `jax.devices()`); see `make_trainer`.
     train_chunk runs `num_iterations` loop iterations (see module docstring) as
     one `lax.scan`; num_iterations is static (one compile per distinct value).
     Off CPU the input state's buffers are donated: use only the returned state.
+    train_chunk takes the state as init_fn places it; a state committed
+    elsewhere (e.g. restored) goes through `make_trainer(...).shard` first.
     Returned metrics are float32 scalars: `losses/*`, `charts/*`, and the chunk
     mean of every `state.metrics` entry of the env under its own name.
     """
+    trainer = make_trainer(env, config, randomization_fn, devices)
+    return trainer.init_fn, trainer.train_chunk
+
+
+def make_trainer(
+    env: Env,
+    config: OffPolicyConfig,
+    randomization_fn: RandomizationFn | None = None,
+    devices: Sequence[jax.Device] | None = None,
+) -> Trainer:
+    """`make_train`'s functions with their mesh and state shardings.
+
+    Raises ValueError when num_envs or batch_size does not divide by len(devices).
+    """
     cfg = config
-    train_env = wrap_env(
+    mesh = parallel.make_mesh(devices)
+    num_devices = mesh.devices.size
+    parallel.check_divisible(cfg.num_envs, cfg.batch_size, num_devices)
+    train_env = parallel.wrap_env_sharded(
         env,
         cfg.num_envs,
+        num_devices,
         cfg.episode_length,
         cfg.action_repeat,
         randomization_fn,
         key=jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 1),
     )
+    env_reset, env_step = parallel.sharded_env_fns(train_env, mesh)
     obs_size, action_size = env.observation_size, env.action_size
     if not isinstance(obs_size, int):
         raise NotImplementedError("off-policy agents need a flat observation vector")
@@ -166,16 +218,20 @@ def make_train(
             critic_opt_state=critic_tx.init(critic_params),
             alpha_opt_state=alpha_tx.init(log_alpha),
             normalizer=running_statistics.init_state(obs0),
-            buffer=replay_init(example, cfg.buffer_size),
-            env_state=train_env.reset(jax.random.split(k_env, cfg.num_envs)),
+            buffer=env_ring_init(example, cfg.buffer_size, cfg.num_envs),
+            env_state=env_reset(jax.random.split(k_env, cfg.num_envs)),
             rng=k_state,
             env_steps=jp.zeros((), jp.int32),
             update_steps=jp.zeros((), jp.int32),
         )
 
+    def sample(buffer: EnvRingState, key: jax.Array) -> Transition:
+        row, env_index = env_ring_indices(key, buffer.size, cfg.batch_size, cfg.num_envs)
+        return parallel.sharded_gather(mesh, buffer.data, row, env_index, cfg.num_envs)
+
     def sac_grad_step(ts: TrainState, key: jax.Array) -> tuple[TrainState, dict]:
         k_sample, k_alpha, k_critic, k_actor = jax.random.split(key, 4)
-        batch = replay_sample(ts.buffer, k_sample, cfg.batch_size)
+        batch = sample(ts.buffer, k_sample)
         # Critic and actor use the coefficient from before this step's alpha update (SB3).
         alpha = jp.exp(ts.log_alpha)
         log_alpha, alpha_opt_state = ts.log_alpha, ts.alpha_opt_state
@@ -231,7 +287,7 @@ def make_train(
 
     def td3_grad_step(ts: TrainState, key: jax.Array) -> tuple[TrainState, dict]:
         k_sample, k_critic = jax.random.split(key)
-        batch = replay_sample(ts.buffer, k_sample, cfg.batch_size)
+        batch = sample(ts.buffer, k_sample)
         (critic_loss, c_aux), grad = jax.value_and_grad(losses.td3_critic_loss, has_aux=True)(
             ts.critic_params,
             nets,
@@ -301,13 +357,13 @@ def make_train(
         action = nets.explore(nets.actor_apply(ts.normalizer, ts.actor_params, obs), k_act)
         random_action = jax.random.uniform(k_random, action.shape, minval=-1.0, maxval=1.0)
         action = jp.where(ts.env_steps < cfg.learning_starts, random_action, action)
-        nstate = train_env.step(ts.env_state, action)
+        nstate = env_step(ts.env_state, action)
         transition = transition_from_step(obs, action, nstate)
         normalizer = ts.normalizer
         if cfg.normalize_observations:
             normalizer = running_statistics.update(normalizer, obs)
         ts = ts.replace(
-            buffer=replay_insert(ts.buffer, transition),
+            buffer=env_ring_insert(ts.buffer, transition),
             normalizer=normalizer,
             env_state=nstate,
             rng=rng,
@@ -345,16 +401,29 @@ def make_train(
         metrics["charts/episodes"] = total["episodes"]
         metrics["charts/episode_reward"] = total["episode_reward_sum"] / n_episodes
         metrics["charts/episode_length"] = total["episode_length_sum"] / n_episodes
-        metrics["charts/buffer_size"] = ts.buffer.size.astype(jp.float32)
+        metrics["charts/buffer_size"] = ts.buffer.num_transitions.astype(jp.float32)
         return ts, metrics
 
     nstate_metric_keys = tuple(
         jax.eval_shape(
-            lambda: train_env.reset(jax.random.split(jax.random.PRNGKey(0), cfg.num_envs))
+            lambda: env_reset(jax.random.split(jax.random.PRNGKey(0), cfg.num_envs))
         ).metrics.keys()
     )
+    shardings = parallel.train_state_shardings(mesh, jax.eval_shape(init_fn, jax.random.PRNGKey(0)))
+    rep = parallel.replicated(mesh)
     donate = () if jax.default_backend() == "cpu" else (0,)
-    return jax.jit(init_fn), jax.jit(train_chunk, static_argnums=1, donate_argnums=donate)
+    return Trainer(
+        init_fn=jax.jit(init_fn, in_shardings=rep, out_shardings=shardings),
+        train_chunk=jax.jit(
+            train_chunk,
+            static_argnums=1,
+            donate_argnums=donate,
+            in_shardings=(shardings,),
+            out_shardings=(shardings, rep),
+        ),
+        mesh=mesh,
+        state_shardings=shardings,
+    )
 
 
 def make_evaluator(
@@ -417,6 +486,7 @@ def train(
     checkpoint_fn: Callable[[int, TrainState], None] | None = None,
     init_state: TrainState | None = None,
     randomization_fn: RandomizationFn | None = None,
+    devices: Sequence[jax.Device] | None = None,
 ) -> tuple[Callable[..., Any], PolicyParams, Metrics]:
     """Trains for config.num_timesteps env transitions; returns (make_policy, params, metrics).
 
@@ -425,14 +495,19 @@ def train(
     `progress_fn(env_steps, metrics)`, `checkpoint_fn(env_steps, state)`.
     `init_state` (e.g. a state given to checkpoint_fn) resumes from its env_steps.
     `params` is `(normalizer, actor_params)` for `make_policy(params, deterministic)`.
+    devices: the mesh, default `jax.devices()` (see make_trainer).
     """
-    init_fn, train_chunk = make_train(env, config, randomization_fn)
+    trainer = make_trainer(env, config, randomization_fn, devices)
+    init_fn, train_chunk = trainer.init_fn, trainer.train_chunk
     nets = networks_from_config(config, env.observation_size, env.action_size)
     evaluate = None
     if config.num_eval_envs > 0:
         evaluate = make_evaluator(eval_env or env, nets, config, randomization_fn)
     eval_key = jax.random.fold_in(jax.random.PRNGKey(config.seed), 3)
-    state = init_state if init_state is not None else init_fn(jax.random.PRNGKey(config.seed))
+    if init_state is not None:
+        state = trainer.shard(init_state)
+    else:
+        state = init_fn(jax.random.PRNGKey(config.seed))
 
     spi = config.steps_per_iteration
     chunk = max(1, config.eval_every // spi)
