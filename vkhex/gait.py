@@ -68,7 +68,10 @@ def default_config() -> ml_collections.ConfigDict:
     cfg.duty_max = 0.55
     # Step length range, m: the action's last entry maps onto [0, step_length_max].
     # 0.6 m/s (the paper's top training speed) in a tripod at T = 0.8 s needs
-    # s = v * T_st = 0.24 m; neighbouring feet then still clear each other.
+    # s = v * T_st = 0.24 m. Measured (eval.gait_sweep): beyond ~0.236 m steps in the
+    # tripod and quadruped (0.213 m in the wave) neighbouring legs touch and the
+    # self-collision termination ends the run, so the top of this range is reachable
+    # only by gaits that keep neighbours out of phase less.
     cfg.step_length_max = 0.25
     return cfg
 

@@ -1,0 +1,113 @@
+"""The four training entry points: --help, tiny runs that checkpoint and reload, resume.
+
+The tiny runs compile a full trainer each (about a minute apiece on 2 CPU cores), so
+they are `slow`; --help and the argument parsing are fast.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from vkhex import experiment, layout, policy
+
+ALGOS = ("sac", "td3", "ddpg", "ppo")
+TINY_ENV = ["--env.episode_length=20"]
+TINY = {
+    "sac": [
+        "--preset",
+        "paper",
+        "--num_envs",
+        "4",
+        "--num_timesteps",
+        "200",
+        "--eval_every",
+        "100",
+        "--agent.learning_starts=40",
+        "--agent.num_eval_envs=2",
+    ],
+    "ppo": [
+        "--preset",
+        "cpu",
+        "--num_envs",
+        "8",
+        "--num_timesteps",
+        "1000",
+        "--agent.num_evals=2",
+        "--agent.num_eval_envs=2",
+        "--agent.batch_size=8",
+        "--agent.num_minibatches=4",
+        "--agent.unroll_length=4",
+    ],
+}
+TINY["td3"] = TINY["ddpg"] = TINY["sac"]
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_help(algo):
+    out = subprocess.run(
+        [sys.executable, "-m", f"train.{algo}", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 0, out.stderr
+    for flag in ("--num_envs", "--num_timesteps", "--seed", "--out", "--preset", "--resume"):
+        assert flag in out.stdout
+    assert "--env.KEY=VALUE" in out.stdout
+
+
+def test_env_overrides_parse_and_reject_typos():
+    args = experiment.parse_args(
+        "sac",
+        ["--env.reward.vel_k=4", "--env.push.enabled", "False", "--agent.batch_size=8"],
+        ("paper",),
+    )
+    assert args.env_overrides == (("reward.vel_k", 4), ("push.enabled", False))
+    assert args.agent_overrides == (("batch_size", 8),)
+    from vkhex import env as vkenv
+
+    cfg = experiment.apply_overrides(vkenv.default_config(), args.env_overrides)
+    assert cfg.reward.vel_k == 4.0 and isinstance(cfg.reward.vel_k, float)
+    assert cfg.push.enabled is False
+    with pytest.raises(KeyError):
+        experiment.apply_overrides(vkenv.default_config(), (("reward.vel_kk", 1.0),))
+
+
+def _train(algo, out, *extra):
+    cmd = [sys.executable, "-m", f"train.{algo}", *TINY[algo], *TINY_ENV, "--out", str(out), *extra]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-4000:]
+    return res
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ALGOS)
+def test_tiny_run_checkpoints_and_reloads(algo, tmp_path):
+    run = tmp_path / algo
+    _train(algo, run)
+    record = json.loads((run / "config.json").read_text())
+    assert record["algorithm"] == algo
+    assert (run / "metrics.jsonl").read_text().strip()
+    pi = policy.load_policy(run)
+    obs = np.random.default_rng(0).normal(size=(5, layout.OBS_SIZE)).astype(np.float32)
+    act = np.asarray(pi(obs))
+    assert act.shape == (5, layout.ACTION_SIZE)
+    assert np.all(np.isfinite(act)) and np.all(np.abs(act) <= 1.0)
+
+
+@pytest.mark.slow
+def test_sac_resume_continues_from_saved_step(tmp_path):
+    run = tmp_path / "sac"
+    _train("sac", run)
+    steps_before = [json.loads(line)["step"] for line in (run / "metrics.jsonl").open()]
+    res = _train("sac", run, "--resume", str(run), "--num_timesteps", "400")
+    assert "resumed from env step 200" in res.stdout
+    steps = [json.loads(line)["step"] for line in (run / "metrics.jsonl").open()]
+    after = steps[len(steps_before) :]
+    assert after and min(after) > max(steps_before), (steps_before, after)
+    assert max(after) == 400
