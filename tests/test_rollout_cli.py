@@ -165,7 +165,11 @@ def _renderer_or_skip(mj_model):
     try:
         mujoco.Renderer(mj_model, height=8, width=8).close()
     except Exception as e:  # noqa: BLE001 - any GL failure means "no backend here"
-        pytest.skip(f"no OpenGL backend for MuJoCo (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): {e}")
+        why = f"no OpenGL backend for MuJoCo (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): {e}"
+        # .ci/run installs Mesa's EGL, so in CI a missing backend is a failure.
+        if os.environ.get("CI"):
+            raise AssertionError(why) from e
+        pytest.skip(why)
     return render
 
 
