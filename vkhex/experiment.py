@@ -22,7 +22,6 @@ import datetime
 import json
 import math
 import pathlib
-import signal
 import subprocess
 import sys
 import time
@@ -339,11 +338,9 @@ def run(algorithm: str, argv: Sequence[str] | None = None) -> pathlib.Path:
         f"run dir {run_dir}",
         flush=True,
     )
-    previous = signal.getsignal(signal.SIGINT)
     try:
         backend.train(ctx)
     finally:
-        signal.signal(signal.SIGINT, previous)
         logger.close()
         ctx.checkpointer.close()
     print(f"done: {run_dir}", flush=True)

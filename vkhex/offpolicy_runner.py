@@ -86,7 +86,8 @@ def train(ctx: experiment.RunContext) -> None:
     total *= max(1, cfg.eval_every // spi) * spi
     start = int(init_state.env_steps) if init_state is not None else 0
     progress = ctx.progress_factory(total, start)
-    last = {"state": None, "saved": -1}
+    # Every chunk is checkpointed, so Ctrl-C loses at most the chunk in flight.
+    last = {"saved": -1}
 
     def progress_fn(step: int, metrics: dict[str, float]) -> None:
         ctx.logger.log(step, metrics)
@@ -95,7 +96,7 @@ def train(ctx: experiment.RunContext) -> None:
     def checkpoint_fn(step: int, state: offpolicy.TrainState) -> None:
         saved = state if with_buffer else _strip_buffer(state)
         ctx.checkpointer.save(step, saved, state.policy_params)
-        last.update(state=state, saved=step)
+        last["saved"] = step
 
     try:
         offpolicy.train(
