@@ -51,6 +51,7 @@ class RunArgs:
     resume: str | None = None
     eval_every: int | None = None
     checkpoint_buffer: bool = True
+    distributed: bool = False
     env_overrides: tuple[tuple[str, Any], ...] = ()
     agent_overrides: tuple[tuple[str, Any], ...] = ()
 
@@ -91,6 +92,12 @@ def parse_args(algorithm: str, argv: Sequence[str] | None, presets: Sequence[str
         action="store_false",
         help="leave the replay buffer out of checkpoints (resume refills it)",
     )
+    p.add_argument(
+        "--distributed",
+        action="store_true",
+        help="multi-host: jax.distributed.initialize() from VKHEX_*/JAX_* env vars or the "
+        "cluster (docs/multi_gpu.md)",
+    )
     args, rest = p.parse_known_args(argv)
     env_ov, agent_ov = [], []
     i = 0
@@ -118,6 +125,7 @@ def parse_args(algorithm: str, argv: Sequence[str] | None, presets: Sequence[str
         resume=args.resume,
         eval_every=args.eval_every,
         checkpoint_buffer=args.checkpoint_buffer,
+        distributed=args.distributed,
         env_overrides=tuple(env_ov),
         agent_overrides=tuple(agent_ov),
     )
@@ -317,6 +325,10 @@ def run(algorithm: str, argv: Sequence[str] | None = None) -> pathlib.Path:
         from vkhex import offpolicy_runner as backend
 
     args = parse_args(algorithm, argv, backend.preset_names())
+    if args.distributed:  # before anything asks JAX for its backend
+        from vkhex.agents import parallel
+
+        parallel.initialize_distributed()
     resume_cfg = read_config(args.resume) if args.resume else None
     preset = resume_cfg["preset"] if resume_cfg else resolve_preset(args.preset)
     run_dir = pathlib.Path(args.resume or args.out or default_run_dir(algorithm))
