@@ -92,16 +92,17 @@ PRESETS: dict[str, OffPolicyConfig] = {
     # batches, several updates per vectorized step, a buffer holding ~1000 vectorized steps,
     # automatic entropy tuning.
     # The 2-core CPU default (`python -m train.sac` with no flags): a few envs and
-    # several gradient steps per vectorized step, sized to finish in minutes.
+    # two gradient steps per vectorized step, sized to finish in minutes (measured
+    # ~130 env steps/s with 4 gradient steps on a contended 2-core CPU).
     "cpu": OffPolicyConfig(
         num_envs=32,
-        num_timesteps=300_000,
+        num_timesteps=100_000,
         batch_size=256,
-        grad_updates_per_step=4,
+        grad_updates_per_step=2,
         learning_starts=5_000,
         alpha=None,
         init_alpha=0.1,
-        eval_every=30_000,
+        eval_every=20_000,
         num_eval_envs=8,
     ),
     "fast": OffPolicyConfig(
