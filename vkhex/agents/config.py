@@ -92,11 +92,11 @@ PRESETS: dict[str, OffPolicyConfig] = {
     # batches, several updates per vectorized step, a buffer holding ~1000 vectorized steps,
     # automatic entropy tuning.
     # The 2-core CPU default (`python -m train.sac` with no flags): a few envs and
-    # two gradient steps per vectorized step, sized to finish in minutes (measured
-    # ~130 env steps/s with 4 gradient steps on a contended 2-core CPU).
+    # two gradient steps per vectorized step, sized to finish in minutes (measured:
+    # 100k steps in 3 min 56 s on an idle 2-core CPU, compile included).
     "cpu": OffPolicyConfig(
         num_envs=32,
-        num_timesteps=100_000,
+        num_timesteps=250_000,
         batch_size=256,
         grad_updates_per_step=2,
         learning_starts=5_000,
