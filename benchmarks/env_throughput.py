@@ -58,13 +58,9 @@ _COMPILE_EVENTS = (
     "/jax/core/compile/backend_compile_duration",
 )
 WARMUP_CALLS = 2
-# jaxlib 0.10.2's batched CPU LAPACK kernels (MJX's Newton solver calls Cholesky,
-# lapack_spotrf_ffi) split the batch over XLA:CPU's intra-op pool and block a pool
-# thread until the pieces finish; when as many of them run at once as the pool has
-# threads, nothing is left to run the pieces and the process hangs. The pool is
-# sized from the CPU count (2 here), and three default runs hung at B=128. PJRT_NPROC
-# sizes the pool; the extra threads sleep unless there is work for them.
-MIN_CPU_POOL_THREADS = 16
+# PJRT_NPROC (the XLA:CPU pool size) is set by `import vkhex`, against jaxlib
+# 0.10.2's CPU LAPACK deadlock that hung three default runs at B=128 here; see
+# vkhex/__init__.py and benchmarks/README.md.
 
 
 @dataclasses.dataclass(frozen=True)
@@ -355,8 +351,6 @@ def _parse(argv: Sequence[str] | None) -> Args:
 
 def main(argv: Sequence[str] | None = None) -> None:
     args = _parse(argv)
-    # Before the first JAX call creates the CPU client; a caller's own setting wins.
-    os.environ.setdefault("PJRT_NPROC", str(max(MIN_CPU_POOL_THREADS, os.cpu_count() or 1)))
     result = run_benchmark(
         args.batch_sizes,
         args.steps,

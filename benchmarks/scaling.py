@@ -36,8 +36,6 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-MIN_CPU_POOL_THREADS = 16  # see vkhex/__init__.py: jaxlib's CPU LAPACK deadlock
-
 
 @dataclasses.dataclass(frozen=True)
 class Args:
@@ -210,8 +208,8 @@ def _parse(argv: Sequence[str] | None) -> Args:
 
 def main(argv: Sequence[str] | None = None) -> None:
     args = _parse(argv)
-    # Both are read when JAX creates its backends (the first device query), not at import.
-    os.environ.setdefault("PJRT_NPROC", str(max(MIN_CPU_POOL_THREADS, os.cpu_count() or 1)))
+    # Read when JAX creates its backends (the first device query), not at import;
+    # PJRT_NPROC is set by `import vkhex` (vkhex/__init__.py).
     if args.cpu_devices:
         os.environ["JAX_PLATFORMS"] = "cpu"
         flag = f"--xla_force_host_platform_device_count={args.cpu_devices}"

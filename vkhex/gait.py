@@ -34,13 +34,12 @@ Everything here is for one robot (six legs); vmap over environments.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-
 import jax
 import jax.numpy as jp
 import ml_collections
 from flax import struct
 
+from vkhex import layout
 from vkhex.constants import NUM_LEGS
 
 ACTION_SIZE = 1 + (NUM_LEGS - 1) + 1  # duty, offsets of legs 2..6, step length
@@ -158,20 +157,8 @@ class GaitState:
     liftoff: jax.Array
 
 
-RHYTHMIC_GAITS: Mapping[str, tuple[float, tuple[float, ...]]] = {
-    # name -> (P_swing, offsets Δφ of legs 2..6 = RM, RR, LR, LM, LF, cycles).
-    # With eq. 2 (c_i = c_1 + Δφ_i) an offset puts a leg *ahead* of leg 1, so a
-    # leg with offset Δφ lifts off (1 - Δφ) T after leg 1; the lift-off times
-    # are given in the comments.
-    # Tripod: {RF, RR, LM} lift off at 0, {RM, LR, LF} half a cycle later.
-    "tripod": (1 / 2, (1 / 2, 0.0, 1 / 2, 0.0, 1 / 2)),
-    # Tetrapod: pairs {RF, LR} lift off at 0, {RR, LM} at 1/3, {RM, LF} at 2/3:
-    # a back-to-front wave on each side; no two neighbouring legs swing together.
-    "quadruped": (1 / 3, (1 / 3, 2 / 3, 0.0, 2 / 3, 1 / 3)),
-    # Wave: one leg at a time, back to front on each side; lift-off at
-    # RF 0, LR 1/6, LM 2/6, LF 3/6, RR 4/6, RM 5/6.
-    "wave": (1 / 6, (1 / 6, 2 / 6, 5 / 6, 4 / 6, 3 / 6)),
-}
+# The table is declared once, in pure Python, for this planner and the NumPy runtime.
+RHYTHMIC_GAITS = layout.RHYTHMIC_GAITS
 
 
 def wrap01(x: jax.Array) -> jax.Array:

@@ -12,15 +12,10 @@ from typing import Any
 
 import numpy as np
 
+from vkhex import layout
 from vkhex.constants import NUM_LEGS
 
-# Same table as vkhex.gait.RHYTHMIC_GAITS (tests/test_deploy.py ties the two):
-# name -> (P_swing, offsets of legs 2..6 = RM, RR, LR, LM, LF, cycles).
-RHYTHMIC_GAITS: Mapping[str, tuple[float, tuple[float, ...]]] = {
-    "tripod": (1 / 2, (1 / 2, 0.0, 1 / 2, 0.0, 1 / 2)),
-    "quadruped": (1 / 3, (1 / 3, 2 / 3, 0.0, 2 / 3, 1 / 3)),
-    "wave": (1 / 6, (1 / 6, 2 / 6, 5 / 6, 4 / 6, 3 / 6)),
-}
+RHYTHMIC_GAITS = layout.RHYTHMIC_GAITS  # one table, pure Python (vkhex/layout.py)
 
 
 @dataclasses.dataclass(frozen=True)
