@@ -1,10 +1,14 @@
 """Does a trained policy walk? Speed tracking at several commands, one jitted call.
 
     python -m eval.track RUN_DIR [--speeds 0.1,0.2,0.3,0.4] [--seconds 8] [--randomize]
-                                 [--seeds 0,1] [--json PATH]
+                                 [--seeds 0,1] [--all-steps] [--json PATH]
 
 "Walks" (issue 4's criterion) = at every commanded speed, no rollout fell and the mean
 speed along the command is within --tolerance (default 15 %) of it.
+
+--all-steps evaluates every checkpoint the run kept (train with --keep_checkpoints N),
+one compilation for all, and reports the first that walks with its training wall
+time (``wall/seconds`` of the run's metrics, compile included): time to gait.
 """
 
 from __future__ import annotations
@@ -15,8 +19,25 @@ import pathlib
 
 import ml_collections
 
+from vkhex import checkpoint as ckpt
 from vkhex import experiment, policy, rollout
 from vkhex.env import VkHexEnv
+
+
+def _wall_seconds(run_dir: str) -> dict[int, float]:
+    """env step -> ``wall/seconds`` of the run's metrics rows (runs since 2026-12)."""
+    path = pathlib.Path(run_dir) / "metrics.jsonl"
+    out: dict[int, float] = {}
+    if not path.exists():
+        return out
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if "wall/seconds" in row:
+            out[int(row["step"])] = float(row["wall/seconds"])
+    return out
 
 
 def track(
@@ -26,24 +47,51 @@ def track(
     randomize: bool,
     seeds: list[int],
     tolerance: float,
+    all_steps: bool = False,
 ) -> dict:
+    """The newest checkpoint's tracking (``all_steps``: every checkpoint's, oldest first)."""
     record = experiment.read_config(run_dir)
     cfg = rollout.eval_config(randomize=randomize, base=ml_collections.ConfigDict(record["env"]))
     env = VkHexEnv(cfg)
-    pi = policy.load_policy(run_dir)
-    run = rollout.make_rollout(env, pi, round(seconds / env.dt), randomize=randomize)
-    rows = rollout.sweep_policy(env, run, speeds, seeds=seeds)
-    for row in rows:
-        row["tracks"] = rollout.tracks(row, tolerance)
-    return {
+    record, nets, _ = policy.load_policy_params(run_dir)
+    run = rollout.make_rollout(
+        env, policy.policy_apply(record, nets), round(seconds / env.dt), randomize=randomize
+    )
+    if all_steps:
+        checkpointer = ckpt.Checkpointer(run_dir)
+        steps = checkpointer.steps()
+        checkpointer.close()
+    else:
+        steps = [None]
+    wall = _wall_seconds(run_dir)
+    results = []
+    for step in steps:
+        _, _, params = policy.load_policy_params(run_dir, step)
+        rows = rollout.sweep_policy(env, run, speeds, seeds=seeds, params=params)
+        for row in rows:
+            row["tracks"] = rollout.tracks(row, tolerance)
+        results.append(
+            {
+                "step": step,
+                "wall_seconds": wall.get(step) if step is not None else None,
+                "walks": all(r["tracks"] for r in rows),
+                "rows": rows,
+            }
+        )
+    out = {
         "run_dir": str(run_dir),
         "algorithm": record["algorithm"],
         "randomize": randomize,
         "seconds": seconds,
         "tolerance": tolerance,
-        "walks": all(r["tracks"] for r in rows),
-        "rows": rows,
+        "walks": results[-1]["walks"],
+        "rows": results[-1]["rows"],
     }
+    if all_steps:
+        first = next((r for r in results if r["walks"]), None)
+        out["checkpoints"] = results
+        out["first_walking"] = first and {k: first[k] for k in ("step", "wall_seconds")}
+    return out
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -54,6 +102,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--randomize", action="store_true")
     p.add_argument("--seeds", default="0")
     p.add_argument("--tolerance", type=float, default=0.15)
+    p.add_argument("--all-steps", action="store_true", help="every kept checkpoint")
     p.add_argument("--json")
     a = p.parse_args(argv)
     out = track(
@@ -63,13 +112,23 @@ def main(argv: list[str] | None = None) -> None:
         a.randomize,
         [int(s) for s in a.seeds.split(",")],
         a.tolerance,
+        a.all_steps,
     )
+    for c in out.get("checkpoints", []):
+        speeds = " ".join(f"{r['mean_speed']:.3f}" for r in c["rows"])
+        falls = sum(bool(r.get("fell")) for r in c["rows"])
+        print(
+            f"step {c['step']:>12,}  wall {c['wall_seconds'] or float('nan'):7.0f} s  "
+            f"speeds {speeds}  fell at {falls} speeds  walks {c['walks']}"
+        )
     for r in out["rows"]:
         print(
             f"cmd {r['cmd']:.2f} m/s  speed {r['mean_speed']:.3f}  fell {r.get('fell_fraction')}  "
             f"cot {r.get('cot')}  duty {r.get('duty_factor')}  tracks {r['tracks']}"
         )
     print(f"walks: {out['walks']}")
+    if "first_walking" in out:
+        print(f"first walking checkpoint: {out['first_walking']}")
     if a.json:
         pathlib.Path(a.json).write_text(json.dumps(rollout.json_safe(out), indent=2))
 

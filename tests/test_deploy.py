@@ -34,7 +34,14 @@ FORBIDDEN = ("jax", "jaxlib", "flax", "brax", "mujoco", "optax", "orbax")
 
 @pytest.fixture(scope="module")
 def env_cfg():
-    return vkenv.default_config()
+    # The parity tolerances below were derived on this random-action sample with the
+    # first offset mapping (seam 0). The default seam maps the same actions to other
+    # gaits, some of which pass near the folded ankle, where the IK amplifies float32
+    # rounding (measured: tau max 0.30 N.m, median 5e-4). The seam itself is compared
+    # by test_action_mapping_matches_jax.
+    cfg = vkenv.default_config()
+    cfg.gait.offset_seam = 0.0
+    return cfg
 
 
 @pytest.fixture(scope="module")
@@ -167,6 +174,21 @@ def test_parity_float32(env_cfg, mj_model, inputs, numpy_run):
     assert err["feet"] < 1e-5
     assert err["q_des"] < 2e-3 and med["q_des"] < 1e-5
     assert err["tau"] < 5e-2 and med["tau"] < 2e-3
+
+
+def test_action_mapping_matches_jax():
+    """The default config's action <-> command mapping (offset seam included)."""
+    cfg = vkenv.default_config().gait
+    jgp, ngp = gait.GaitParams.from_config(cfg), dgait.GaitParams.from_config(cfg.to_dict())
+    assert ngp.offset_seam == jgp.offset_seam > 0.0
+    heading = np.array([0.6, 0.8])
+    for a in np.random.default_rng(4).uniform(-1.0, 1.0, (20, layout.ACTION_SIZE)):
+        jc = gait.action_to_command(jp.asarray(a, jp.float32), jp.asarray(heading), jgp)
+        nc = dgait.action_to_command(a, heading, ngp)
+        np.testing.assert_allclose(nc.offsets, np.asarray(jc.offsets), atol=1e-6)
+        np.testing.assert_allclose([nc.duty, nc.step_length], [jc.duty, jc.step_length], atol=1e-6)
+        back = dgait.command_to_action(nc, ngp)
+        np.testing.assert_allclose(back, np.asarray(gait.command_to_action(jc, jgp)), atol=2e-6)
 
 
 def test_pd_matches_jax(env_cfg):

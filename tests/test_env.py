@@ -90,6 +90,45 @@ def test_reward_is_the_sum_of_logged_terms(random_rollout):
         np.testing.assert_allclose(total, np.asarray(s.reward), rtol=1e-5, atol=1e-5)
 
 
+def test_living_never_pays_less_than_falling(env, wrapped, random_rollout):
+    """With lambda = "auto" every step alive earns >= 0 and a fall earns -alpha lambda, so
+    ending an episode early can never out-score staying up (rewards.py docstring)."""
+    rc = env.config.reward
+    lam = rewards.balance_lambda(rc)
+    assert rc.balance_lambda is None and lam == pytest.approx(rewards.penalty_bound(rc))
+    states, _ = random_rollout
+    reward = np.stack([np.asarray(s.reward) for s in states])
+    fell = np.stack([np.asarray(s.metrics["term/fell"]) for s in states]).astype(bool)
+    assert reward[~fell].min() >= 0.0
+
+    # A robot rolled past the limit falls on its next step: balance -alpha lambda plus
+    # that step's penalties, each within its bound.
+    _, _, step = wrapped
+    state = states[-1]
+    sim = state.pipeline_state
+    roll = 0.5 * (env.config.termination.max_roll + 0.2)
+    quat = jp.array([np.cos(roll), np.sin(roll), 0.0, 0.0])
+    a = env._root_qadr + 3
+    qpos = sim.data.qpos.at[:, a : a + 4].set(quat)
+    out = step(
+        state.replace(pipeline_state=sim.replace(data=sim.data.replace(qpos=qpos))),
+        jp.zeros((BATCH, layout.ACTION_SIZE)),
+    )
+    assert np.all(np.asarray(out.metrics["term/roll_pitch"]) == 1.0)
+    r = np.asarray(out.reward)
+    assert np.all(r <= -rc.fall_alpha * lam + 1e-4)
+    assert np.all(r >= -rc.fall_alpha * lam - lam - 1e-4)
+
+
+def test_penalty_bound_follows_the_scales():
+    rc = rewards.default_config()
+    assert rewards.penalty_bound(rc) == pytest.approx(0.1 + 0.3 * rc.cot_clip + 0.1 * 2 + 0.35)
+    rc.scales.vel = -2.0
+    assert rewards.penalty_bound(rc) == pytest.approx(2.0 + 0.3 * rc.cot_clip + 0.2 + 0.35)
+    rc.balance_lambda = 1.5
+    assert rewards.balance_lambda(rc) == 1.5
+
+
 def test_long_random_rollout_has_no_nan(random_rollout):
     states, _ = random_rollout
     for s in states:
@@ -100,7 +139,8 @@ def test_long_random_rollout_has_no_nan(random_rollout):
 
 
 def test_random_actions_fall_and_auto_reset(random_rollout):
-    """Random gaits fall quickly; the wrapper must then restart the episode."""
+    """Episodes end (the wrapper's 60-step limit, or a fall); the wrapper must then
+    restart them."""
     states, _ = random_rollout
     dones = np.stack([np.asarray(s.done) for s in states])
     assert dones.sum() > 0

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jp
 import numpy as np
@@ -52,6 +54,10 @@ def run_actions(gp):
 
     Returns (states before each substep, commands of each substep), leaves [T*SUBSTEPS, ...].
     """
+    return _make_run_actions(gp)
+
+
+def _make_run_actions(gp):
 
     def run(actions: jax.Array, headings: jax.Array):
         cmds = jax.vmap(gait.action_to_command, in_axes=(0, 0, None))(actions, headings, gp)
@@ -114,7 +120,9 @@ def test_action_command_roundtrip(gp):
     hi = gait.action_to_command(jp.ones(gait.ACTION_SIZE), heading, gp)
     np.testing.assert_allclose([lo.duty, hi.duty], [gp.duty_min, gp.duty_max], rtol=1e-6)
     np.testing.assert_allclose([lo.step_length, hi.step_length], [0.0, gp.step_length_max])
-    np.testing.assert_allclose(np.asarray(hi.offsets), 0.0)  # a = 1 wraps to offset 0
+    # Both ends of the offset interval are the seam, which no rhythmic gait uses.
+    np.testing.assert_allclose(np.asarray(hi.offsets), gp.offset_seam, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(lo.offsets), gp.offset_seam, atol=1e-6)
 
     for name, (duty, offsets) in gait.RHYTHMIC_GAITS.items():
         cmd = gait.rhythmic_command(name, 0.1, heading)
@@ -122,6 +130,9 @@ def test_action_command_roundtrip(gp):
         np.testing.assert_allclose(again.duty, duty, atol=1e-6)
         np.testing.assert_allclose(np.asarray(again.offsets), offsets, atol=1e-6)
         np.testing.assert_allclose(again.step_length, 0.1, atol=1e-6)
+        # Offsets inside the tanh range: a policy expresses them without saturating.
+        offsets_a = np.asarray(gait.command_to_action(cmd, gp))[1 : gait.NUM_LEGS]
+        assert np.max(np.abs(offsets_a)) <= 5.0 / 6.0 + 1e-6
 
 
 def test_phase_wraps_and_stays_in_range(gp, run_constant):
@@ -255,25 +266,48 @@ def _np_step(state: dict, cmd: dict, gp: gait.GaitParams, dt: float) -> dict:
         diff = (target - state["offsets"][i] + 0.5) % 1.0 - 0.5
         limit = gp.offset_slew_rate * dt
         new["offsets"][i] = (state["offsets"][i] + min(max(diff, -limit), limit)) % 1.0
-        new["clock"][i] = (ref + new["offsets"][i]) % 1.0
-        if new["clock"][i] < state["clock"][i]:
-            new["liftoff"][i] = -np.asarray(state["touchdown"][i])
+        new["clock"][i] = c = (ref + new["offsets"][i]) % 1.0
+        c_old, T = state["clock"][i], gp.cycle_time
+        lifted = c < c_old
+        if lifted:
+            end = state["support"][i] + state["support_velocity"][i] * (1.0 - c_old) * T
+            new["liftoff"][i] = _np_hold(end, gp)
             new["touchdown"][i] = touchdown
             new["duty"][i] = duty
+        p = new["duty"][i]
+        rate_td = touchdown if gp.live_support_speed else new["touchdown"][i]
+        v = -2.0 * rate_td / ((1.0 - p) * T)
+        new["support_velocity"][i] = v
+        if c >= p:  # in support after this step
+            if c_old < state["duty"][i] and not lifted:  # touched down during it
+                pos = new["touchdown"][i] + v * (c - p) * T
+            else:
+                pos = state["support"][i] + v * ((c - c_old) % 1.0) * T
+            new["support"][i] = _np_hold(pos, gp)
     return new
+
+
+def _np_hold(xy: np.ndarray, gp: gait.GaitParams) -> np.ndarray:
+    n = float(np.linalg.norm(xy))
+    reach = 0.5 * gp.step_length_max
+    return xy * min(1.0, reach / max(n, 1e-12))
 
 
 def _np_phase(clock: np.ndarray, duty: np.ndarray) -> np.ndarray:
     return np.where(clock < duty, clock / duty, 1.0 + (clock - duty) / (1.0 - duty))
 
 
-def test_matches_numpy_reference(gp, run_actions):
+@pytest.mark.parametrize("live", [False, True], ids=["latched", "live_support_speed"])
+def test_matches_numpy_reference(gp, run_actions, live):
     """One-step comparison along jitted, vmapped random-action rollouts."""
+    if live:
+        gp = dataclasses.replace(gp, live_support_speed=True)
+        run_actions = _make_run_actions(gp)
     actions, headings = _random_actions(np.random.default_rng(3), batch=4, ticks=100)
     states, cmds = run_actions(actions, headings)
     states = jax.tree.map(np.asarray, states)
     cmds = jax.tree.map(np.asarray, cmds)
-    fields = ("clock", "offsets", "duty", "touchdown", "liftoff")
+    fields = ("clock", "offsets", "duty", "touchdown", "liftoff", "support", "support_velocity")
     n_lift = 0
     for b in range(actions.shape[0]):
         for k in range(states.clock.shape[1] - 1):

@@ -14,12 +14,14 @@ from toy_env import PointMass
 from vkhex.agents import (
     PRESETS,
     OffPolicyConfig,
+    actor_policy_params,
     deterministic_policy,
     losses,
     make_config,
     make_evaluator,
     make_train,
     networks_from_config,
+    observation_sizes,
     replay,
     train,
     transition_from_step,
@@ -126,6 +128,67 @@ def test_networks_normalize_observations(loss_setup):
     want = (np.asarray(obs) - np.asarray(norm.mean)) / np.asarray(norm.std)
     np.testing.assert_allclose(nets.preprocess(norm, obs), want, rtol=1e-5, atol=1e-5)
     assert float(np.min(norm.std)) > 2.0  # the statistics are not the identity
+
+
+def test_asymmetric_actor_reads_only_its_head_and_deploys_on_it(loss_setup):
+    """Privileged critic: the actor sees the first K entries, the critic all; the cut
+    (normalizer, actor) pair runs the same policy on the K-entry observation alone."""
+    k = 3
+    cfg = make_config("paper", "sac", actor_hidden_sizes=(8,), critic_hidden_sizes=(8,))
+    nets = networks_from_config(cfg, OBS, A, actor_obs_size=k)
+    actor, critic = nets.init(jax.random.PRNGKey(1))
+    norm, obs = loss_setup["norm"], loss_setup["batch"].obs
+    act = loss_setup["batch"].action
+    tail = obs.at[:, k:].add(5.0)  # change only what the critic alone sees
+    np.testing.assert_array_equal(
+        nets.actor_apply(norm, actor, obs), nets.actor_apply(norm, actor, tail)
+    )
+    assert not np.allclose(
+        nets.critic_apply(norm, critic, obs, act), nets.critic_apply(norm, critic, tail, act)
+    )
+    cut_norm, cut_actor = actor_policy_params((norm, actor), k)
+    assert cut_norm.mean.shape == (k,) and cut_norm.std.shape == (k,)
+    plain = networks_from_config(cfg, k, A)  # what load_policy builds
+    np.testing.assert_allclose(
+        deterministic_policy(plain, (cut_norm, cut_actor))(obs[:, :k]),
+        deterministic_policy(nets, (norm, actor))(obs),
+        rtol=1e-6,
+        atol=1e-6,
+    )
+    assert actor_policy_params((norm, actor), None)[0] is norm
+
+
+def test_privileged_obs_wrapper_flattens_for_the_replay():
+    """A dict-observing env becomes one vector whose head is the policy's input."""
+
+    class DictObs(PointMass):
+        @property
+        def observation_size(self):
+            return {"state": (2,), "privileged_state": (2 + 1,)}
+
+        def _dict(self, state):
+            extra = state.obs[..., :1] * 0.0 + 7.0
+            return state.replace(
+                obs={
+                    "state": state.obs[..., :2],
+                    "privileged_state": jp.concatenate([state.obs[..., :2], extra], -1),
+                }
+            )
+
+        def reset(self, rng):
+            return self._dict(super().reset(rng))
+
+        def step(self, state, action):
+            return self._dict(super().step(state.replace(obs=state.obs[..., :2]), action))
+
+    env = DictObs()
+    assert observation_sizes(env) == (3, 2)
+    wrapped = wrap_env(env, num_envs=N, episode_length=EPISODE)
+    assert wrapped.observation_size == 3
+    state = wrapped.reset(jax.random.split(jax.random.PRNGKey(0), N))
+    state = wrapped.step(state, jp.zeros((N, env.action_size)))
+    assert state.obs.shape == (N, 3)
+    np.testing.assert_array_equal(state.obs[:, 2], 7.0)
 
 
 def test_sac_losses_match_numpy(loss_setup):

@@ -6,6 +6,7 @@ they are `slow`; --help and the argument parsing are fast.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -111,3 +112,34 @@ def test_sac_resume_continues_from_saved_step(tmp_path):
     after = steps[len(steps_before) :]
     assert after and min(after) > max(steps_before), (steps_before, after)
     assert max(after) == 400
+
+
+def test_ppo_privileged_policy_item_runs_on_the_plain_observation():
+    """With a privileged critic PPO saves (the "state" normalizer, policy params); the
+    network load_policy builds for 17-D input then acts exactly as the dict policy."""
+    import jax
+    import jax.numpy as jp
+    from brax.training.acme import running_statistics
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    from vkhex import ppo
+
+    cfg = ppo.PPOConfig(policy_hidden_sizes=(8,), value_hidden_sizes=(8,))
+    sizes = {"state": (layout.OBS_SIZE,), "privileged_state": (40,)}
+    nets = ppo.make_networks(cfg, sizes, layout.ACTION_SIZE)
+    rng = np.random.default_rng(3)
+    batch = {k: jp.asarray(rng.normal(1.0, 2.0, (64, *v)), jp.float32) for k, v in sizes.items()}
+    normalizer = running_statistics.update(
+        running_statistics.init_state({k: jp.zeros(v) for k, v in sizes.items()}), batch
+    )
+    params = (normalizer, nets.policy_network.init(jax.random.PRNGKey(0)))
+    full = ppo_networks.make_inference_fn(nets)(params, deterministic=True)
+    want = full({k: v[:5] for k, v in batch.items()}, jax.random.PRNGKey(0))[0]
+
+    item = ppo._policy_item(params)
+    assert item[0].mean.shape == (layout.OBS_SIZE,)
+    record = {"agent": dataclasses.asdict(cfg)}
+    plain, like = ppo.policy_like(record, layout.OBS_SIZE, layout.ACTION_SIZE)
+    assert jax.tree.structure(like) == jax.tree.structure(item)
+    got = ppo.deterministic_policy(plain, item)(batch["state"][:5])
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5, atol=1e-6)

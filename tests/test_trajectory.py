@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -32,13 +33,13 @@ def tp() -> tr.TrajectoryParams:
 @pytest.fixture(scope="module")
 def foot_fn(tp):
     """jit(vmap(foot_offset)) over legs/samples."""
-    return jax.jit(jax.vmap(lambda p, lo, td: tr.foot_offset(p, lo, td, tp)))
+    return jax.jit(jax.vmap(lambda p, lo, td, sup: tr.foot_offset(p, lo, td, sup, tp)))
 
 
-def _np_foot(phi, liftoff, touchdown, tp: tr.TrajectoryParams) -> np.ndarray:
+def _np_foot(phi, liftoff, touchdown, support, tp: tr.TrajectoryParams) -> np.ndarray:
     """Plain NumPy, sample by sample, with eq. 4's literal sgn form (float64)."""
     out = np.zeros((len(phi), 3))
-    for k, (p, lo, td) in enumerate(zip(phi, liftoff, touchdown, strict=True)):
+    for k, (p, lo, td, sup) in enumerate(zip(phi, liftoff, touchdown, support, strict=True)):
         if p < 1.0:
             t = p
             fx = t - math.sin(2 * math.pi * t) / (2 * math.pi)
@@ -47,7 +48,7 @@ def _np_foot(phi, liftoff, touchdown, tp: tr.TrajectoryParams) -> np.ndarray:
             out[k, 2] = tp.step_height * fz
         else:
             t = p - 1.0
-            out[k, :2] = td * (1 - 2 * t)
+            out[k, :2] = sup
             out[k, 2] = -tp.delta * math.sin(math.pi * t) - tp.eta * tp.delta * math.sin(
                 2 * math.pi * t
             )
@@ -98,16 +99,18 @@ def test_foot_offset_continuous_at_touchdown_and_liftoff(foot_fn):
     lo = rng.uniform(-0.1, 0.1, (16, 2)).astype(np.float32)
     eps = 1e-5
     ones = np.ones(16, np.float32)
-    before_td = foot_fn(ones - eps, lo, td)
-    at_td = foot_fn(ones, lo, td)
+    # The planner starts the support at the touchdown point.
+    before_td = foot_fn(ones - eps, lo, td, td)
+    at_td = foot_fn(ones, lo, td, td)
     np.testing.assert_allclose(at_td, before_td, atol=1e-5)
     np.testing.assert_allclose(np.asarray(at_td)[:, :2], td, atol=1e-7)
     np.testing.assert_allclose(np.asarray(at_td)[:, 2], 0.0, atol=1e-7)
-    # Support ends at -touchdown; the next swing starts from liftoff = -touchdown.
-    end_support = foot_fn(2 * ones - eps, lo, td)
-    start_swing = foot_fn(0 * ones, -td, lo)
+    # The next swing starts (liftoff) where the support foot is at its end.
+    end = rng.uniform(-0.1, 0.1, (16, 2)).astype(np.float32)
+    end_support = foot_fn(2 * ones - eps, lo, td, end)
+    start_swing = foot_fn(0 * ones, end, lo, td)
     np.testing.assert_allclose(end_support, start_swing, atol=1e-5)
-    np.testing.assert_allclose(np.asarray(start_swing)[:, :2], -td, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(start_swing)[:, :2], end, atol=1e-7)
 
 
 def test_matches_numpy_reference(tp, foot_fn):
@@ -115,10 +118,9 @@ def test_matches_numpy_reference(tp, foot_fn):
     n = 256
     phi = rng.uniform(0.0, 2.0, n)
     phi[:6] = [0.0, 0.25, 0.5, 1.0, 1.5, 1.75]
-    lo = rng.uniform(-0.1, 0.1, (n, 2))
-    td = rng.uniform(-0.1, 0.1, (n, 2))
-    got = np.asarray(foot_fn(*(jp.asarray(a, jp.float32) for a in (phi, lo, td))))
-    np.testing.assert_allclose(got, _np_foot(phi, lo, td, tp), atol=2e-6)
+    lo, td, sup = (rng.uniform(-0.1, 0.1, (n, 2)) for _ in range(3))
+    got = np.asarray(foot_fn(*(jp.asarray(a, jp.float32) for a in (phi, lo, td, sup))))
+    np.testing.assert_allclose(got, _np_foot(phi, lo, td, sup, tp), atol=2e-6)
 
 
 def test_foot_velocity_matches_finite_difference(tp):
@@ -126,16 +128,22 @@ def test_foot_velocity_matches_finite_difference(tp):
     n = 64
     # Stay away from φ = 1 and 0/2, where the horizontal velocity changes at touchdown.
     phi = jp.asarray(np.concatenate([rng.uniform(0.02, 0.98, n), rng.uniform(1.02, 1.98, n)]))
-    lo, td = (jp.asarray(rng.uniform(-0.1, 0.1, (2 * n, 2)), jp.float32) for _ in range(2))
+    lo, td, sup, sv = (jp.asarray(rng.uniform(-0.1, 0.1, (2 * n, 2)), jp.float32) for _ in range(4))
     rate = jp.asarray(rng.uniform(1.0, 10.0, 2 * n), jp.float32)
-    vel = jax.vmap(lambda p, r, a, b: tr.foot_velocity(p, r, a, b, tp))(phi, rate, lo, td)
+    vel = jax.vmap(lambda p, r, a, b, c, d: tr.foot_velocity(p, r, a, b, c, d, tp))(
+        phi, rate, lo, td, sup, sv
+    )
     h = 1e-3
-    fd = jax.vmap(
-        lambda p, r, a, b: (
-            r * (tr.foot_offset(p + h, a, b, tp) - tr.foot_offset(p - h, a, b, tp)) / (2 * h)
+
+    def fd(p, r, a, b, c):
+        return (
+            r * (tr.foot_offset(p + h, a, b, c, tp) - tr.foot_offset(p - h, a, b, c, tp)) / (2 * h)
         )
-    )(phi, rate, lo, td)
-    np.testing.assert_allclose(np.asarray(vel), np.asarray(fd), atol=2e-3, rtol=1e-3)
+
+    want = np.array(jax.vmap(fd)(phi, rate, lo, td, sup))
+    # In support the foot also moves with the planner's support velocity.
+    want[n:, :2] += np.asarray(sv)[n:]
+    np.testing.assert_allclose(np.asarray(vel), want, atol=2e-3, rtol=1e-3)
 
 
 def _cycle_rollout(gp, tp):
@@ -239,7 +247,9 @@ def _max_jump(feet) -> float:
     return float(np.linalg.norm(np.diff(np.asarray(feet), axis=1), axis=-1).max())
 
 
-def test_random_actions_keep_foot_targets_continuous(gp, tp, random_actions):
+@pytest.mark.parametrize("live", [False, True], ids=["latched", "live_support_speed"])
+def test_random_actions_keep_foot_targets_continuous(gp, tp, random_actions, live):
+    gp = dataclasses.replace(gp, live_support_speed=live)
     feet, states = _make_rollout(gait.step, gp, tp)(*random_actions)
     bound = _jump_bound(gp, tp, DT)
     jump = _max_jump(feet)

@@ -1,6 +1,10 @@
 """vkhex: adaptive hexapod gaits with RL on a hierarchical controller, in JAX + MuJoCo MJX."""
 
 import os
+import time
+
+# Wall-clock origin of "wall/seconds" in training logs: compile time included.
+IMPORTED_AT = time.time()
 
 # jaxlib 0.10's CPU LAPACK kernels (the batched Cholesky of MJX's Newton solver)
 # split a batch over XLA's CPU thread pool and block a pool thread until the

@@ -207,6 +207,7 @@ class VkHexEnv(Env):
         self._smc_params = control.SMCParams.from_config(config.control.smc)
         self._pd_params = control.PDParams.from_config(config.control.pd)
         self._randomization_fn = randomize.make_randomization_fn(m, config.randomization)
+        self._balance_lambda = rewards.balance_lambda(config.reward)
 
     # ---------------------------------------------------------------- Brax API
     @property
@@ -242,8 +243,9 @@ class VkHexEnv(Env):
 
     @property
     def _privileged_size(self) -> int:
-        # true linvel, angvel, height (7) + joint pos/vel (36) + torso quat (4)
-        return 7 + 2 * constants.NUM_JOINTS + 4
+        # obs (17) + true linvel, angvel, height (7) + joint pos/vel (36) + torso quat (4)
+        # + planner state (40, see _planner_features)
+        return layout.OBS_SIZE + 7 + 2 * constants.NUM_JOINTS + 4 + 40
 
     # ------------------------------------------------------------ the MDP
     def _sample_command(self, rng: jax.Array) -> jax.Array:
@@ -410,7 +412,7 @@ class VkHexEnv(Env):
         rc = cfg.reward
         cot = rewards.cost_of_transport(power, mass, speed, _GRAVITY, rc.cot_speed_guard)
         raw = {
-            "balance": rewards.balance(fell, rc.balance_lambda, rc.fall_alpha),
+            "balance": rewards.balance(fell, self._balance_lambda, rc.fall_alpha),
             "vel": rewards.velocity(command, v_body, rc.vel_k),
             "energy": jp.minimum(cot, rc.cot_clip),
             "joint": rewards.joint_tracking(jp.sqrt(dq2), jp.sqrt(dqd2), rc.joint_p, rc.joint_q),
@@ -517,9 +519,29 @@ class VkHexEnv(Env):
                 data.qpos[self._qadr],
                 data.qvel[self._vadr],
                 data.qpos[self._root_qadr + 3 : self._root_qadr + 7],
+                self._planner_features(sim.gait),
             ]
         )
         return {"state": obs, "privileged_state": jp.concatenate([obs, priv])}
+
+    @staticmethod
+    def _planner_features(g: gait.GaitState) -> jax.Array:
+        """[40] what the planner will do next, which the 17-D observation hides: each
+        leg's clock (sin, cos), latched duty and touchdown xy (the step length and
+        heading latched at its last lift-off), and the realized offsets of legs 2..6
+        (sin, cos). A critic that sees it can tell whether an action can still change
+        the coming steps (it is latched only at lift-off)."""
+        two_pi = 2.0 * jp.pi
+        return jp.concatenate(
+            [
+                jp.sin(two_pi * g.clock),
+                jp.cos(two_pi * g.clock),
+                g.duty,
+                g.touchdown.reshape(-1),
+                jp.sin(two_pi * g.offsets[1:]),
+                jp.cos(two_pi * g.offsets[1:]),
+            ]
+        )
 
     def _terminations(self, data: mjx.Data) -> dict[str, jax.Array]:
         """Paper §3.5, each condition separately. Geometry is exact for a flat floor."""

@@ -31,6 +31,7 @@ from typing import Any
 import jax
 import ml_collections
 
+import vkhex
 from vkhex import checkpoint as ckpt
 from vkhex import env as vkenv
 
@@ -51,6 +52,7 @@ class RunArgs:
     resume: str | None = None
     eval_every: int | None = None
     checkpoint_buffer: bool = True
+    keep_checkpoints: int = 3
     distributed: bool = False
     env_overrides: tuple[tuple[str, Any], ...] = ()
     agent_overrides: tuple[tuple[str, Any], ...] = ()
@@ -93,6 +95,14 @@ def parse_args(algorithm: str, argv: Sequence[str] | None, presets: Sequence[str
         help="leave the replay buffer out of checkpoints (resume refills it)",
     )
     p.add_argument(
+        "--keep_checkpoints",
+        "--keep-checkpoints",
+        type=int,
+        default=3,
+        help="newest checkpoints kept (default 3); more keeps the policy of every evaluation, "
+        "for time-to-gait studies",
+    )
+    p.add_argument(
         "--distributed",
         action="store_true",
         help="multi-host: jax.distributed.initialize() from VKHEX_*/JAX_* env vars or the "
@@ -125,6 +135,7 @@ def parse_args(algorithm: str, argv: Sequence[str] | None, presets: Sequence[str
         resume=args.resume,
         eval_every=args.eval_every,
         checkpoint_buffer=args.checkpoint_buffer,
+        keep_checkpoints=args.keep_checkpoints,
         distributed=args.distributed,
         env_overrides=tuple(env_ov),
         agent_overrides=tuple(agent_ov),
@@ -218,6 +229,9 @@ class Logger:
         self._jsonl = open(run_dir / "metrics.jsonl", "a")  # noqa: SIM115
 
     def log(self, step: int, metrics: dict[str, float]) -> None:
+        # Seconds since the trainer process imported vkhex: compile, evaluation
+        # and checkpointing included, so "time to a walking policy" reads off it.
+        metrics = {**metrics, "wall/seconds": time.time() - vkhex.IMPORTED_AT}
         for k, v in metrics.items():
             if isinstance(v, int | float) and math.isfinite(v):
                 self._tb.add_scalar(k, v, step)
@@ -342,7 +356,7 @@ def run(algorithm: str, argv: Sequence[str] | None = None) -> pathlib.Path:
         env_config=env_cfg,
         logger=logger,
         progress_factory=lambda total, start: Progress(total, algorithm, start),
-        checkpointer=ckpt.Checkpointer(run_dir),
+        checkpointer=ckpt.Checkpointer(run_dir, max_to_keep=args.keep_checkpoints),
         resume_dir=pathlib.Path(args.resume) if args.resume else None,
     )
     print(

@@ -72,6 +72,23 @@ def default_config() -> ml_collections.ConfigDict:
     # self-collision termination ends the run, so the top of this range is reachable
     # only by gaits that keep neighbours out of phase less.
     cfg.step_length_max = 0.25
+    # Where the circle of phase offsets is cut to map onto the action interval: the
+    # ends a = -1 and a = +1 both mean this offset (cycles). At 0 (the first
+    # mapping), offset 0, which every rhythmic gait uses for some legs, sat at the
+    # saturated ends of a tanh policy. 1/12 lies halfway between the multiples of 1/6
+    # that the tripod, quadruped and wave use, so each of those is at |a| <= 5/6.
+    cfg.offset_seam = 1.0 / 12.0
+    # Option, off by default: support feet move back at the CURRENT command's rate
+    # s / T_st instead of the step latched at touchdown (eq. 5's support from +s/2 to
+    # -s/2); the same under a constant action. With latching, an action changes the
+    # robot's motion only if a leg lifts off during its 10 ms (2.5 % of tripod ticks),
+    # which makes RL's credit assignment hard; live, every action changes the body
+    # speed at once. Positions stay continuous and support feet are held within
+    # step_length_max / 2 of the foothold. Not the default because it is not yet
+    # shown to help and it breaks starts: measured, a tripod commanded 0.5 m/s from
+    # standstill falls (support feet that touched down with a zero step run out of
+    # room), where the latched planner walks off smoothly.
+    cfg.live_support_speed = False
     return cfg
 
 
@@ -88,6 +105,8 @@ class GaitParams:
     duty_min: float = struct.field(pytree_node=False)
     duty_max: float = struct.field(pytree_node=False)
     step_length_max: float = struct.field(pytree_node=False)
+    offset_seam: float = struct.field(pytree_node=False, default=0.0)
+    live_support_speed: bool = struct.field(pytree_node=False, default=False)
 
     @classmethod
     def from_config(cls, cfg: ml_collections.ConfigDict) -> GaitParams:
@@ -98,6 +117,8 @@ class GaitParams:
             duty_min=float(cfg.duty_min),
             duty_max=float(cfg.duty_max),
             step_length_max=float(cfg.step_length_max),
+            offset_seam=float(cfg.get("offset_seam", 0.0)),
+            live_support_speed=bool(cfg.get("live_support_speed", False)),
         )
         if params.cycle_time <= 0.0:
             raise ValueError(f"cycle_time must be > 0, got {params.cycle_time}")
@@ -145,9 +166,14 @@ class GaitState:
     offsets: [NUM_LEGS] realized offsets c_i - c_1 (mod 1), cycles; offsets[0] = 0.
     duty: [NUM_LEGS] latched P_swing.
     touchdown: [NUM_LEGS, 2] latched touchdown xy offset from the nominal foothold,
-        body frame, m (= step_length * heading / 2); the support runs from
-        +touchdown to -touchdown.
+        body frame, m (= step_length * heading / 2), where the current or next
+        support starts.
     liftoff: [NUM_LEGS, 2] xy offset where the current swing started, m.
+    support: [NUM_LEGS, 2] xy offset of the foot in support, m (meaningful in
+        support): it starts at touchdown and moves back at support_velocity.
+    support_velocity: [NUM_LEGS, 2] body-frame xy velocity of a support foot, m/s:
+        -2 touchdown / T_st of the current command (``live_support_speed``) or of
+        the latched one (then the support runs from +touchdown to -touchdown).
     """
 
     clock: jax.Array
@@ -155,6 +181,8 @@ class GaitState:
     duty: jax.Array
     touchdown: jax.Array
     liftoff: jax.Array
+    support: jax.Array
+    support_velocity: jax.Array
 
 
 # The table is declared once, in pure Python, for this planner and the NumPy runtime.
@@ -206,7 +234,21 @@ def init_state(cmd: GaitCommand, params: GaitParams) -> GaitState:
         duty=jp.full((NUM_LEGS,), _duty(cmd, params), offsets.dtype),
         touchdown=zeros,
         liftoff=zeros,
+        support=zeros,
+        support_velocity=zeros,
     )
+
+
+def _support_velocity(touchdown: jax.Array, duty: jax.Array, params: GaitParams) -> jax.Array:
+    """[NUM_LEGS, 2] m/s: a support from +touchdown to -touchdown in T_st = (1 - P) T."""
+    return -2.0 * touchdown / ((1.0 - duty)[:, None] * params.cycle_time)
+
+
+def _hold_in_reach(xy: jax.Array, params: GaitParams) -> jax.Array:
+    """Scales [NUM_LEGS, 2] offsets down to |xy| <= step_length_max / 2."""
+    reach = 0.5 * params.step_length_max
+    norm = jp.linalg.norm(xy, axis=-1, keepdims=True)
+    return xy * jp.minimum(1.0, reach / jp.maximum(norm, 1e-12))
 
 
 def step(state: GaitState, cmd: GaitCommand, params: GaitParams, dt: float) -> GaitState:
@@ -225,10 +267,36 @@ def step(state: GaitState, cmd: GaitCommand, params: GaitParams, dt: float) -> G
     # Every clock moves forward by at least dt * (1/T - slew rate) > 0 and by less
     # than a cycle, so a decrease is exactly a wrap, i.e. this leg's lift-off.
     lift = clock < state.clock
-    liftoff = jp.where(lift[:, None], -state.touchdown, state.liftoff)
-    touchdown = jp.where(lift[:, None], _touchdown(cmd, params)[None, :], state.touchdown)
+    # Clock advance in cycles (a wrap is a lift-off), and the support's time base:
+    # the support moves as the leg's clock does, so under a constant command it is
+    # exactly eq. 5's +touchdown -> -touchdown over c in [P, 1).
+    advance = jp.where(lift, clock + 1.0 - state.clock, clock - state.clock)
+    new_td = jp.broadcast_to(_touchdown(cmd, params)[None, :], state.touchdown.shape)
+    # Lift-off: the swing starts where the support foot is at the end of its support.
+    end_of_support = (
+        state.support + state.support_velocity * ((1.0 - state.clock) * params.cycle_time)[:, None]
+    )
+    liftoff = jp.where(lift[:, None], _hold_in_reach(end_of_support, params), state.liftoff)
+    touchdown = jp.where(lift[:, None], new_td, state.touchdown)
     duty = jp.where(lift, _duty(cmd, params), state.duty)
-    return GaitState(clock=clock, offsets=offsets, duty=duty, touchdown=touchdown, liftoff=liftoff)
+    rate_source = new_td if params.live_support_speed else touchdown
+    support_velocity = _support_velocity(rate_source, duty, params)
+    # Touch-down (clock crosses P): the support starts at the touchdown point and has
+    # moved for the part of the step after the crossing.
+    touch = (state.clock < state.duty) & (clock >= duty) & ~lift
+    moved = state.support + support_velocity * (advance * params.cycle_time)[:, None]
+    landed = touchdown + support_velocity * ((clock - duty) * params.cycle_time)[:, None]
+    support = jp.where(touch[:, None], landed, moved)
+    support = jp.where((clock >= duty)[:, None], _hold_in_reach(support, params), state.support)
+    return GaitState(
+        clock=clock,
+        offsets=offsets,
+        duty=duty,
+        touchdown=touchdown,
+        liftoff=liftoff,
+        support=support,
+        support_velocity=support_velocity,
+    )
 
 
 def duty_factor(state: GaitState) -> jax.Array:
@@ -272,13 +340,14 @@ def action_to_command(action: jax.Array, heading: jax.Array, params: GaitParams)
 
     action: [ACTION_SIZE] in [-1, 1] (clipped): duty, offsets of legs 2..6, step length.
     heading: [2] body-frame unit xy direction of the commanded velocity.
-    Duty maps linearly onto [duty_min, duty_max], offsets (a + 1) / 2 onto [0, 1)
-    (a = 1 wraps to 0), step length onto [0, step_length_max] m.
+    Duty maps linearly onto [duty_min, duty_max], offsets to wrap((a + 1) / 2 +
+    offset_seam) (a = -1 and a = 1 both give offset_seam), step length onto
+    [0, step_length_max] m.
     """
     u = 0.5 * (jp.clip(action, -1.0, 1.0) + 1.0)
     return GaitCommand(
         duty=params.duty_min + u[0] * (params.duty_max - params.duty_min),
-        offsets=wrap01(u[1:NUM_LEGS]),
+        offsets=wrap01(u[1:NUM_LEGS] + params.offset_seam),
         step_length=u[NUM_LEGS] * params.step_length_max,
         heading=jp.asarray(heading),
     )
@@ -295,7 +364,11 @@ def command_to_action(cmd: GaitCommand, params: GaitParams) -> jax.Array:
         params.step_length_max, 1e-12
     )
     u = jp.concatenate(
-        [jp.atleast_1d(duty), wrap01(jp.asarray(cmd.offsets)), jp.atleast_1d(length)]
+        [
+            jp.atleast_1d(duty),
+            wrap01(jp.asarray(cmd.offsets) - params.offset_seam),
+            jp.atleast_1d(length),
+        ]
     )
     return 2.0 * u - 1.0
 

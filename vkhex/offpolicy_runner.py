@@ -93,9 +93,14 @@ def train(ctx: experiment.RunContext) -> None:
         ctx.logger.log(step, metrics)
         progress.update(step, metrics)
 
+    # With a privileged critic the policy item keeps only the actor's normalizer entries,
+    # so load_policy, export and deploy see the plain 17-D policy either way.
+    _, actor_obs_size = agents.observation_sizes(env)
+
     def checkpoint_fn(step: int, state: offpolicy.TrainState) -> None:
         saved = state if with_buffer else _strip_buffer(state)
-        ctx.checkpointer.save(step, saved, state.policy_params)
+        policy = agents.actor_policy_params(state.policy_params, actor_obs_size)
+        ctx.checkpointer.save(step, saved, policy)
         last["saved"] = step
 
     try:

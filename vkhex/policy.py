@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pathlib
 from collections.abc import Callable
+from typing import Any
 
 import jax
 
@@ -14,7 +15,8 @@ PolicyFn = Callable[[jax.Array], jax.Array]
 
 
 def load_policy_params(run_dir: str | pathlib.Path, step: int | None = None):
-    """(config record, networks, policy params) of a run's newest readable checkpoint."""
+    """(config record, networks, policy params) of a run's checkpoint at ``step``, or
+    of its newest readable one."""
     record = experiment.read_config(run_dir)
     algorithm = record["algorithm"]
     if algorithm == "ppo":
@@ -35,13 +37,21 @@ def load_policy_params(run_dir: str | pathlib.Path, step: int | None = None):
     return record, nets, params
 
 
-def load_policy(run_dir: str | pathlib.Path, step: int | None = None) -> PolicyFn:
-    """The deterministic policy ``obs [..., 17] -> action [..., 7]``, normalization included."""
-    record, nets, params = load_policy_params(run_dir, step)
+def policy_apply(record: dict, nets) -> Callable[[Any, jax.Array], jax.Array]:
+    """``apply(params, obs [..., 17]) -> action [..., 7]``: the deterministic policy of a
+    run (``record`` = its config.json) with the params as an argument, so one jitted
+    function evaluates every checkpoint of the run."""
     if record["algorithm"] == "ppo":
         from vkhex import ppo
 
-        return ppo.deterministic_policy(nets, params)
+        return lambda params, obs: ppo.deterministic_policy(nets, params)(obs)
     from vkhex import agents
 
-    return agents.deterministic_policy(nets, params)
+    return lambda params, obs: agents.deterministic_policy(nets, params)(obs)
+
+
+def load_policy(run_dir: str | pathlib.Path, step: int | None = None) -> PolicyFn:
+    """The deterministic policy ``obs [..., 17] -> action [..., 7]``, normalization included."""
+    record, nets, params = load_policy_params(run_dir, step)
+    apply = policy_apply(record, nets)
+    return lambda obs: apply(params, obs)

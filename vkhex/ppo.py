@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Mapping
 from typing import Any
 
 import jax
@@ -100,15 +101,43 @@ def _config_from_json(record: dict[str, Any]) -> PPOConfig:
     )
 
 
-def make_networks(cfg: PPOConfig, obs_size: int, action_size: int):
+def make_networks(
+    cfg: PPOConfig,
+    obs_size,
+    action_size: int,
+    preprocess_observations_fn=running_statistics.normalize,
+):
+    """Brax PPO networks. A dict ``obs_size`` (env ``privileged_critic``) gives the
+    policy the 17-D "state" and the value function "privileged_state"."""
+    keys = {}
+    if isinstance(obs_size, Mapping):
+        keys = {"policy_obs_key": "state", "value_obs_key": "privileged_state"}
     return ppo_networks.make_ppo_networks(
         obs_size,
         action_size,
-        preprocess_observations_fn=running_statistics.normalize,
+        preprocess_observations_fn=preprocess_observations_fn,
         policy_hidden_layer_sizes=cfg.policy_hidden_sizes,
         value_hidden_layer_sizes=cfg.value_hidden_sizes,
         activation=linen.tanh,
+        **keys,
     )
+
+
+def _policy_item(params):
+    """(normalizer of the 17-D policy input, policy params): what load_policy reads.
+
+    With a privileged critic Brax keeps one normalizer per observation key; the policy
+    network normalizes and reads only "state", so its slice is all a deployed policy
+    needs, and the same policy network then runs on a plain [..., 17] array.
+    """
+    normalizer, policy_params = params[0], params[1]
+    if isinstance(normalizer.mean, Mapping):
+        normalizer = jax.tree.map(
+            lambda x: x["state"] if isinstance(x, Mapping) else x,
+            normalizer,
+            is_leaf=lambda x: isinstance(x, Mapping),
+        )
+    return normalizer, policy_params
 
 
 def policy_like(record: dict[str, Any], obs_size: int, action_size: int):
@@ -151,7 +180,13 @@ def train(ctx: experiment.RunContext) -> None:
     restore, start = None, 0
     if resume is not None:
         nets = make_networks(cfg, env.observation_size, env.action_size)
-        normalizer = running_statistics.init_state(jp.zeros((env.observation_size,)))
+        normalizer = running_statistics.init_state(
+            jax.tree.map(
+                lambda shape: jp.zeros(shape if isinstance(shape, tuple) else (shape,)),
+                env.observation_size,
+                is_leaf=lambda x: isinstance(x, tuple),
+            )
+        )
         k = jax.random.PRNGKey(0)
         like = (normalizer, nets.policy_network.init(k), nets.value_network.init(k))
         start, restore = ctx.checkpointer.restore("state", like)
@@ -170,14 +205,9 @@ def train(ctx: experiment.RunContext) -> None:
     def policy_params_fn(step: int, make_policy, params) -> None:
         if step == 0 and start == 0:
             return
-        ctx.checkpointer.save(start + step, params, (params[0], params[1]))
+        ctx.checkpointer.save(start + step, params, _policy_item(params))
 
-    network_factory = functools.partial(
-        ppo_networks.make_ppo_networks,
-        policy_hidden_layer_sizes=cfg.policy_hidden_sizes,
-        value_hidden_layer_sizes=cfg.value_hidden_sizes,
-        activation=linen.tanh,
-    )
+    network_factory = functools.partial(make_networks, cfg)
     try:
         brax_ppo.train(
             environment=env,

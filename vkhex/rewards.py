@@ -13,6 +13,17 @@ penalty term zero at perfect behaviour and growing with the error:
     r_rp     = 1 - exp(-beta ||omega_base||^2)                      (eq. 14)
     r_balance = lambda while alive, -alpha lambda on the step that falls (eq. 10)
 
+Why lambda matters (eq. 10 leaves it open): a fall ends the episode, after which
+the return is 0. If a step alive can be worth less than 0, an agent that falls
+early out-scores one that walks. Measured with vkhex's first lambda = 1 and the
+cpu preset's tracking weights, a rhythmic tripod that tracks its command earned
+-0.91 per step and one stepping in place -1.85, so at gamma = 0.99 living on was
+worth about -90 and falling -10; neither PPO nor SAC learned to walk. With the
+paper's weights the stepping robot is also below 0 (-0.25 per step: the CoT
+term alone is -1.14). ``balance_lambda = None`` (the default, "auto") therefore
+sets lambda to the largest penalty one step can carry (``penalty_bound``), so
+that every step alive earns >= 0 whatever the scales; a number overrides it.
+
 Each term is returned separately so the env can log ``reward/<name>``; the
 weights are the config's ``reward.scales`` and the keys of ``TERMS`` must equal
 them (a test asserts this).
@@ -33,8 +44,10 @@ def default_config() -> ml_collections.ConfigDict:
     cfg.scales = ml_collections.ConfigDict(
         dict(balance=1.0, vel=-0.1, energy=-0.3, joint=-0.1, rp=-0.35)
     )
-    # Eq. 10: lambda, alpha are unspecified in the paper.
-    cfg.balance_lambda = 1.0
+    # Eq. 10: lambda, alpha are unspecified in the paper. None ("auto"): lambda =
+    # penalty_bound(cfg), so a step alive never earns less than 0 (module docstring);
+    # a number (--env.reward.balance_lambda=1.0) fixes it.
+    cfg.balance_lambda = None
     cfg.fall_alpha = 10.0
     # Eq. 11 has no coefficient (k = 1); kept as the paper's default.
     cfg.vel_k = 1.0
@@ -48,6 +61,25 @@ def default_config() -> ml_collections.ConfigDict:
     # Per-step cap on the CoT term so one violent step cannot dominate a batch.
     cfg.cot_clip = 10.0
     return cfg
+
+
+PENALTY_TERMS: tuple[str, ...] = ("vel", "energy", "joint", "rp")
+
+
+def penalty_bound(cfg: ml_collections.ConfigDict) -> float:
+    """Largest total penalty one step can carry: sum_k |w_k| max(r_k).
+
+    r_vel, r_rp <= 1, r_joint <= 2, r_energy <= cot_clip (as the env applies it).
+    """
+    upper = {"vel": 1.0, "energy": float(cfg.cot_clip), "joint": 2.0, "rp": 1.0}
+    return float(sum(abs(cfg.scales[k]) * upper[k] for k in PENALTY_TERMS))
+
+
+def balance_lambda(cfg: ml_collections.ConfigDict) -> float:
+    """Eq. 10's lambda: the configured number, or ``penalty_bound`` when None (auto)."""
+    if cfg.balance_lambda is None:
+        return penalty_bound(cfg)
+    return float(cfg.balance_lambda)
 
 
 def balance(fell: jax.Array, lam: float, alpha: float) -> jax.Array:

@@ -44,6 +44,8 @@ def eval_config(
     cfg = env_lib.default_config() if base is None else ml_collections.ConfigDict(base.to_dict())
     cfg.noise.enabled = randomize
     cfg.push.enabled = randomize
+    # A privileged critic is training-only: the policy acts on the 17-D observation.
+    cfg.privileged_critic = False
     cfg.randomization.enabled = randomize
     if initial_gait is not None:
         cfg.initial_gait = initial_gait
@@ -71,7 +73,12 @@ def rhythmic_action(env: VkHexEnv, name: str, speed: float) -> jax.Array:
 def make_rollout(
     env: VkHexEnv, policy: Policy | None, num_steps: int, *, randomize: bool = False
 ) -> Rollout:
-    """Returns jitted ``run(keys [B, 2], commands [B, 3], actions=None) -> dict of [T, B, ...]``.
+    """Returns jitted ``run(keys [B, 2], commands [B, 3], actions=None, params=None)
+    -> dict of [T, B, ...]``.
+
+    params: when given, ``policy`` is called as ``policy(params, obs)`` and params are
+    an argument of the compiled function, so many checkpoints of one run share one
+    compilation (``eval.track --all-steps``); otherwise ``policy(obs)``.
 
     actions: optional [B, 7] fixed open-loop action per rollout; when given it
     replaces ``policy`` (which may then be None), so one compiled function serves
@@ -85,11 +92,16 @@ def make_rollout(
     if randomize and env.randomization_fn is None:
         raise ValueError("randomize=True needs an env with config.randomization.enabled")
 
-    def one(key: jax.Array, command: jax.Array, fixed: jax.Array | None):
+    def act(obs: jax.Array, fixed: jax.Array | None, params: Any) -> jax.Array:
+        if fixed is not None:
+            return fixed
+        return policy(obs) if params is None else policy(params, obs)
+
+    def one(key: jax.Array, command: jax.Array, fixed: jax.Array | None, params: Any):
         state = env.set_command(env.reset(key), command)
 
         def body(state, _):
-            action = fixed if fixed is not None else policy(state.obs)
+            action = act(state.obs, fixed, params)
             nxt = env.step(state, action)
             sim: SimState = nxt.pipeline_state
             out = {
@@ -118,7 +130,7 @@ def make_rollout(
 
     if randomize:
 
-        def batched(keys, commands, actions):
+        def batched(keys, commands, actions, params):
             k_sys, k_env = jax.vmap(lambda k: tuple(jax.random.split(k)))(keys)
             sys_v, in_axes = env.randomization_fn(env.sys, k_sys)
 
@@ -126,7 +138,7 @@ def make_rollout(
                 nominal = env.sys
                 env.sys = sys
                 try:
-                    return one(key, command, fixed)
+                    return one(key, command, fixed, params)
                 finally:
                     env.sys = nominal
 
@@ -135,14 +147,23 @@ def make_rollout(
             )
 
     else:
-        batched = jax.vmap(one, in_axes=(0, 0, 0), out_axes=1)
+
+        def batched(keys, commands, actions, params):
+            return jax.vmap(lambda k, c, a: one(k, c, a, params), out_axes=1)(
+                keys, commands, actions
+            )
 
     jitted = jax.jit(batched)
 
-    def run(keys: jax.Array, commands: jax.Array, actions: jax.Array | None = None):
+    def run(
+        keys: jax.Array,
+        commands: jax.Array,
+        actions: jax.Array | None = None,
+        params: Any = None,
+    ):
         if actions is None and policy is None:
             raise ValueError("make_rollout(policy=None) needs per-rollout actions")
-        return jitted(keys, commands, actions)
+        return jitted(keys, commands, actions, params)
 
     return run
 
@@ -292,6 +313,7 @@ def sweep_speeds(
     *,
     seeds: Sequence[int] = (0,),
     warmup_seconds: float = 2.0,
+    params: Any = None,
 ) -> list[dict[str, Any]]:
     """One rhythmic gait at many commanded speeds, all in one ``run`` call.
 
@@ -360,17 +382,19 @@ def sweep_policy(
     *,
     seeds: Sequence[int] = (0,),
     warmup_seconds: float = 2.0,
+    params: Any = None,
 ) -> list[dict[str, Any]]:
     """A policy at many commanded speeds (+x), all in one ``run`` call.
 
     run: ``make_rollout(env, policy, ...)``. Keys as in ``sweep_speeds``
     (``PRNGKey(seed)`` folded with the speed's index), so with ``randomize`` a
     policy and a rhythmic gait at the same speed and seed meet the same model.
-    Returns one row per speed: cmd (m/s), num_rollouts and ``aggregate`` figures.
+    params: passed to ``run`` (see ``make_rollout``). Returns one row per speed: cmd
+    (m/s), num_rollouts and ``aggregate`` figures.
     """
     keys = [jax.random.fold_in(jax.random.PRNGKey(s), i) for i in range(len(speeds)) for s in seeds]
     commands = [jp.array([v, 0.0, 0.0], jp.float32) for v in speeds for _ in seeds]
-    traj = jax.tree.map(np.asarray, run(jp.stack(keys), jp.stack(commands)))
+    traj = jax.tree.map(np.asarray, run(jp.stack(keys), jp.stack(commands), params=params))
     num_steps = traj["done"].shape[0]
     warmup = min(int(round(warmup_seconds / env.dt)), num_steps // 2)
     per = summarize(traj, float(np.sum(env.mj_model.body_mass)), env.dt, warmup)

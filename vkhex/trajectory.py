@@ -11,7 +11,9 @@ the gait planner (``vkhex.gait``):
   both ends. At steady state ``liftoff = -touchdown`` and the swing is the paper's
   ``s (τ - sin(2πτ)/(2π))`` from -s/2 to +s/2; starting from the actual lift-off
   point keeps the target continuous when the step changes.
-* support, τ ∈ [0, 1): ``xy = touchdown (1 - 2τ)`` (from +s/2 back to -s/2),
+* support, τ ∈ [0, 1): ``xy = support``, the point the gait planner moves from
+  +touchdown back at the support speed (under a constant command exactly
+  ``touchdown (1 - 2τ)``, from +s/2 back to -s/2; see ``gait.GaitState``),
   ``z = -δ sin(πτ) - η δ sin(2πτ)`` (eq. 5, the "virtual depth").
 
 ``foot_offset`` is written for one leg; ``foot_offsets`` vmaps it over a gait state.
@@ -79,20 +81,23 @@ def support_profile(tau: jax.Array, params: TrajectoryParams) -> jax.Array:
 
 
 def foot_offset(
-    phi: jax.Array, liftoff: jax.Array, touchdown: jax.Array, params: TrajectoryParams
+    phi: jax.Array,
+    liftoff: jax.Array,
+    touchdown: jax.Array,
+    support: jax.Array,
+    params: TrajectoryParams,
 ) -> jax.Array:
     """Target foot offset of one leg from its nominal foothold.
 
     phi: [] paper phase φ ∈ [0, 2) ([0, 1) swing, [1, 2) support).
-    liftoff, touchdown: [2] body-frame xy offsets, m (see ``gait.GaitState``).
+    liftoff, touchdown, support: [2] body-frame xy offsets, m (see ``gait.GaitState``).
     Returns [3] body-frame offset, m.
     """
     swing = phi < 1.0
     tau = jp.where(swing, phi, phi - 1.0)
     horizontal, vertical = swing_profile(tau)
     xy_swing = liftoff + (touchdown - liftoff) * horizontal
-    xy_support = touchdown * (1.0 - 2.0 * tau)
-    xy = jp.where(swing, xy_swing, xy_support)
+    xy = jp.where(swing, xy_swing, support)
     z = jp.where(swing, params.step_height * vertical, support_profile(tau, params))
     return jp.concatenate([xy, z[None]])
 
@@ -102,17 +107,23 @@ def foot_velocity(
     phi_rate: jax.Array,
     liftoff: jax.Array,
     touchdown: jax.Array,
+    support: jax.Array,
+    support_velocity: jax.Array,
     params: TrajectoryParams,
 ) -> jax.Array:
-    """[3] body-frame foot target velocity, m/s, of one leg; phi_rate: [] dφ/dt, 1/s."""
-    _, velocity = jax.jvp(lambda p: foot_offset(p, liftoff, touchdown, params), (phi,), (phi_rate,))
-    return velocity
+    """[3] body-frame foot target velocity, m/s, of one leg; phi_rate: [] dφ/dt, 1/s;
+    support_velocity: [2] m/s, the support foot's horizontal velocity."""
+    _, velocity = jax.jvp(
+        lambda p: foot_offset(p, liftoff, touchdown, support, params), (phi,), (phi_rate,)
+    )
+    in_support = phi >= 1.0
+    return velocity + jp.where(in_support, jp.append(support_velocity, 0.0), 0.0)
 
 
 def foot_offsets(state: gait.GaitState, params: TrajectoryParams) -> jax.Array:
     """[NUM_LEGS, 3] body-frame target offsets from the nominal footholds, m."""
-    return jax.vmap(foot_offset, in_axes=(0, 0, 0, None))(
-        gait.leg_phase(state), state.liftoff, state.touchdown, params
+    return jax.vmap(foot_offset, in_axes=(0, 0, 0, 0, None))(
+        gait.leg_phase(state), state.liftoff, state.touchdown, state.support, params
     )
 
 
@@ -120,10 +131,12 @@ def foot_velocities(
     state: gait.GaitState, gait_params: gait.GaitParams, params: TrajectoryParams
 ) -> jax.Array:
     """[NUM_LEGS, 3] body-frame target velocities, m/s, at the nominal clock rate."""
-    return jax.vmap(foot_velocity, in_axes=(0, 0, 0, 0, None))(
+    return jax.vmap(foot_velocity, in_axes=(0, 0, 0, 0, 0, 0, None))(
         gait.leg_phase(state),
         gait.leg_phase_rate(state, gait_params),
         state.liftoff,
         state.touchdown,
+        state.support,
+        state.support_velocity,
         params,
     )

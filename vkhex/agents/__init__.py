@@ -14,27 +14,39 @@ from vkhex.agents.config import (
 )
 from vkhex.agents.networks import (
     OffPolicyNetworks,
+    actor_policy_params,
     deterministic_policy,
     make_inference_fn,
     make_networks,
 )
 from vkhex.agents.offpolicy import TrainState, make_evaluator, make_train, train
-from vkhex.agents.wrappers import FinalObsAutoResetWrapper, transition_from_step, wrap_env
+from vkhex.agents.wrappers import (
+    FinalObsAutoResetWrapper,
+    PrivilegedObsWrapper,
+    flatten_privileged,
+    observation_sizes,
+    transition_from_step,
+    wrap_env,
+)
 
 __all__ = [
     "ALGORITHMS",
     "ALGORITHM_SETTINGS",
     "PRESETS",
     "FinalObsAutoResetWrapper",
+    "PrivilegedObsWrapper",
     "OffPolicyConfig",
     "OffPolicyNetworks",
     "TrainState",
+    "actor_policy_params",
     "deterministic_policy",
     "make_config",
     "make_evaluator",
     "make_inference_fn",
     "make_networks",
     "make_train",
+    "flatten_privileged",
+    "observation_sizes",
     "networks_from_config",
     "train",
     "transition_from_step",

@@ -136,8 +136,9 @@ def make_config(preset: str = "paper", algorithm: str = "sac", **overrides: Any)
 
 
 def networks_from_config(
-    config: OffPolicyConfig, obs_size: int, action_size: int
+    config: OffPolicyConfig, obs_size: int, action_size: int, actor_obs_size: int | None = None
 ) -> OffPolicyNetworks:
+    """actor_obs_size: see ``OffPolicyNetworks`` (a privileged critic's env)."""
     return make_networks(
         obs_size,
         action_size,
@@ -151,4 +152,5 @@ def networks_from_config(
         log_std_min=config.log_std_min,
         log_std_max=config.log_std_max,
         exploration_noise=config.exploration_noise,
+        actor_obs_size=actor_obs_size,
     )

@@ -95,13 +95,21 @@ class OffPolicyNetworks:
     log_std_min: float
     log_std_max: float
     exploration_noise: float
+    # Asymmetric actor-critic: the actor reads only the first actor_obs_size entries of
+    # the observation (the policy's own input), the critic all obs_size. None: all.
+    actor_obs_size: int | None = None
 
     def init(self, key: jax.Array) -> tuple[Params, Params]:
         """Returns (actor_params, critic_params)."""
         k_actor, k_critic = jax.random.split(key)
         obs = jp.zeros((1, self.obs_size))
         act = jp.zeros((1, self.action_size))
-        return self.actor.init(k_actor, obs), self.critic.init(k_critic, obs, act)
+        return self.actor.init(k_actor, self._actor_input(obs)), self.critic.init(
+            k_critic, obs, act
+        )
+
+    def _actor_input(self, obs: jax.Array) -> jax.Array:
+        return obs if self.actor_obs_size is None else obs[..., : self.actor_obs_size]
 
     def preprocess(self, normalizer: NormalizerParams, obs: jax.Array) -> jax.Array:
         if not self.normalize_observations:
@@ -111,8 +119,11 @@ class OffPolicyNetworks:
     def actor_apply(
         self, normalizer: NormalizerParams, params: Params, obs: jax.Array
     ) -> jax.Array:
-        """obs: [..., O] raw -> [..., 2A] (stochastic) or [..., A] actor outputs."""
-        return self.actor.apply(params, self.preprocess(normalizer, obs))
+        """obs: [..., O] raw -> [..., 2A] (stochastic) or [..., A] actor outputs.
+
+        With ``actor_obs_size`` K, obs may also be just the actor's [..., K] (the
+        normalizer then holds K entries too: ``actor_policy_params``)."""
+        return self.actor.apply(params, self._actor_input(self.preprocess(normalizer, obs)))
 
     def critic_apply(
         self, normalizer: NormalizerParams, params: Params, obs: jax.Array, action: jax.Array
@@ -159,6 +170,7 @@ def make_networks(
     log_std_min: float,
     log_std_max: float,
     exploration_noise: float,
+    actor_obs_size: int | None = None,
 ) -> OffPolicyNetworks:
     """Builds the actor/critic pair; activation names are keys of ACTIVATIONS."""
     actor_out = 2 * action_size if stochastic else action_size
@@ -172,7 +184,26 @@ def make_networks(
         log_std_min=log_std_min,
         log_std_max=log_std_max,
         exploration_noise=exploration_noise,
+        actor_obs_size=actor_obs_size,
     )
+
+
+def actor_policy_params(params: PolicyParams, actor_obs_size: int | None) -> PolicyParams:
+    """(normalizer, actor) cut to the actor's own input: what a deployed policy needs.
+
+    The running statistics are per entry, so the first K entries' statistics are
+    exactly those of the actor's input.
+    """
+    if actor_obs_size is None:
+        return params
+    normalizer, actor_params = params
+    k = actor_obs_size
+    cut = normalizer.replace(
+        mean=normalizer.mean[..., :k],
+        std=normalizer.std[..., :k],
+        summed_variance=normalizer.summed_variance[..., :k],
+    )
+    return cut, actor_params
 
 
 def make_inference_fn(networks: OffPolicyNetworks) -> Callable[..., Policy]:

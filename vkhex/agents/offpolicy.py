@@ -56,6 +56,7 @@ from vkhex.agents.networks import (
     OffPolicyNetworks,
     Params,
     PolicyParams,
+    actor_policy_params,
     make_inference_fn,
 )
 from vkhex.agents.replay import (
@@ -65,7 +66,12 @@ from vkhex.agents.replay import (
     env_ring_init,
     env_ring_insert,
 )
-from vkhex.agents.wrappers import RandomizationFn, transition_from_step, wrap_env
+from vkhex.agents.wrappers import (
+    RandomizationFn,
+    observation_sizes,
+    transition_from_step,
+    wrap_env,
+)
 
 Metrics = dict[str, Any]
 
@@ -136,7 +142,8 @@ def make_train(
 ) -> tuple[InitFn, TrainChunkFn]:
     """Builds the jitted `init_fn(rng)` and `train_chunk(state, num_iterations)`.
 
-    env: an unwrapped, unbatched Brax Env (obs [O], action [A] in [-1, 1]).
+    env: an unwrapped, unbatched Brax Env (obs [O], action [A] in [-1, 1]); an obs dict
+    {"state", "privileged_state"} trains an asymmetric actor-critic (`PrivilegedObsWrapper`).
     devices: the mesh (default `jax.devices()`); see `make_trainer`.
     train_chunk runs `num_iterations` loop iterations (see module docstring) as
     one `lax.scan`; num_iterations is static (one compile per distinct value).
@@ -174,10 +181,8 @@ def make_trainer(
         key=jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 1),
     )
     env_reset, env_step = parallel.sharded_env_fns(train_env, mesh)
-    obs_size, action_size = env.observation_size, env.action_size
-    if not isinstance(obs_size, int):
-        raise NotImplementedError("off-policy agents need a flat observation vector")
-    nets = networks_from_config(cfg, obs_size, action_size)
+    (obs_size, actor_obs_size), action_size = observation_sizes(env), env.action_size
+    nets = networks_from_config(cfg, obs_size, action_size, actor_obs_size)
     is_sac = cfg.algorithm == "sac"
     auto_alpha = is_sac and cfg.alpha is None
     loss_cfg = losses.LossConfig(
@@ -499,7 +504,8 @@ def train(
     """
     trainer = make_trainer(env, config, randomization_fn, devices)
     init_fn, train_chunk = trainer.init_fn, trainer.train_chunk
-    nets = networks_from_config(config, env.observation_size, env.action_size)
+    obs_size, actor_obs_size = observation_sizes(env)
+    nets = networks_from_config(config, obs_size, env.action_size, actor_obs_size)
     evaluate = None
     if config.num_eval_envs > 0:
         evaluate = make_evaluator(eval_env or env, nets, config, randomization_fn)
@@ -541,4 +547,5 @@ def train(
             progress_fn(step, metrics)
         if checkpoint_fn is not None:
             checkpoint_fn(step, state)
-    return make_inference_fn(nets), state.policy_params, metrics
+    params = actor_policy_params(state.policy_params, actor_obs_size)
+    return make_inference_fn(nets), params, metrics

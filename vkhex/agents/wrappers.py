@@ -45,6 +45,44 @@ class FinalObsAutoResetWrapper(Wrapper):
         return state.replace(pipeline_state=pipeline_state, obs=obs, info=info)
 
 
+class PrivilegedObsWrapper(Wrapper):
+    """Turns an env's ``{"state", "privileged_state"}`` observation into the one array
+    ``privileged_state``, whose first ``actor_obs_size`` entries must be ``state``.
+
+    The replay buffer then stores one vector per step; the critic reads all of it and
+    the actor only its head (``OffPolicyNetworks.actor_obs_size``), so the policy still
+    runs on the plain observation (asymmetric actor-critic). It goes over the vmap
+    wrapper (Brax's domain-randomization wrapper calls the bare env, skipping any
+    wrapper below it), and the env's ``step`` must not read ``state.obs``: VkHexEnv
+    computes the next observation from ``pipeline_state``.
+    """
+
+    def reset(self, rng: jax.Array) -> State:
+        state = self.env.reset(rng)
+        return state.replace(obs=state.obs["privileged_state"])
+
+    def step(self, state: State, action: jax.Array) -> State:
+        state = self.env.step(state, action)
+        return state.replace(obs=state.obs["privileged_state"])
+
+    @property
+    def observation_size(self) -> int:
+        return observation_sizes(self.env)[0]
+
+
+def observation_sizes(env: Env) -> tuple[int, int | None]:
+    """(critic's observation size, actor's or None when the same) of a Brax env."""
+    size = env.observation_size
+    if isinstance(size, int):
+        return size, None
+    return int(size["privileged_state"][0]), int(size["state"][0])
+
+
+def flatten_privileged(env: Env) -> Env:
+    """``PrivilegedObsWrapper(env)`` if env observes a dict, else env."""
+    return env if isinstance(env.observation_size, int) else PrivilegedObsWrapper(env)
+
+
 def transition_from_step(obs: jax.Array, action: jax.Array, nstate: State) -> Transition:
     """Replay transition of a step of a `wrap_env` env; obs, action: [N, O], [N, A].
 
@@ -86,5 +124,5 @@ def wrap_env(
         inner = brax_training.DomainRandomizationVmapWrapper(
             env, functools.partial(randomization_fn, rng=keys)
         )
-    inner = brax_training.EpisodeWrapper(inner, episode_length, action_repeat)
+    inner = brax_training.EpisodeWrapper(flatten_privileged(inner), episode_length, action_repeat)
     return FinalObsAutoResetWrapper(inner)

@@ -27,6 +27,8 @@ class GaitParams:
     duty_min: float
     duty_max: float
     step_length_max: float
+    offset_seam: float = 0.0
+    live_support_speed: bool = False
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any]) -> GaitParams:
@@ -37,6 +39,9 @@ class GaitParams:
             duty_min=float(cfg["duty_min"]),
             duty_max=float(cfg["duty_max"]),
             step_length_max=float(cfg["step_length_max"]),
+            # Bundles exported before these keys existed ran the first mapping.
+            offset_seam=float(cfg.get("offset_seam", 0.0)),
+            live_support_speed=bool(cfg.get("live_support_speed", False)),
         )
         if p.cycle_time <= 0.0 or not 0.0 <= p.offset_slew_rate < 1.0 / p.cycle_time:
             raise ValueError(f"need cycle_time > 0 and 0 <= offset_slew_rate < 1/T: {p}")
@@ -57,13 +62,16 @@ class GaitCommand:
 
 @dataclasses.dataclass(frozen=True)
 class GaitState:
-    """clock, offsets, duty: [6]; touchdown, liftoff: [6, 2] body-frame xy, m."""
+    """clock, offsets, duty: [6]; touchdown, liftoff, support: [6, 2] body-frame xy, m;
+    support_velocity: [6, 2] m/s (see ``vkhex.gait.GaitState``)."""
 
     clock: np.ndarray
     offsets: np.ndarray
     duty: np.ndarray
     touchdown: np.ndarray
     liftoff: np.ndarray
+    support: np.ndarray
+    support_velocity: np.ndarray
 
 
 _BELOW_ONE = float(np.nextafter(1.0, 0.0))
@@ -104,7 +112,19 @@ def init_state(cmd: GaitCommand, params: GaitParams) -> GaitState:
         duty=np.full(NUM_LEGS, _duty(cmd, params)),
         touchdown=zeros,
         liftoff=zeros,
+        support=zeros,
+        support_velocity=zeros,
     )
+
+
+def _support_velocity(touchdown: np.ndarray, duty: np.ndarray, params: GaitParams) -> np.ndarray:
+    return -2.0 * touchdown / ((1.0 - duty)[:, None] * params.cycle_time)
+
+
+def _hold_in_reach(xy: np.ndarray, params: GaitParams) -> np.ndarray:
+    reach = 0.5 * params.step_length_max
+    norm = np.linalg.norm(xy, axis=-1, keepdims=True)
+    return xy * np.minimum(1.0, reach / np.maximum(norm, 1e-12))
 
 
 def step(state: GaitState, cmd: GaitCommand, params: GaitParams, dt: float) -> GaitState:
@@ -118,10 +138,30 @@ def step(state: GaitState, cmd: GaitCommand, params: GaitParams, dt: float) -> G
     offsets[0] = 0.0
     clock = wrap01(ref + offsets)
     lift = clock < state.clock
-    liftoff = np.where(lift[:, None], -state.touchdown, state.liftoff)
-    touchdown = np.where(lift[:, None], _touchdown(cmd, params)[None, :], state.touchdown)
+    advance = np.where(lift, clock + 1.0 - state.clock, clock - state.clock)
+    new_td = np.broadcast_to(_touchdown(cmd, params)[None, :], state.touchdown.shape)
+    end_of_support = (
+        state.support + state.support_velocity * ((1.0 - state.clock) * params.cycle_time)[:, None]
+    )
+    liftoff = np.where(lift[:, None], _hold_in_reach(end_of_support, params), state.liftoff)
+    touchdown = np.where(lift[:, None], new_td, state.touchdown)
     duty = np.where(lift, _duty(cmd, params), state.duty)
-    return GaitState(clock=clock, offsets=offsets, duty=duty, touchdown=touchdown, liftoff=liftoff)
+    rate_source = new_td if params.live_support_speed else touchdown
+    support_velocity = _support_velocity(rate_source, duty, params)
+    touch = (state.clock < state.duty) & (clock >= duty) & ~lift
+    moved = state.support + support_velocity * (advance * params.cycle_time)[:, None]
+    landed = touchdown + support_velocity * ((clock - duty) * params.cycle_time)[:, None]
+    support = np.where(touch[:, None], landed, moved)
+    support = np.where((clock >= duty)[:, None], _hold_in_reach(support, params), state.support)
+    return GaitState(
+        clock=clock,
+        offsets=offsets,
+        duty=duty,
+        touchdown=touchdown,
+        liftoff=liftoff,
+        support=support,
+        support_velocity=support_velocity,
+    )
 
 
 def in_swing(state: GaitState) -> np.ndarray:
@@ -143,7 +183,7 @@ def action_to_command(action: np.ndarray, heading: np.ndarray, params: GaitParam
     u = 0.5 * (np.clip(np.asarray(action, np.float64), -1.0, 1.0) + 1.0)
     return GaitCommand(
         duty=float(params.duty_min + u[0] * (params.duty_max - params.duty_min)),
-        offsets=wrap01(u[1:NUM_LEGS]),
+        offsets=wrap01(u[1:NUM_LEGS] + params.offset_seam),
         step_length=float(u[NUM_LEGS] * params.step_length_max),
         heading=np.asarray(heading, np.float64),
     )
@@ -156,7 +196,8 @@ def command_to_action(cmd: GaitCommand, params: GaitParams) -> np.ndarray:
     length = np.clip(cmd.step_length, 0.0, params.step_length_max) / max(
         params.step_length_max, 1e-12
     )
-    u = np.concatenate([[duty], wrap01(np.asarray(cmd.offsets, np.float64)), [length]])
+    offsets = wrap01(np.asarray(cmd.offsets, np.float64) - params.offset_seam)
+    u = np.concatenate([[duty], offsets, [length]])
     return 2.0 * u - 1.0
 
 

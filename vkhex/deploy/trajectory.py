@@ -30,11 +30,16 @@ class TrajectoryParams:
 
 
 def foot_offset(
-    phi: np.ndarray, liftoff: np.ndarray, touchdown: np.ndarray, params: TrajectoryParams
+    phi: np.ndarray,
+    liftoff: np.ndarray,
+    touchdown: np.ndarray,
+    support: np.ndarray,
+    params: TrajectoryParams,
 ) -> np.ndarray:
     """Offsets from the nominal footholds.
 
-    phi: [L] phase ∈ [0, 2); liftoff, touchdown: [L, 2] m. Returns [L, 3] body frame, m.
+    phi: [L] phase ∈ [0, 2); liftoff, touchdown, support: [L, 2] m. Returns [L, 3]
+    body frame, m.
     """
     swing = phi < 1.0
     tau = np.where(swing, phi, phi - 1.0)
@@ -42,8 +47,7 @@ def foot_offset(
     u = 2.0 * (tau - np.sin(4.0 * math.pi * tau) / (4.0 * math.pi)) - 1.0
     vertical = 1.0 - np.abs(u)
     xy_swing = liftoff + (touchdown - liftoff) * horizontal[:, None]
-    xy_support = touchdown * (1.0 - 2.0 * tau)[:, None]
-    xy = np.where(swing[:, None], xy_swing, xy_support)
+    xy = np.where(swing[:, None], xy_swing, support)
     support_z = -params.delta * np.sin(math.pi * tau) - params.eta * params.delta * np.sin(
         2.0 * math.pi * tau
     )
@@ -53,4 +57,4 @@ def foot_offset(
 
 def foot_offsets(state: gait.GaitState, params: TrajectoryParams) -> np.ndarray:
     """[6, 3] body-frame target offsets from the nominal footholds, m."""
-    return foot_offset(gait.leg_phase(state), state.liftoff, state.touchdown, params)
+    return foot_offset(gait.leg_phase(state), state.liftoff, state.touchdown, state.support, params)

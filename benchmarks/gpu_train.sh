@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# Time-to-gait runs on the GPU machine: named training jobs, side by side or one
+# after the other, each for a wall-clock budget, keeping the policy of every
+# evaluation so that `eval.track --all-steps` (run anywhere afterwards) finds the
+# first checkpoint that walks and its `wall/seconds` (compile included).
+#
+#   OUT=out/gpu SECONDS_EACH=450 MODE=parallel JOBS="ppo ppo_priv sac" bash benchmarks/gpu_train.sh
+#
+# MODE=parallel shares one GPU between the jobs (each gets 1/n of its memory):
+# their wall times then carry that caveat; MODE=sequential gives clean timings.
+# Writes $OUT/<job>.log and $OUT/<job>.tgz (config, metrics, policy checkpoints).
+set -u
+OUT=${OUT:-out/gpu}
+mkdir -p "$OUT"
+export PYTHONUNBUFFERED=1
+budget=${SECONDS_EACH:-450}
+mode=${MODE:-parallel}
+jobs_list=${JOBS:-"ppo sac"}
+n=$(echo "$jobs_list" | wc -w)
+if [ "$mode" = parallel ]; then
+  export XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9 / $n, 2))")
+fi
+common=(--keep_checkpoints 60 --num_timesteps 200000000)
+ppo=(python3 -m train.ppo --preset fast --num_envs 4096 --agent.num_evals=40)
+sac=(python3 -m train.sac --preset fast --num_envs 2048 --eval_every 1000000 --no-checkpoint-buffer)
+offp=(--preset fast --num_envs 2048 --eval_every 1000000 --no-checkpoint-buffer)
+cmd_for() {
+  case $1 in
+    ppo) echo "${ppo[*]}" ;;
+    ppo_priv) echo "${ppo[*]} --env.privileged_critic=True" ;;
+    sac) echo "${sac[*]}" ;;
+    sac_priv) echo "${sac[*]} --env.privileged_critic=True" ;;
+    td3) echo "python3 -m train.td3 ${offp[*]}" ;;
+    ddpg) echo "python3 -m train.ddpg ${offp[*]}" ;;
+    *) echo "unknown job $1" >&2; return 1 ;;
+  esac
+}
+run_job() {
+  local job=$1 cmd
+  cmd=$(cmd_for "$job") || return
+  echo "[$job] $cmd ${common[*]}" > "$OUT/$job.log"
+  # SIGINT: the trainers write a final checkpoint on Ctrl-C.
+  timeout -s INT -k 30 "$budget" $cmd "${common[@]}" --out "/tmp/runs/$job" >> "$OUT/$job.log" 2>&1
+  (cd /tmp/runs && tar czf "$OUT/$job.tgz" --exclude='*/state' "$job/config.json" \
+      "$job/metrics.jsonl" "$job/checkpoints")
+}
+nvidia-smi -L || true
+mkdir -p /tmp/runs
+if [ "$mode" = parallel ]; then
+  for job in $jobs_list; do run_job "$job" & done
+  wait
+else
+  for job in $jobs_list; do run_job "$job"; done
+fi
+nvidia-smi --query-gpu=name,memory.used --format=csv || true
