@@ -113,6 +113,7 @@ def curve(rows: Sequence[dict[str, Any]]) -> dict[str, list]:
         "episode_length": [],
         "wall_seconds": [],
         "env_steps": [],
+        "speed_error": [],
     }
     for step in sorted(by_step):
         row, w = by_step[step]
@@ -122,6 +123,9 @@ def curve(rows: Sequence[dict[str, Any]]) -> dict[str, list]:
         out["episode_length"].append(_first(row, LENGTH_KEYS))
         out["wall_seconds"].append(w)
         out["env_steps"].append(_first(row, ("charts/env_steps",)))
+        # Mean |v_cmd - v| per step, m/s: the episode sum over the episode length.
+        err, length = _first(row, ("eval/episode_speed_error",)), out["episode_length"][-1]
+        out["speed_error"].append(err / length if err is not None and length else None)
     return out
 
 
@@ -179,13 +183,14 @@ def _unique_labels(runs: list[dict[str, Any]]) -> None:
 
 
 def plot(runs: Sequence[dict[str, Any]], path: str | pathlib.Path) -> None:
-    """Two panels like Fig. 8: mean episode length (left) and return (right) vs env steps."""
+    """Fig. 8's two panels, mean episode length and return vs env steps, and a third:
+    the mean speed-tracking error (does the policy follow its command?)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax_len, ax_ret) = plt.subplots(1, 2, figsize=(11.0, 4.0), dpi=100)
+    fig, (ax_len, ax_ret, ax_err) = plt.subplots(1, 3, figsize=(15.0, 4.0), dpi=100)
     for r in runs:
         c = r["curve"]
         steps = np.asarray(c["steps"], np.float64)
@@ -196,6 +201,10 @@ def plot(runs: Sequence[dict[str, Any]], path: str | pathlib.Path) -> None:
         ax_ret.fill_between(steps, ret - std, ret + std, color=line.get_color(), alpha=0.15)
         length = np.asarray([np.nan if v is None else v for v in c["episode_length"]], float)
         ax_len.plot(steps, length, ".-", markersize=3, color=line.get_color(), label=r["label"])
+        err = np.asarray([np.nan if v is None else v for v in c["speed_error"]], float)
+        ax_err.plot(steps, err, ".-", markersize=3, color=line.get_color(), label=r["label"])
+    ax_err.set_xlabel("env steps")
+    ax_err.set_ylabel("mean |v_cmd - v| (m/s)")
     ax_len.set_xlabel("env steps")
     ax_len.set_ylabel("mean episode length (policy steps)")
     ax_ret.set_xlabel("env steps")

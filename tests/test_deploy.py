@@ -191,6 +191,31 @@ def test_action_mapping_matches_jax():
         np.testing.assert_allclose(back, np.asarray(gait.command_to_action(jc, jgp)), atol=2e-6)
 
 
+@pytest.mark.parametrize("variant", ["live_support_speed", "latch_mean"])
+def test_planner_options_match_jax(variant):
+    """The NumPy planner against the JAX one under random commands, per option."""
+    cfg = vkenv.default_config().gait
+    cfg[variant.replace("latch_mean", "latch")] = "mean" if variant == "latch_mean" else True
+    jgp, ngp = gait.GaitParams.from_config(cfg), dgait.GaitParams.from_config(cfg.to_dict())
+    assert getattr(jgp, variant) and getattr(ngp, variant)
+    rng = np.random.default_rng(5)
+    actions = rng.uniform(-1.0, 1.0, (150, layout.ACTION_SIZE))
+    heading = np.array([0.8, -0.6])
+    first = gait.action_to_command(jp.asarray(actions[0], jp.float32), jp.asarray(heading), jgp)
+    js = gait.init_state(first, jgp)
+    ns = dgait.init_state(dgait.action_to_command(actions[0], heading, ngp), ngp)
+    jstep = jax.jit(lambda s, c: gait.step(s, c, jgp, 0.002))
+    for a in actions:
+        jc = gait.action_to_command(jp.asarray(a, jp.float32), jp.asarray(heading), jgp)
+        nc = dgait.action_to_command(a, heading, ngp)
+        for _ in range(5):
+            js, ns = jstep(js, jc), dgait.step(ns, nc, ngp, 0.002)
+        for f in ("clock", "duty", "touchdown", "liftoff", "support", "command_sum"):
+            np.testing.assert_allclose(
+                np.asarray(getattr(js, f)), getattr(ns, f), rtol=1e-5, atol=1e-4, err_msg=f
+            )
+
+
 def test_pd_matches_jax(env_cfg):
     rng = np.random.default_rng(3)
     q_des, qd_des, q, qd = rng.standard_normal((4, constants.NUM_JOINTS))

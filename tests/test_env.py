@@ -305,3 +305,17 @@ def test_rhythmic_gait_walks_at_commanded_speed(walks, i):
     assert not done[i].any(), f"{gait_name} at {v} m/s fell"
     mean = speed[i, 100:].mean()  # after the first second
     assert abs(mean - v) <= 0.15 * v, f"{gait_name}: {mean:.3f} m/s for {v} m/s"
+
+
+def test_fixed_gait_leaves_the_policy_only_the_step_length():
+    cfg = vkenv.default_config()
+    cfg.fixed_gait = "tripod"
+    cfg.noise.enabled = cfg.push.enabled = False
+    env = vkenv.VkHexEnv(cfg)
+    step = jax.jit(env.step)
+    state = env.reset(jax.random.PRNGKey(0))
+    action = jp.array([1.0, -0.3, 0.9, 0.2, -0.7, 0.4, 0.5])
+    out = step(state, action)
+    want = rollout.rhythmic_action(env, "tripod", 0.0)
+    np.testing.assert_allclose(out.pipeline_state.last_action[:-1], want[:-1], atol=1e-6)
+    assert float(out.pipeline_state.last_action[-1]) == pytest.approx(0.5)

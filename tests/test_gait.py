@@ -269,11 +269,17 @@ def _np_step(state: dict, cmd: dict, gp: gait.GaitParams, dt: float) -> dict:
         new["clock"][i] = c = (ref + new["offsets"][i]) % 1.0
         c_old, T = state["clock"][i], gp.cycle_time
         lifted = c < c_old
+        summed = np.asarray(state["command_sum"][i], np.float64) + [duty, *touchdown, 1.0]
+        new["command_sum"][i] = 0.0 if lifted else summed
         if lifted:
             end = state["support"][i] + state["support_velocity"][i] * (1.0 - c_old) * T
             new["liftoff"][i] = _np_hold(end, gp)
-            new["touchdown"][i] = touchdown
-            new["duty"][i] = duty
+            if gp.latch_mean:
+                new["touchdown"][i] = summed[1:3] / summed[3]
+                new["duty"][i] = summed[0] / summed[3]
+            else:
+                new["touchdown"][i] = touchdown
+                new["duty"][i] = duty
         p = new["duty"][i]
         rate_td = touchdown if gp.live_support_speed else new["touchdown"][i]
         v = -2.0 * rate_td / ((1.0 - p) * T)
@@ -297,17 +303,28 @@ def _np_phase(clock: np.ndarray, duty: np.ndarray) -> np.ndarray:
     return np.where(clock < duty, clock / duty, 1.0 + (clock - duty) / (1.0 - duty))
 
 
-@pytest.mark.parametrize("live", [False, True], ids=["latched", "live_support_speed"])
-def test_matches_numpy_reference(gp, run_actions, live):
+@pytest.mark.parametrize(
+    "variant", ["default", "live_support_speed", "latch_mean"], ids=lambda v: v
+)
+def test_matches_numpy_reference(gp, run_actions, variant):
     """One-step comparison along jitted, vmapped random-action rollouts."""
-    if live:
-        gp = dataclasses.replace(gp, live_support_speed=True)
+    if variant != "default":
+        gp = dataclasses.replace(gp, **{variant: True})
         run_actions = _make_run_actions(gp)
     actions, headings = _random_actions(np.random.default_rng(3), batch=4, ticks=100)
     states, cmds = run_actions(actions, headings)
     states = jax.tree.map(np.asarray, states)
     cmds = jax.tree.map(np.asarray, cmds)
-    fields = ("clock", "offsets", "duty", "touchdown", "liftoff", "support", "support_velocity")
+    fields = (
+        "clock",
+        "offsets",
+        "duty",
+        "touchdown",
+        "liftoff",
+        "support",
+        "support_velocity",
+        "command_sum",
+    )
     n_lift = 0
     for b in range(actions.shape[0]):
         for k in range(states.clock.shape[1] - 1):

@@ -247,16 +247,19 @@ def _max_jump(feet) -> float:
     return float(np.linalg.norm(np.diff(np.asarray(feet), axis=1), axis=-1).max())
 
 
-@pytest.mark.parametrize("live", [False, True], ids=["latched", "live_support_speed"])
-def test_random_actions_keep_foot_targets_continuous(gp, tp, random_actions, live):
-    gp = dataclasses.replace(gp, live_support_speed=live)
+@pytest.mark.parametrize("variant", ["default", "live_support_speed", "latch_mean"])
+def test_random_actions_keep_foot_targets_continuous(gp, tp, random_actions, variant):
+    if variant != "default":
+        gp = dataclasses.replace(gp, **{variant: True})
     feet, states = _make_rollout(gait.step, gp, tp)(*random_actions)
     bound = _jump_bound(gp, tp, DT)
     jump = _max_jump(feet)
     assert np.all(np.isfinite(np.asarray(feet)))
     assert jump <= bound + 1e-6, (jump, bound)
-    # The bound is not lax: the rollouts get close to it.
-    assert jump > 0.5 * bound, (jump, bound)
+    # The bound is not lax: the rollouts get close to it (not with latch = "mean", which
+    # averages the random steps and duties away from the extremes the bound allows).
+    if variant != "latch_mean":
+        assert jump > 0.5 * bound, (jump, bound)
     # The rollouts exercised the rules: legs latched new steps and duties, offsets slewed.
     assert np.unique(np.asarray(states.duty)).size > 100
     assert np.unique(np.asarray(states.touchdown)[..., 0]).size > 100

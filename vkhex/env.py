@@ -42,6 +42,10 @@ def default_config() -> ml_collections.ConfigDict:
     cfg.episode_length = 1000  # policy steps (10 s)
     cfg.controller = "smc"  # "smc" (paper eqs. 7-9) or "pd" (baseline)
     cfg.initial_gait = "tripod"  # gait the planner holds until the first action
+    # Baseline / diagnostic: a rhythmic gait name fixes duty and phase offsets to that
+    # gait, so the policy chooses only the step length (the rest of its action is
+    # ignored). None: the paper's task, the policy chooses all seven.
+    cfg.fixed_gait = None
 
     cfg.gait = gait.default_config()
     cfg.trajectory = trajectory.default_config()
@@ -335,6 +339,12 @@ class VkHexEnv(Env):
         final = jp.where(draw, self._sample_command(k_cmd), sim.command_final)
         command = self._command_at(final, sim.step)
         action = jp.clip(action, -1.0, 1.0)
+        if cfg.fixed_gait is not None:
+            ref = gait.command_to_action(
+                gait.rhythmic_command(cfg.fixed_gait, 0.0, jp.array([1.0, 0.0])),
+                self._gait_params,
+            )
+            action = action.at[:-1].set(ref[:-1])
         gcmd = gait.action_to_command(action, self._heading(command), self._gait_params)
         push_force, push_left = self._update_push(sim, k_push)
 

@@ -89,7 +89,21 @@ def default_config() -> ml_collections.ConfigDict:
     # standstill falls (support feet that touched down with a zero step run out of
     # room), where the latched planner walks off smoothly.
     cfg.live_support_speed = False
+    # What a leg latches at lift-off: "instant", the command of that physics step, or
+    # "mean", the mean command since the leg's previous lift-off. With "instant" the
+    # step and duty a leg walks with depend on the one policy tick that happened to
+    # coincide with its lift-off (2.5 % of tripod ticks); with "mean" every tick of
+    # the last cycle counts equally, so every action has a (1/N) effect of the same
+    # sign on the coming steps: an experiment for RL's credit assignment. Both keep
+    # every foot target continuous.
+    cfg.latch = "instant"
     return cfg
+
+
+def _latch_mean(latch: str) -> bool:
+    if latch not in ("instant", "mean"):
+        raise ValueError(f"gait.latch must be 'instant' or 'mean', got {latch!r}")
+    return latch == "mean"
 
 
 @struct.dataclass
@@ -107,6 +121,7 @@ class GaitParams:
     step_length_max: float = struct.field(pytree_node=False)
     offset_seam: float = struct.field(pytree_node=False, default=0.0)
     live_support_speed: bool = struct.field(pytree_node=False, default=False)
+    latch_mean: bool = struct.field(pytree_node=False, default=False)
 
     @classmethod
     def from_config(cls, cfg: ml_collections.ConfigDict) -> GaitParams:
@@ -119,6 +134,7 @@ class GaitParams:
             step_length_max=float(cfg.step_length_max),
             offset_seam=float(cfg.get("offset_seam", 0.0)),
             live_support_speed=bool(cfg.get("live_support_speed", False)),
+            latch_mean=_latch_mean(cfg.get("latch", "instant")),
         )
         if params.cycle_time <= 0.0:
             raise ValueError(f"cycle_time must be > 0, got {params.cycle_time}")
@@ -174,6 +190,8 @@ class GaitState:
     support_velocity: [NUM_LEGS, 2] body-frame xy velocity of a support foot, m/s:
         -2 touchdown / T_st of the current command (``live_support_speed``) or of
         the latched one (then the support runs from +touchdown to -touchdown).
+    command_sum: [NUM_LEGS, 4] (duty, touchdown xy, count) summed over the physics
+        steps since the leg's last lift-off (``latch = "mean"``).
     """
 
     clock: jax.Array
@@ -183,6 +201,7 @@ class GaitState:
     liftoff: jax.Array
     support: jax.Array
     support_velocity: jax.Array
+    command_sum: jax.Array
 
 
 # The table is declared once, in pure Python, for this planner and the NumPy runtime.
@@ -236,6 +255,7 @@ def init_state(cmd: GaitCommand, params: GaitParams) -> GaitState:
         liftoff=zeros,
         support=zeros,
         support_velocity=zeros,
+        command_sum=jp.zeros((NUM_LEGS, 4)),
     )
 
 
@@ -272,13 +292,21 @@ def step(state: GaitState, cmd: GaitCommand, params: GaitParams, dt: float) -> G
     # exactly eq. 5's +touchdown -> -touchdown over c in [P, 1).
     advance = jp.where(lift, clock + 1.0 - state.clock, clock - state.clock)
     new_td = jp.broadcast_to(_touchdown(cmd, params)[None, :], state.touchdown.shape)
+    new_duty = jp.full(state.duty.shape, _duty(cmd, params))
+    this = jp.concatenate([new_duty[:, None], new_td, jp.ones_like(new_duty)[:, None]], axis=-1)
+    summed = state.command_sum + this
+    if params.latch_mean:  # the mean since the last lift-off, this step included
+        latch_duty = summed[:, 0] / summed[:, 3]
+        latch_td = summed[:, 1:3] / summed[:, 3:4]
+    else:
+        latch_duty, latch_td = new_duty, new_td
     # Lift-off: the swing starts where the support foot is at the end of its support.
     end_of_support = (
         state.support + state.support_velocity * ((1.0 - state.clock) * params.cycle_time)[:, None]
     )
     liftoff = jp.where(lift[:, None], _hold_in_reach(end_of_support, params), state.liftoff)
-    touchdown = jp.where(lift[:, None], new_td, state.touchdown)
-    duty = jp.where(lift, _duty(cmd, params), state.duty)
+    touchdown = jp.where(lift[:, None], latch_td, state.touchdown)
+    duty = jp.where(lift, latch_duty, state.duty)
     rate_source = new_td if params.live_support_speed else touchdown
     support_velocity = _support_velocity(rate_source, duty, params)
     # Touch-down (clock crosses P): the support starts at the touchdown point and has
@@ -296,6 +324,7 @@ def step(state: GaitState, cmd: GaitCommand, params: GaitParams, dt: float) -> G
         liftoff=liftoff,
         support=support,
         support_velocity=support_velocity,
+        command_sum=jp.where(lift[:, None], 0.0, summed),
     )
 
 

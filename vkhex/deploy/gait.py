@@ -29,6 +29,7 @@ class GaitParams:
     step_length_max: float
     offset_seam: float = 0.0
     live_support_speed: bool = False
+    latch_mean: bool = False
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any]) -> GaitParams:
@@ -42,6 +43,7 @@ class GaitParams:
             # Bundles exported before these keys existed ran the first mapping.
             offset_seam=float(cfg.get("offset_seam", 0.0)),
             live_support_speed=bool(cfg.get("live_support_speed", False)),
+            latch_mean=cfg.get("latch", "instant") == "mean",
         )
         if p.cycle_time <= 0.0 or not 0.0 <= p.offset_slew_rate < 1.0 / p.cycle_time:
             raise ValueError(f"need cycle_time > 0 and 0 <= offset_slew_rate < 1/T: {p}")
@@ -72,6 +74,7 @@ class GaitState:
     liftoff: np.ndarray
     support: np.ndarray
     support_velocity: np.ndarray
+    command_sum: np.ndarray
 
 
 _BELOW_ONE = float(np.nextafter(1.0, 0.0))
@@ -114,6 +117,7 @@ def init_state(cmd: GaitCommand, params: GaitParams) -> GaitState:
         liftoff=zeros,
         support=zeros,
         support_velocity=zeros,
+        command_sum=np.zeros((NUM_LEGS, 4)),
     )
 
 
@@ -140,12 +144,20 @@ def step(state: GaitState, cmd: GaitCommand, params: GaitParams, dt: float) -> G
     lift = clock < state.clock
     advance = np.where(lift, clock + 1.0 - state.clock, clock - state.clock)
     new_td = np.broadcast_to(_touchdown(cmd, params)[None, :], state.touchdown.shape)
+    new_duty = np.full(state.duty.shape, _duty(cmd, params))
+    this = np.concatenate([new_duty[:, None], new_td, np.ones_like(new_duty)[:, None]], axis=-1)
+    summed = state.command_sum + this
+    if params.latch_mean:  # the mean since the last lift-off, this step included
+        latch_duty = summed[:, 0] / summed[:, 3]
+        latch_td = summed[:, 1:3] / summed[:, 3:4]
+    else:
+        latch_duty, latch_td = new_duty, new_td
     end_of_support = (
         state.support + state.support_velocity * ((1.0 - state.clock) * params.cycle_time)[:, None]
     )
     liftoff = np.where(lift[:, None], _hold_in_reach(end_of_support, params), state.liftoff)
-    touchdown = np.where(lift[:, None], new_td, state.touchdown)
-    duty = np.where(lift, _duty(cmd, params), state.duty)
+    touchdown = np.where(lift[:, None], latch_td, state.touchdown)
+    duty = np.where(lift, latch_duty, state.duty)
     rate_source = new_td if params.live_support_speed else touchdown
     support_velocity = _support_velocity(rate_source, duty, params)
     touch = (state.clock < state.duty) & (clock >= duty) & ~lift
@@ -161,6 +173,7 @@ def step(state: GaitState, cmd: GaitCommand, params: GaitParams, dt: float) -> G
         liftoff=liftoff,
         support=support,
         support_velocity=support_velocity,
+        command_sum=np.where(lift[:, None], 0.0, summed),
     )
 
 
