@@ -46,18 +46,7 @@ RETURN_STD_KEYS = ("eval/episode_reward_std",)
 LENGTH_KEYS = ("eval/episode_length", "eval/avg_episode_length")
 
 
-def read_metrics(run_dir: str | pathlib.Path) -> list[dict[str, Any]]:
-    """The JSON lines of RUN_DIR/metrics.jsonl (a torn last line is skipped)."""
-    path = pathlib.Path(run_dir) / "metrics.jsonl"
-    if not path.exists():
-        raise FileNotFoundError(f"{path} not found: has {run_dir} logged anything yet?")
-    rows = []
-    for line in path.read_text().splitlines():
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return rows
+read_metrics = experiment.read_metrics
 
 
 def _first(row: dict[str, Any], keys: Sequence[str]) -> float | None:

@@ -26,18 +26,11 @@ from vkhex.env import VkHexEnv
 
 def _wall_seconds(run_dir: str) -> dict[int, float]:
     """env step -> ``wall/seconds`` of the run's metrics rows (runs since 2026-12)."""
-    path = pathlib.Path(run_dir) / "metrics.jsonl"
-    out: dict[int, float] = {}
-    if not path.exists():
-        return out
-    for line in path.read_text().splitlines():
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if "wall/seconds" in row:
-            out[int(row["step"])] = float(row["wall/seconds"])
-    return out
+    try:
+        rows = experiment.read_metrics(run_dir)
+    except FileNotFoundError:
+        return {}
+    return {int(r["step"]): float(r["wall/seconds"]) for r in rows if "wall/seconds" in r}
 
 
 def track(
@@ -53,7 +46,7 @@ def track(
     record = experiment.read_config(run_dir)
     cfg = rollout.eval_config(randomize=randomize, base=ml_collections.ConfigDict(record["env"]))
     env = VkHexEnv(cfg)
-    record, nets, _ = policy.load_policy_params(run_dir)
+    nets, like = policy.policy_networks(record)
     run = rollout.make_rollout(
         env, policy.policy_apply(record, nets), round(seconds / env.dt), randomize=randomize
     )
@@ -66,7 +59,7 @@ def track(
     wall = _wall_seconds(run_dir)
     results = []
     for step in steps:
-        _, _, params = policy.load_policy_params(run_dir, step)
+        params = policy.restore_policy_params(run_dir, like, step)
         rows = rollout.sweep_policy(env, run, speeds, seeds=seeds, params=params)
         for row in rows:
             row["tracks"] = rollout.tracks(row, tolerance)

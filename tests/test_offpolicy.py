@@ -9,7 +9,7 @@ import jax.numpy as jp
 import numpy as np
 import pytest
 from brax.training.acme import running_statistics
-from toy_env import PointMass
+from toy_env import PointMass, numbered_transitions
 
 from vkhex.agents import (
     PRESETS,
@@ -254,26 +254,14 @@ def test_td3_losses_match_numpy(loss_setup):
 # ---------------------------------------------------------------- replay buffer
 
 
-def _transitions(start: int, n: int) -> replay.Transition:
-    v = np.arange(start, start + n, dtype=np.float32)
-    return replay.Transition(
-        obs=np.stack([v, -v], -1),
-        action=v[:, None],
-        reward=v,
-        discount=np.ones(n, np.float32),
-        next_obs=np.stack([v + 0.5, -v], -1),
-        truncation=np.zeros(n, np.float32),
-    )
-
-
 def test_replay_insert_wraps_around_like_a_ring():
     cap, n = 7, 3
-    example = jax.tree.map(lambda x: x[0], _transitions(0, 1))
+    example = jax.tree.map(lambda x: x[0], numbered_transitions(0, 1))
     state = replay.replay_init(example, cap)
     insert = jax.jit(replay.replay_insert)
     ring = np.zeros(cap, np.float32)
     for step in range(5):
-        state = insert(state, _transitions(100 * step, n))
+        state = insert(state, numbered_transitions(100 * step, n))
         for j in range(n):
             ring[(step * n + j) % cap] = 100 * step + j
         np.testing.assert_array_equal(state.data.reward, ring)
@@ -281,12 +269,12 @@ def test_replay_insert_wraps_around_like_a_ring():
         assert int(state.size) == min((step + 1) * n, cap)
         assert int(state.position) == ((step + 1) * n) % cap
     with pytest.raises(ValueError):
-        replay.replay_insert(state, _transitions(0, cap + 1))
+        replay.replay_insert(state, numbered_transitions(0, cap + 1))
 
 
 def test_replay_sample_is_uniform_over_valid_rows():
-    example = jax.tree.map(lambda x: x[0], _transitions(0, 1))
-    state = replay.replay_insert(replay.replay_init(example, 100), _transitions(10, 4))
+    example = jax.tree.map(lambda x: x[0], numbered_transitions(0, 1))
+    state = replay.replay_insert(replay.replay_init(example, 100), numbered_transitions(10, 4))
     batch = jax.jit(replay.replay_sample, static_argnums=2)(state, jax.random.PRNGKey(1), 4000)
     vals, counts = np.unique(np.asarray(batch.reward), return_counts=True)
     np.testing.assert_array_equal(vals, [10, 11, 12, 13])  # never an empty slot

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jp
 import numpy as np
 import pytest
-from toy_env import PointMass
+from toy_env import PointMass, numbered_transitions
 
 from vkhex.agents import parallel, replay, wrap_env
 
@@ -198,29 +198,14 @@ def test_env_ring_indices_are_block_local_and_uniform(batch_size, num_envs):
 
 def test_env_ring_insert_and_gather_match_numpy():
     rows, n = 3, 4
-    example = replay.Transition(
-        obs=np.zeros(2, np.float32),
-        action=np.zeros(1, np.float32),
-        reward=np.float32(0),
-        discount=np.float32(0),
-        next_obs=np.zeros(2, np.float32),
-        truncation=np.float32(0),
-    )
+    example = jax.tree.map(lambda x: x[0], numbered_transitions(0, 1))
     state = replay.env_ring_init(example, rows * n + 2, n)  # rounded down to 3 rows
     assert state.data.obs.shape == (rows, n, 2)
     insert = jax.jit(replay.env_ring_insert)
     ring = np.zeros((rows, n), np.float32)
     for step in range(5):
         v = 100.0 * step + np.arange(n, dtype=np.float32)
-        batch = replay.Transition(
-            obs=np.stack([v, -v], -1),
-            action=v[:, None],
-            reward=v,
-            discount=np.ones(n, np.float32),
-            next_obs=np.stack([v + 0.5, -v], -1),
-            truncation=np.zeros(n, np.float32),
-        )
-        state = insert(state, batch)
+        state = insert(state, numbered_transitions(100 * step, n))
         ring[step % rows] = v
         np.testing.assert_array_equal(state.data.reward, ring)
         assert int(state.size) == min(step + 1, rows)

@@ -159,17 +159,19 @@ def test_phase_plot_png(tripod):
 
 
 def _renderer_or_skip(mj_model):
-    render = pytest.importorskip("vkhex.render")
     import mujoco
+
+    from vkhex import render
 
     try:
         mujoco.Renderer(mj_model, height=8, width=8).close()
     except Exception as e:  # noqa: BLE001 - any GL failure means "no backend here"
         why = f"no OpenGL backend for MuJoCo (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): {e}"
-        # .ci/run installs Mesa's EGL, so in CI a missing backend is a failure.
-        if os.environ.get("CI"):
-            raise AssertionError(why) from e
-        pytest.skip(why)
+        # A missing backend fails (the README and .ci/run install Mesa's EGL) unless the
+        # user opts out explicitly.
+        if os.environ.get("VKHEX_SKIP_VIDEO") == "1":
+            pytest.skip(why)
+        raise AssertionError(f"{why}; set VKHEX_SKIP_VIDEO=1 to skip") from e
     return render
 
 

@@ -4,11 +4,29 @@ obs [6] = (position, velocity, goal - position); action [2] in [-1, 1] scaled to
 acceleration; reward = -distance to the goal (m); the episode terminates when the
 mass is within `goal_radius` of the goal (value 0 from then on is the best
 possible, so termination never rewards giving up).
+
+Also ``numbered_transitions``: replay transitions whose values tell where they came from.
 """
 
 import jax
 import jax.numpy as jp
+import numpy as np
 from brax.envs.base import Env, State
+
+from vkhex.agents import replay
+
+
+def numbered_transitions(start: int, n: int) -> replay.Transition:
+    """n transitions numbered start..start+n-1: obs (v, -v), action v, reward v."""
+    v = np.arange(start, start + n, dtype=np.float32)
+    return replay.Transition(
+        obs=np.stack([v, -v], -1),
+        action=v[:, None],
+        reward=v,
+        discount=np.ones(n, np.float32),
+        next_obs=np.stack([v + 0.5, -v], -1),
+        truncation=np.zeros(n, np.float32),
+    )
 
 
 class PointMass(Env):

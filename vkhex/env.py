@@ -212,6 +212,12 @@ class VkHexEnv(Env):
         self._pd_params = control.PDParams.from_config(config.control.pd)
         self._randomization_fn = randomize.make_randomization_fn(m, config.randomization)
         self._balance_lambda = rewards.balance_lambda(config.reward)
+        # fixed_gait: the duty and offsets entries that replace the policy's (static).
+        # .get: configs of runs made before this key existed have none.
+        self._fixed_action = None
+        if config.get("fixed_gait") is not None:
+            fixed = gait.rhythmic_command(config.fixed_gait, 0.0, jp.array([1.0, 0.0]))
+            self._fixed_action = gait.command_to_action(fixed, self._gait_params)[:-1]
 
     # ---------------------------------------------------------------- Brax API
     @property
@@ -339,12 +345,8 @@ class VkHexEnv(Env):
         final = jp.where(draw, self._sample_command(k_cmd), sim.command_final)
         command = self._command_at(final, sim.step)
         action = jp.clip(action, -1.0, 1.0)
-        if cfg.fixed_gait is not None:
-            ref = gait.command_to_action(
-                gait.rhythmic_command(cfg.fixed_gait, 0.0, jp.array([1.0, 0.0])),
-                self._gait_params,
-            )
-            action = action.at[:-1].set(ref[:-1])
+        if self._fixed_action is not None:
+            action = action.at[:-1].set(self._fixed_action)
         gcmd = gait.action_to_command(action, self._heading(command), self._gait_params)
         push_force, push_left = self._update_push(sim, k_push)
 

@@ -219,6 +219,20 @@ def read_config(run_dir: str | pathlib.Path) -> dict[str, Any]:
     return json.loads(path.read_text())
 
 
+def read_metrics(run_dir: str | pathlib.Path) -> list[dict[str, Any]]:
+    """The JSON lines of RUN_DIR/metrics.jsonl (a torn last line is skipped)."""
+    path = pathlib.Path(run_dir) / "metrics.jsonl"
+    if not path.exists():
+        raise FileNotFoundError(f"{path} not found: has {run_dir} logged anything yet?")
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return rows
+
+
 class Logger:
     """TensorBoard + metrics.jsonl; scalars only."""
 

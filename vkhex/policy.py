@@ -14,27 +14,34 @@ from vkhex import experiment, layout
 PolicyFn = Callable[[jax.Array], jax.Array]
 
 
+def policy_networks(record: dict) -> tuple[Any, Any]:
+    """(networks, a pytree shaped like the checkpoint's policy item) of a run's record."""
+    if record["algorithm"] == "ppo":
+        from vkhex import ppo
+
+        return ppo.policy_like(record, layout.OBS_SIZE, layout.ACTION_SIZE)
+    from vkhex import agents, offpolicy_runner
+
+    cfg = offpolicy_runner.agent_config_from_json(record["agent"])
+    nets = agents.networks_from_config(cfg, layout.OBS_SIZE, layout.ACTION_SIZE)
+    return nets, offpolicy_runner.policy_like(cfg, layout.OBS_SIZE, layout.ACTION_SIZE)
+
+
+def restore_policy_params(run_dir: str | pathlib.Path, like: Any, step: int | None = None):
+    """The policy item at ``step`` (or the newest readable one), shaped like ``like``."""
+    checkpointer = ckpt.Checkpointer(run_dir)
+    try:
+        return checkpointer.restore("policy", like, step)[1]
+    finally:
+        checkpointer.close()
+
+
 def load_policy_params(run_dir: str | pathlib.Path, step: int | None = None):
     """(config record, networks, policy params) of a run's checkpoint at ``step``, or
     of its newest readable one."""
     record = experiment.read_config(run_dir)
-    algorithm = record["algorithm"]
-    if algorithm == "ppo":
-        from vkhex import ppo
-
-        nets, like = ppo.policy_like(record, layout.OBS_SIZE, layout.ACTION_SIZE)
-    else:
-        from vkhex import agents, offpolicy_runner
-
-        cfg = offpolicy_runner.agent_config_from_json(record["agent"])
-        nets = agents.networks_from_config(cfg, layout.OBS_SIZE, layout.ACTION_SIZE)
-        like = offpolicy_runner.policy_like(cfg, layout.OBS_SIZE, layout.ACTION_SIZE)
-    checkpointer = ckpt.Checkpointer(run_dir)
-    try:
-        _, params = checkpointer.restore("policy", like, step)
-    finally:
-        checkpointer.close()
-    return record, nets, params
+    nets, like = policy_networks(record)
+    return record, nets, restore_policy_params(run_dir, like, step)
 
 
 def policy_apply(record: dict, nets) -> Callable[[Any, jax.Array], jax.Array]:

@@ -132,10 +132,10 @@ def _policy_item(params):
     """
     normalizer, policy_params = params[0], params[1]
     if isinstance(normalizer.mean, Mapping):
-        normalizer = jax.tree.map(
-            lambda x: x["state"] if isinstance(x, Mapping) else x,
-            normalizer,
-            is_leaf=lambda x: isinstance(x, Mapping),
+        normalizer = normalizer.replace(
+            mean=normalizer.mean["state"],
+            std=normalizer.std["state"],
+            summed_variance=normalizer.summed_variance["state"],
         )
     return normalizer, policy_params
 

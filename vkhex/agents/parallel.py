@@ -46,7 +46,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from vkhex.agents.replay import EnvRingState, Transition, env_ring_gather
-from vkhex.agents.wrappers import FinalObsAutoResetWrapper, RandomizationFn, flatten_privileged
+from vkhex.agents.wrappers import RandomizationFn, episodic
 
 AXIS = "envs"
 
@@ -186,8 +186,7 @@ def wrap_env_sharded(
         inner = ShardedRandomizationVmapWrapper(
             env, functools.partial(randomization_fn, rng=keys), num_envs, num_shards
         )
-    inner = brax_training.EpisodeWrapper(flatten_privileged(inner), episode_length, action_repeat)
-    return FinalObsAutoResetWrapper(inner)
+    return episodic(inner, episode_length, action_repeat)
 
 
 def sharded_env_fns(

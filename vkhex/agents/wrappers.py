@@ -83,6 +83,14 @@ def flatten_privileged(env: Env) -> Env:
     return env if isinstance(env.observation_size, int) else PrivilegedObsWrapper(env)
 
 
+def episodic(vectorized: Env, episode_length: int, action_repeat: int = 1) -> Env:
+    """A vmapped env's outer wrappers: flat (privileged) observation, episode limit,
+    auto-reset that keeps the final observation."""
+    inner = flatten_privileged(vectorized)
+    inner = brax_training.EpisodeWrapper(inner, episode_length, action_repeat)
+    return FinalObsAutoResetWrapper(inner)
+
+
 def transition_from_step(obs: jax.Array, action: jax.Array, nstate: State) -> Transition:
     """Replay transition of a step of a `wrap_env` env; obs, action: [N, O], [N, A].
 
@@ -124,5 +132,4 @@ def wrap_env(
         inner = brax_training.DomainRandomizationVmapWrapper(
             env, functools.partial(randomization_fn, rng=keys)
         )
-    inner = brax_training.EpisodeWrapper(flatten_privileged(inner), episode_length, action_repeat)
-    return FinalObsAutoResetWrapper(inner)
+    return episodic(inner, episode_length, action_repeat)
