@@ -30,6 +30,7 @@ cmd_for() {
     ppo_priv) echo "${ppo[*]} --env.privileged_critic=True" ;;
     sac) echo "${sac[*]}" ;;
     sac_priv) echo "${sac[*]} --env.privileged_critic=True" ;;
+    sac_alpha) echo "${sac[*]} --agent.alpha=0.005" ;;  # Table 2's fixed entropy coefficient
     td3) echo "python3 -m train.td3 ${offp[*]}" ;;
     ddpg) echo "python3 -m train.ddpg ${offp[*]}" ;;
     *) echo "unknown job $1" >&2; return 1 ;;

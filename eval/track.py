@@ -1,7 +1,7 @@
 """Does a trained policy walk? Speed tracking at several commands, one jitted call.
 
     python -m eval.track RUN_DIR [--speeds 0.1,0.2,0.3,0.4] [--seconds 8] [--randomize]
-                                 [--seeds 0,1] [--all-steps] [--json PATH]
+                                 [--seeds 0,1] [--all-steps] [--zero-action] [--json PATH]
 
 "Walks" (issue 4's criterion) = at every commanded speed, no rollout fell and the mean
 speed along the command is within --tolerance (default 15 %) of it.
@@ -9,6 +9,10 @@ speed along the command is within --tolerance (default 15 %) of it.
 --all-steps evaluates every checkpoint the run kept (train with --keep_checkpoints N),
 one compilation for all, and reports the first that walks with its training wall
 time (``wall/seconds`` of the run's metrics, compile included): time to gait.
+
+--zero-action also rolls out the zero action on the run's planner: under the cpu/fast
+presets' gait prior (``gait.offset_prior``, ``gait.step_residual``) that is a tripod
+walking at the command, the baseline a trained policy has to beat.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import argparse
 import json
 import pathlib
 
+import jax.numpy as jp
 import ml_collections
 
 from vkhex import checkpoint as ckpt
@@ -41,6 +46,7 @@ def track(
     seeds: list[int],
     tolerance: float,
     all_steps: bool = False,
+    zero_action: bool = False,
 ) -> dict:
     """The newest checkpoint's tracking (``all_steps``: every checkpoint's, oldest first)."""
     record = experiment.read_config(run_dir)
@@ -80,6 +86,17 @@ def track(
         "walks": results[-1]["walks"],
         "rows": results[-1]["rows"],
     }
+    if zero_action:
+        zero = rollout.make_rollout(
+            env,
+            lambda obs: jp.zeros(obs.shape[:-1] + (env.action_size,)),
+            round(seconds / env.dt),
+            randomize=randomize,
+        )
+        rows = rollout.sweep_policy(env, zero, speeds, seeds=seeds)
+        for row in rows:
+            row["tracks"] = rollout.tracks(row, tolerance)
+        out["zero_action"] = {"walks": all(r["tracks"] for r in rows), "rows": rows}
     if all_steps:
         first = next((r for r in results if r["walks"]), None)
         out["checkpoints"] = results
@@ -96,6 +113,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seeds", default="0")
     p.add_argument("--tolerance", type=float, default=0.15)
     p.add_argument("--all-steps", action="store_true", help="every kept checkpoint")
+    p.add_argument("--zero-action", action="store_true", help="also the zero action (prior)")
     p.add_argument("--json")
     a = p.parse_args(argv)
     out = track(
@@ -106,6 +124,7 @@ def main(argv: list[str] | None = None) -> None:
         [int(s) for s in a.seeds.split(",")],
         a.tolerance,
         a.all_steps,
+        a.zero_action,
     )
     for c in out.get("checkpoints", []):
         speeds = " ".join(f"{r['mean_speed']:.3f}" for r in c["rows"])
@@ -120,6 +139,12 @@ def main(argv: list[str] | None = None) -> None:
             f"cot {r.get('cot')}  duty {r.get('duty_factor')}  tracks {r['tracks']}"
         )
     print(f"walks: {out['walks']}")
+    if "zero_action" in out:
+        for r in out["zero_action"]["rows"]:
+            print(
+                f"zero action: cmd {r['cmd']:.2f} m/s  speed {r['mean_speed']:.3f}  "
+                f"fell {r.get('fell_fraction')}  cot {r.get('cot')}  tracks {r['tracks']}"
+            )
     if "first_walking" in out:
         print(f"first walking checkpoint: {out['first_walking']}")
     if a.json:

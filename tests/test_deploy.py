@@ -176,19 +176,28 @@ def test_parity_float32(env_cfg, mj_model, inputs, numpy_run):
     assert err["tau"] < 5e-2 and med["tau"] < 2e-3
 
 
-def test_action_mapping_matches_jax():
-    """The default config's action <-> command mapping (offset seam included)."""
+@pytest.mark.parametrize(("step_residual", "offset_prior"), [(None, None), (0.05, "tripod")])
+def test_action_mapping_matches_jax(step_residual, offset_prior):
+    """The default config's action <-> command mapping (offset seam included), and
+    the time-to-gait presets' residual step and tripod offset prior."""
     cfg = vkenv.default_config().gait
+    cfg.step_residual = step_residual
+    cfg.offset_prior = offset_prior
     jgp, ngp = gait.GaitParams.from_config(cfg), dgait.GaitParams.from_config(cfg.to_dict())
     assert ngp.offset_seam == jgp.offset_seam > 0.0
+    assert ngp.step_residual == jgp.step_residual == step_residual
+    np.testing.assert_allclose(ngp.offset_center, jgp.offset_center)
     heading = np.array([0.6, 0.8])
-    for a in np.random.default_rng(4).uniform(-1.0, 1.0, (20, layout.ACTION_SIZE)):
-        jc = gait.action_to_command(jp.asarray(a, jp.float32), jp.asarray(heading), jgp)
-        nc = dgait.action_to_command(a, heading, ngp)
+    rng = np.random.default_rng(4)
+    for a in rng.uniform(-1.0, 1.0, (20, layout.ACTION_SIZE)):
+        speed = float(rng.uniform(0.0, 0.6))
+        jc = gait.action_to_command(jp.asarray(a, jp.float32), jp.asarray(heading), jgp, speed)
+        nc = dgait.action_to_command(a, heading, ngp, speed)
         np.testing.assert_allclose(nc.offsets, np.asarray(jc.offsets), atol=1e-6)
         np.testing.assert_allclose([nc.duty, nc.step_length], [jc.duty, jc.step_length], atol=1e-6)
-        back = dgait.command_to_action(nc, ngp)
-        np.testing.assert_allclose(back, np.asarray(gait.command_to_action(jc, jgp)), atol=2e-6)
+        back = dgait.command_to_action(nc, ngp, speed)
+        want = np.asarray(gait.command_to_action(jc, jgp, speed))
+        np.testing.assert_allclose(back, want, atol=2e-5)
 
 
 @pytest.mark.parametrize("variant", ["live_support_speed", "latch_mean"])

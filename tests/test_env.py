@@ -18,6 +18,7 @@ from mujoco import mjx
 
 from vkhex import constants, kinematics, layout, rewards, rollout
 from vkhex import env as vkenv
+from vkhex import gait as gait_lib
 
 BATCH = 4
 
@@ -319,3 +320,26 @@ def test_fixed_gait_leaves_the_policy_only_the_step_length():
     want = rollout.rhythmic_action(env, "tripod", 0.0)
     np.testing.assert_allclose(out.pipeline_state.last_action[:-1], want[:-1], atol=1e-6)
     assert float(out.pipeline_state.last_action[-1]) == pytest.approx(0.5)
+
+
+def test_step_residual_reads_the_commanded_speed():
+    """With gait.step_residual a zero residual latches s = v (1 - P) T at lift-off."""
+    cfg = vkenv.default_config()
+    cfg.fixed_gait = "tripod"
+    cfg.gait.step_residual = 0.05
+    cfg.noise.enabled = cfg.push.enabled = False
+    cfg.randomization.enabled = False
+    env = vkenv.VkHexEnv(cfg)
+    v = 0.3
+    state = env.set_command(env.reset(jax.random.PRNGKey(0)), jp.array([v, 0.0, 0.0]))
+    action = jp.zeros(layout.ACTION_SIZE)
+
+    def body(s, _):
+        return env.step(s, action), None
+
+    # 0.9 s: both tripod groups have lifted off once (at 0.4 s and 0.8 s).
+    state = jax.jit(lambda s: jax.lax.scan(body, s, None, length=90)[0])(state)
+    gs = state.pipeline_state.gait
+    duty, _ = gait_lib.RHYTHMIC_GAITS["tripod"]
+    want = 0.5 * v * (1.0 - duty) * cfg.gait.cycle_time
+    np.testing.assert_allclose(np.asarray(gs.touchdown)[:, 0], want, rtol=1e-4)

@@ -135,6 +135,62 @@ def test_action_command_roundtrip(gp):
         assert np.max(np.abs(offsets_a)) <= 5.0 / 6.0 + 1e-6
 
 
+def test_step_residual_is_a_correction_on_the_speed_matched_step():
+    """gait.step_residual r: s = |v| (1 - P) T + a r, a = 0 walks at the command."""
+    cfg = gait.default_config()
+    cfg.step_residual = 0.05
+    gp = gait.GaitParams.from_config(cfg)
+    heading = jp.array([1.0, 0.0])
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        a = rng.uniform(-1.0, 1.0, gait.ACTION_SIZE).astype(np.float32)
+        v = float(rng.uniform(0.0, 0.6))
+        cmd = gait.action_to_command(jp.asarray(a), heading, gp, v)
+        want = v * (1.0 - float(cmd.duty)) * gp.cycle_time + a[-1] * 0.05
+        np.testing.assert_allclose(float(cmd.step_length), want, rtol=1e-5, atol=1e-7)
+        # The inverse at the same speed gives the action back while the step is in
+        # [0, step_length_max] (it is clipped there when latched).
+        if 0.0 <= want <= gp.step_length_max:
+            back = gait.command_to_action(cmd, gp, v)
+            np.testing.assert_allclose(np.asarray(back), a, atol=2e-5)
+    for name, (duty, _) in gait.RHYTHMIC_GAITS.items():
+        for v in (0.1, 0.3):
+            cmd = gait.rhythmic_command(name, v * (1.0 - duty) * gp.cycle_time, heading)
+            assert float(gait.command_to_action(cmd, gp, v)[-1]) == pytest.approx(0.0, abs=1e-6)
+    with pytest.raises(ValueError, match="step_residual"):
+        cfg.step_residual = 0.0
+        gait.GaitParams.from_config(cfg)
+
+
+def test_offset_prior_centres_the_action_on_a_rhythmic_gait():
+    """gait.offset_prior: a = 0 is the gait's offsets; a in [-1, 1) still covers the circle."""
+    cfg = gait.default_config()
+    cfg.offset_prior = "tripod"
+    gp = gait.GaitParams.from_config(cfg)
+    heading = jp.array([1.0, 0.0])
+    _, tripod = gait.RHYTHMIC_GAITS["tripod"]
+    zero = gait.action_to_command(jp.zeros(gait.ACTION_SIZE), heading, gp)
+    np.testing.assert_allclose(np.asarray(zero.offsets), tripod, atol=1e-7)
+    rng = np.random.default_rng(2)
+    actions = rng.uniform(-1.0, 1.0, (64, gait.ACTION_SIZE)).astype(np.float32)
+    to_cmd = jax.vmap(gait.action_to_command, in_axes=(0, None, None))
+    cmds = to_cmd(actions, heading, gp)
+    # Offset i moves by a / 2 cycles around the tripod's, the long way never taken.
+    moved = np.asarray(gait._wrap_half(cmds.offsets - jp.asarray(tripod)))
+    np.testing.assert_allclose(moved, actions[:, 1 : gait.NUM_LEGS] / 2, atol=1e-6)
+    back = jax.vmap(gait.command_to_action, in_axes=(0, None))(cmds, gp)
+    np.testing.assert_allclose(np.asarray(back), actions, atol=1e-6)
+    # Every rhythmic gait is reachable: the mapping's inverse lands on its offsets.
+    for name, (_, offsets) in gait.RHYTHMIC_GAITS.items():
+        a = gait.command_to_action(gait.rhythmic_command(name, 0.1, heading), gp)
+        again = gait.action_to_command(a, heading, gp)
+        err = np.asarray(gait._wrap_half(again.offsets - jp.asarray(offsets)))
+        np.testing.assert_allclose(err, 0.0, atol=1e-6)
+    with pytest.raises(ValueError, match="offset_prior"):
+        cfg.offset_prior = "gallop"
+        gait.GaitParams.from_config(cfg)
+
+
 def test_phase_wraps_and_stays_in_range(gp, run_constant):
     cycles = 3.3
     n = int(round(cycles * gp.cycle_time / DT))

@@ -9,6 +9,7 @@ import jax.numpy as jp
 import numpy as np
 import pytest
 from brax.training.acme import running_statistics
+from flax import linen as nn
 from toy_env import PointMass, numbered_transitions
 
 from vkhex.agents import (
@@ -128,6 +129,43 @@ def test_networks_normalize_observations(loss_setup):
     want = (np.asarray(obs) - np.asarray(norm.mean)) / np.asarray(norm.std)
     np.testing.assert_allclose(nets.preprocess(norm, obs), want, rtol=1e-5, atol=1e-5)
     assert float(np.min(norm.std)) > 2.0  # the statistics are not the identity
+
+
+class _PlainActor(nn.Module):
+    """[64, 64] tanh MLP with flax's default Dense init throughout (the reference)."""
+
+    out: int
+
+    @nn.compact
+    def __call__(self, x):
+        x = nn.tanh(nn.Dense(64)(x))
+        x = nn.tanh(nn.Dense(64)(x))
+        return nn.Dense(self.out)(x)
+
+
+@pytest.mark.parametrize("algorithm", ["sac", "td3"])
+def test_actor_init_scale_starts_at_the_zero_action(algorithm, loss_setup):
+    """actor_init_scale shrinks only the output layer: 1.0 is flax's init exactly, and
+    0.01 gives mean actions near 0 (the gait prior's gait under the cpu/fast presets)."""
+    obs = loss_setup["batch"].obs
+    key = jax.random.PRNGKey(3)
+    means = {}
+    for scale in (1.0, 0.01):
+        cfg = make_config("paper", algorithm, actor_hidden_sizes=(64, 64), actor_init_scale=scale)
+        nets = networks_from_config(cfg, OBS, A)
+        actor, _ = nets.init(key)
+        means[scale] = np.asarray(nets.mode(nets.actor_apply(loss_setup["norm"], actor, obs)))
+        layers = sorted(actor["params"])
+        if scale == 1.0:
+            want = _PlainActor(2 * A if algorithm == "sac" else A).init(
+                jax.random.split(key)[0], jp.zeros((1, OBS))
+            )
+            for name in layers:
+                np.testing.assert_array_equal(
+                    actor["params"][name]["kernel"], want["params"][name]["kernel"]
+                )
+    assert np.abs(means[1.0]).mean() > 0.1
+    assert np.abs(means[0.01]).max() < 0.05
 
 
 def test_asymmetric_actor_reads_only_its_head_and_deploys_on_it(loss_setup):

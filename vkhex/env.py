@@ -281,6 +281,11 @@ class VkHexEnv(Env):
         n = jp.linalg.norm(v)
         return jp.where(n > 1e-6, v / jp.maximum(n, 1e-6), jp.array([1.0, 0.0]))
 
+    @staticmethod
+    def _speed(command: jax.Array) -> jax.Array:
+        """[] commanded planar speed, m/s (input of gait.step_residual's feed-forward)."""
+        return jp.linalg.norm(command[:2])
+
     def initial_action(self) -> jax.Array:
         """The action the planner holds at reset: the configured rhythmic gait, no step."""
         cmd = gait.rhythmic_command(self._config.initial_gait, 0.0, jp.array([1.0, 0.0]))
@@ -291,7 +296,9 @@ class VkHexEnv(Env):
         final = self._sample_command(k_cmd)
         command = self._command_at(final, jp.zeros((), jp.int32))
         action0 = self.initial_action()
-        gcmd = gait.action_to_command(action0, self._heading(command), self._gait_params)
+        gcmd = gait.action_to_command(
+            action0, self._heading(command), self._gait_params, self._speed(command)
+        )
         gstate = gait.init_state(gcmd, self._gait_params)
         feet = self._footholds + trajectory.foot_offsets(gstate, self._traj_params)
         q_des = kinematics.ik_body(feet, self._geom)
@@ -347,7 +354,9 @@ class VkHexEnv(Env):
         action = jp.clip(action, -1.0, 1.0)
         if self._fixed_action is not None:
             action = action.at[:-1].set(self._fixed_action)
-        gcmd = gait.action_to_command(action, self._heading(command), self._gait_params)
+        gcmd = gait.action_to_command(
+            action, self._heading(command), self._gait_params, self._speed(command)
+        )
         push_force, push_left = self._update_push(sim, k_push)
 
         tau_max = self.sys.actuator_ctrlrange[self._act_ids, 1]

@@ -328,11 +328,25 @@ class RunContext:
 # fast whatever the command". The time-to-gait presets sharpen and weight the
 # tracking term so that the optimum sits at the command: with k = 25 (sigma 0.2 m/s)
 # and w1 = -2 its slope near the command exceeds the CoT term's slope at every speed
-# from 0.1 m/s up. "paper" keeps the paper's numbers.
+# from 0.1 m/s up. They also give the action a gait prior (PMTG-style, Iscen et al.
+# 2018): the step length is a residual on the step that walks at the command
+# (gait.step_residual, +-5 cm) and the offsets are centred on the tripod's
+# (gait.offset_prior), so a zero action is a tripod walking at the command and the
+# policy learns departures from it (other gaits stay reachable: a in [-1, 1] covers
+# every offset). Why: under the paper's mapping no algorithm learned to walk in the
+# budgets of issue 4 (SAC/TD3/DDPG/PPO, 260k CPU steps each, 4-22M H100 steps); with
+# the step residual alone SAC still had not found a coordinated gait after 260k CPU
+# steps (0.05-0.13 m/s at commands 0.1-0.4). "paper" keeps the paper's mapping.
+_TIME_TO_GAIT = (
+    ("reward.vel_k", 25.0),
+    ("reward.scales.vel", -2.0),
+    ("gait.step_residual", 0.05),
+    ("gait.offset_prior", "tripod"),
+)
 PRESET_ENV_OVERRIDES: dict[str, tuple[tuple[str, Any], ...]] = {
     "paper": (),
-    "cpu": (("reward.vel_k", 25.0), ("reward.scales.vel", -2.0)),
-    "fast": (("reward.vel_k", 25.0), ("reward.scales.vel", -2.0)),
+    "cpu": _TIME_TO_GAIT,
+    "fast": _TIME_TO_GAIT,
 }
 
 

@@ -78,6 +78,14 @@ def default_config() -> ml_collections.ConfigDict:
     # saturated ends of a tanh policy. 1/12 lies halfway between the multiples of 1/6
     # that the tripod, quadruped and wave use, so each of those is at |a| <= 5/6.
     cfg.offset_seam = 1.0 / 12.0
+    # What a zero offset action means. None (the paper): every leg's offset at a = 0
+    # is offset_seam + 1/2, the same for all legs (five legs in swing together). A
+    # rhythmic gait's name: a = 0 is that gait's offsets and a in [-1, 1] covers the
+    # circle around them, offset = that gait's + a / 2 (the seam sits opposite; for
+    # "tripod" only the quadruped's LR offset lands on it). A gait prior in the spirit
+    # of PMTG (Iscen et al. 2018): the policy starts from a coordinated gait instead
+    # of having to find one among 5-D offsets. Off in the paper preset.
+    cfg.offset_prior = None
     # Option, off by default: support feet move back at the CURRENT command's rate
     # s / T_st instead of the step latched at touchdown (eq. 5's support from +s/2 to
     # -s/2); the same under a constant action. With latching, an action changes the
@@ -97,7 +105,27 @@ def default_config() -> ml_collections.ConfigDict:
     # sign on the coming steps: an experiment for RL's credit assignment. Both keep
     # every foot target continuous.
     cfg.latch = "instant"
+    # How the action's last entry becomes a step length. None (the paper): a in
+    # [-1, 1] maps onto [0, step_length_max]. A number r (m): a residual on the step
+    # that walks at the commanded speed, s = |v_cmd| (1 - P) T + a r, so a = 0 tracks
+    # the command by construction and the policy learns the gait and corrections of
+    # at most +-r (a PMTG-style feed-forward, Iscen et al. 2018). Why it exists: under
+    # the paper's mapping no algorithm learned to map the command onto the step within
+    # the budgets measured in issue 4 (only lift-off ticks move the step, see
+    # live_support_speed), so the time-to-gait presets use it; the paper preset does not.
+    cfg.step_residual = None
     return cfg
+
+
+def offset_center(seam: float, prior: str | None) -> tuple[float, ...]:
+    """Offsets of legs 2..6 at a zero action, cycles: seam + 1/2, or the prior gait's."""
+    if prior is None:
+        return (seam + 0.5,) * (NUM_LEGS - 1)
+    return tuple(float(o) for o in layout.RHYTHMIC_GAITS[prior][1])
+
+
+def _optional_float(x) -> float | None:
+    return None if x is None else float(x)
 
 
 def _latch_mean(latch: str) -> bool:
@@ -122,6 +150,13 @@ class GaitParams:
     offset_seam: float = struct.field(pytree_node=False, default=0.0)
     live_support_speed: bool = struct.field(pytree_node=False, default=False)
     latch_mean: bool = struct.field(pytree_node=False, default=False)
+    step_residual: float | None = struct.field(pytree_node=False, default=None)
+    offset_prior: str | None = struct.field(pytree_node=False, default=None)
+
+    @property
+    def offset_center(self) -> tuple[float, ...]:
+        """Offsets of legs 2..6 at a zero action, cycles (see ``offset_prior``)."""
+        return offset_center(self.offset_seam, self.offset_prior)
 
     @classmethod
     def from_config(cls, cfg: ml_collections.ConfigDict) -> GaitParams:
@@ -135,7 +170,14 @@ class GaitParams:
             offset_seam=float(cfg.get("offset_seam", 0.0)),
             live_support_speed=bool(cfg.get("live_support_speed", False)),
             latch_mean=_latch_mean(cfg.get("latch", "instant")),
+            step_residual=_optional_float(cfg.get("step_residual", None)),
+            offset_prior=cfg.get("offset_prior", None),
         )
+        if params.offset_prior not in (None, *RHYTHMIC_GAITS):
+            raise ValueError(
+                f"offset_prior must be None or one of {sorted(RHYTHMIC_GAITS)}, "
+                f"got {params.offset_prior!r}"
+            )
         if params.cycle_time <= 0.0:
             raise ValueError(f"cycle_time must be > 0, got {params.cycle_time}")
         if not 0.0 <= params.offset_slew_rate < 1.0 / params.cycle_time:
@@ -147,6 +189,8 @@ class GaitParams:
             raise ValueError(
                 f"need 0 < duty_min <= duty_max < 1, got {params.duty_min}, {params.duty_max}"
             )
+        if params.step_residual is not None and params.step_residual <= 0.0:
+            raise ValueError(f"step_residual must be None or > 0 m, got {params.step_residual}")
         if params.step_length_max < 0.0:
             raise ValueError(f"step_length_max must be >= 0, got {params.step_length_max}")
         return params
@@ -364,38 +408,59 @@ def leg_phase_rate(state: GaitState, params: GaitParams) -> jax.Array:
     return (1.0 / params.cycle_time) / jp.where(in_swing(state), state.duty, 1.0 - state.duty)
 
 
-def action_to_command(action: jax.Array, heading: jax.Array, params: GaitParams) -> GaitCommand:
+def feedforward_step(speed: jax.Array, duty: jax.Array, params: GaitParams) -> jax.Array:
+    """[] m: the step that walks at ``speed`` m/s with duty P_swing, s = v (1 - P) T."""
+    return speed * (1.0 - duty) * params.cycle_time
+
+
+def action_to_command(
+    action: jax.Array, heading: jax.Array, params: GaitParams, speed: jax.Array | float = 0.0
+) -> GaitCommand:
     """Maps a policy action to a command.
 
     action: [ACTION_SIZE] in [-1, 1] (clipped): duty, offsets of legs 2..6, step length.
     heading: [2] body-frame unit xy direction of the commanded velocity.
-    Duty maps linearly onto [duty_min, duty_max], offsets to wrap((a + 1) / 2 +
-    offset_seam) (a = -1 and a = 1 both give offset_seam), step length onto
-    [0, step_length_max] m.
+    speed: [] commanded planar speed |v_cmd|, m/s; read only with ``step_residual``.
+    Duty maps linearly onto [duty_min, duty_max], offsets to wrap(center + a / 2)
+    (center = offset_seam + 1/2, so a = -1 and a = 1 both give offset_seam, or the
+    ``offset_prior`` gait's), step length onto [0, step_length_max] m, or with
+    ``step_residual`` r to feedforward_step + a r.
     """
-    u = 0.5 * (jp.clip(action, -1.0, 1.0) + 1.0)
+    a = jp.clip(action, -1.0, 1.0)
+    u = 0.5 * (a + 1.0)
+    duty = params.duty_min + u[0] * (params.duty_max - params.duty_min)
+    if params.step_residual is None:
+        step_length = u[NUM_LEGS] * params.step_length_max
+    else:
+        step_length = feedforward_step(speed, duty, params) + a[NUM_LEGS] * params.step_residual
     return GaitCommand(
-        duty=params.duty_min + u[0] * (params.duty_max - params.duty_min),
-        offsets=wrap01(u[1:NUM_LEGS] + params.offset_seam),
-        step_length=u[NUM_LEGS] * params.step_length_max,
+        duty=duty,
+        offsets=wrap01(jp.asarray(params.offset_center) + 0.5 * a[1:NUM_LEGS]),
+        step_length=step_length,
         heading=jp.asarray(heading),
     )
 
 
-def command_to_action(cmd: GaitCommand, params: GaitParams) -> jax.Array:
+def command_to_action(
+    cmd: GaitCommand, params: GaitParams, speed: jax.Array | float = 0.0
+) -> jax.Array:
     """Inverse of ``action_to_command``: [ACTION_SIZE] action in [-1, 1] (offsets in [-1, 1)).
 
-    A command outside the configured ranges is clipped to them.
+    A command outside the configured ranges is clipped to them; speed as there.
     """
     duty_span = max(params.duty_max - params.duty_min, 1e-12)
-    duty = (jp.clip(cmd.duty, params.duty_min, params.duty_max) - params.duty_min) / duty_span
-    length = jp.clip(cmd.step_length, 0.0, params.step_length_max) / max(
-        params.step_length_max, 1e-12
-    )
+    duty_clipped = jp.clip(cmd.duty, params.duty_min, params.duty_max)
+    duty = (duty_clipped - params.duty_min) / duty_span
+    step = jp.clip(cmd.step_length, 0.0, params.step_length_max)
+    if params.step_residual is None:
+        length = step / max(params.step_length_max, 1e-12)
+    else:
+        residual = (step - feedforward_step(speed, duty_clipped, params)) / params.step_residual
+        length = 0.5 * (jp.clip(residual, -1.0, 1.0) + 1.0)
     u = jp.concatenate(
         [
             jp.atleast_1d(duty),
-            wrap01(jp.asarray(cmd.offsets) - params.offset_seam),
+            wrap01(jp.asarray(cmd.offsets) - jp.asarray(params.offset_center) + 0.5),
             jp.atleast_1d(length),
         ]
     )

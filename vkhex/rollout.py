@@ -56,7 +56,8 @@ def rhythmic_action(env: VkHexEnv, name: str, speed: float) -> jax.Array:
     """Fixed 7-D action of a rhythmic gait walking at ``speed`` m/s.
 
     The planner's speed is v = s / T_st with T_st = (1 - P_swing) T (SPEC §2), so
-    the step length is s = v (1 - P_swing) T.
+    the step length is s = v (1 - P_swing) T. With ``gait.step_residual`` the
+    action is the residual on that step, so the env's command must be ``speed``.
     """
     duty, _ = gait.RHYTHMIC_GAITS[name]
     params = env._gait_params
@@ -67,7 +68,7 @@ def rhythmic_action(env: VkHexEnv, name: str, speed: float) -> jax.Array:
             f"{params.step_length_max} m"
         )
     cmd = gait.rhythmic_command(name, step, jp.array([1.0, 0.0]))
-    return gait.command_to_action(cmd, params)
+    return gait.command_to_action(cmd, params, speed)
 
 
 def make_rollout(

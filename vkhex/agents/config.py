@@ -55,6 +55,12 @@ class OffPolicyConfig:
     critic_hidden_sizes: tuple[int, ...] = (400, 300)
     critic_activation: str = "relu"
     num_critics: int = 2
+    # Not in Table 2: std of the actor's output layer at init relative to lecun normal
+    # (1.0 = flax's default). Small values start the policy at the zero action, which
+    # under the cpu/fast presets' gait prior is a walking tripod; with 1.0 the initial
+    # policy's mean actions are ~+-0.5 (offsets a quarter cycle off the tripod's) and it
+    # falls. Andrychowicz et al. 2021 (what matters in on-policy RL) recommend 0.01.
+    actor_init_scale: float = 1.0
     # Not in Table 2: running mean/std normalization of observations (vkhex addition).
     normalize_observations: bool = True
     # Evaluation with the deterministic policy on a separate env, every eval_every env steps.
@@ -102,6 +108,7 @@ PRESETS: dict[str, OffPolicyConfig] = {
         learning_starts=5_000,
         alpha=None,
         init_alpha=0.1,
+        actor_init_scale=0.01,
         eval_every=20_000,
         num_eval_envs=8,
     ),
@@ -115,6 +122,7 @@ PRESETS: dict[str, OffPolicyConfig] = {
         tau=0.01,
         alpha=None,
         init_alpha=0.1,
+        actor_init_scale=0.01,
         eval_every=500_000,
         num_eval_envs=128,
     ),
@@ -153,4 +161,5 @@ def networks_from_config(
         log_std_max=config.log_std_max,
         exploration_noise=config.exploration_noise,
         actor_obs_size=actor_obs_size,
+        actor_init_scale=config.actor_init_scale,
     )

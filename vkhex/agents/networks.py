@@ -36,12 +36,17 @@ class MLP(nn.Module):
     hidden_sizes: Sequence[int]
     out_size: int
     activation: ActivationFn
+    # Std of the output layer's init relative to flax's lecun normal (1.0: the same).
+    final_init_scale: float = 1.0
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for size in self.hidden_sizes:
             x = self.activation(nn.Dense(size)(x))
-        return nn.Dense(self.out_size)(x)
+        init = nn.initializers.variance_scaling(
+            self.final_init_scale**2, "fan_in", "truncated_normal"
+        )
+        return nn.Dense(self.out_size, kernel_init=init)(x)
 
 
 class Critic(nn.Module):
@@ -171,11 +176,20 @@ def make_networks(
     log_std_max: float,
     exploration_noise: float,
     actor_obs_size: int | None = None,
+    actor_init_scale: float = 1.0,
 ) -> OffPolicyNetworks:
-    """Builds the actor/critic pair; activation names are keys of ACTIVATIONS."""
+    """Builds the actor/critic pair; activation names are keys of ACTIVATIONS.
+
+    actor_init_scale: std of the actor's output layer at init relative to lecun
+    normal; near 0 the initial policy is the zero action (a gait prior's gait)."""
     actor_out = 2 * action_size if stochastic else action_size
     return OffPolicyNetworks(
-        actor=MLP(tuple(actor_hidden_sizes), actor_out, ACTIVATIONS[actor_activation]),
+        actor=MLP(
+            tuple(actor_hidden_sizes),
+            actor_out,
+            ACTIVATIONS[actor_activation],
+            final_init_scale=actor_init_scale,
+        ),
         critic=Critic(tuple(critic_hidden_sizes), ACTIVATIONS[critic_activation], num_critics),
         obs_size=obs_size,
         action_size=action_size,

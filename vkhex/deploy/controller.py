@@ -118,7 +118,7 @@ class Controller:
         self.command = np.zeros(3) if target_vel is None else np.asarray(target_vel, np.float64)
         self.last_action = self.initial_action(initial_gait)
         self.gait_command = gait.action_to_command(
-            self.last_action, gait.heading(self.command), self.gait_params
+            self.last_action, gait.heading(self.command), self.gait_params, self.speed
         )
         self.gait_state = gait.init_state(self.gait_command, self.gait_params)
         feet = self.footholds + trajectory.foot_offsets(self.gait_state, self.traj_params)
@@ -128,6 +128,11 @@ class Controller:
             feet, self.q_des, np.zeros_like(self.q_des), np.zeros_like(self.q_des)
         )
         return self.q_des.copy()
+
+    @property
+    def speed(self) -> float:
+        """Commanded planar speed |v_cmd xy|, m/s (the step feed-forward's input)."""
+        return float(np.linalg.norm(self.command[:2]))
 
     # ------------------------------------------------------------------ 100 Hz
     def observation(self, sensors: Sensors) -> np.ndarray:
@@ -145,7 +150,7 @@ class Controller:
         action = np.clip(np.asarray(action, np.float64).reshape(layout.ACTION_SIZE), -1.0, 1.0)
         self.command = np.asarray(target_vel, np.float64)
         self.gait_command = gait.action_to_command(
-            action, gait.heading(self.command), self.gait_params
+            action, gait.heading(self.command), self.gait_params, self.speed
         )
         self.last_action = action
 

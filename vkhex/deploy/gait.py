@@ -30,6 +30,15 @@ class GaitParams:
     offset_seam: float = 0.0
     live_support_speed: bool = False
     latch_mean: bool = False
+    step_residual: float | None = None  # m; None: the paper's step mapping
+    offset_prior: str | None = None  # rhythmic gait at a zero offset action
+
+    @property
+    def offset_center(self) -> np.ndarray:
+        """[5] offsets of legs 2..6 at a zero action, cycles (vkhex.gait.offset_center)."""
+        if self.offset_prior is None:
+            return np.full(NUM_LEGS - 1, self.offset_seam + 0.5)
+        return np.asarray(RHYTHMIC_GAITS[self.offset_prior][1], np.float64)
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any]) -> GaitParams:
@@ -44,6 +53,10 @@ class GaitParams:
             offset_seam=float(cfg.get("offset_seam", 0.0)),
             live_support_speed=bool(cfg.get("live_support_speed", False)),
             latch_mean=cfg.get("latch", "instant") == "mean",
+            step_residual=(
+                None if cfg.get("step_residual") is None else float(cfg["step_residual"])
+            ),
+            offset_prior=cfg.get("offset_prior"),
         )
         if p.cycle_time <= 0.0 or not 0.0 <= p.offset_slew_rate < 1.0 / p.cycle_time:
             raise ValueError(f"need cycle_time > 0 and 0 <= offset_slew_rate < 1/T: {p}")
@@ -191,25 +204,43 @@ def leg_phase(state: GaitState) -> np.ndarray:
     return np.where(swing, 0.0, 1.0) + tau
 
 
-def action_to_command(action: np.ndarray, heading: np.ndarray, params: GaitParams) -> GaitCommand:
-    """action [7] in [-1, 1] (clipped) -> command; heading [2] body-frame unit xy."""
-    u = 0.5 * (np.clip(np.asarray(action, np.float64), -1.0, 1.0) + 1.0)
+def feedforward_step(speed: float, duty: float, params: GaitParams) -> float:
+    """m: the step that walks at speed m/s with duty P_swing, s = v (1 - P) T."""
+    return speed * (1.0 - duty) * params.cycle_time
+
+
+def action_to_command(
+    action: np.ndarray, heading: np.ndarray, params: GaitParams, speed: float = 0.0
+) -> GaitCommand:
+    """action [7] in [-1, 1] (clipped) -> command; heading [2] body-frame unit xy;
+    speed |v_cmd| m/s, read only with step_residual."""
+    a = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
+    u = 0.5 * (a + 1.0)
+    duty = float(params.duty_min + u[0] * (params.duty_max - params.duty_min))
+    if params.step_residual is None:
+        step_length = float(u[NUM_LEGS] * params.step_length_max)
+    else:
+        step_length = feedforward_step(speed, duty, params) + a[NUM_LEGS] * params.step_residual
     return GaitCommand(
-        duty=float(params.duty_min + u[0] * (params.duty_max - params.duty_min)),
-        offsets=wrap01(u[1:NUM_LEGS] + params.offset_seam),
-        step_length=float(u[NUM_LEGS] * params.step_length_max),
+        duty=duty,
+        offsets=wrap01(params.offset_center + 0.5 * a[1:NUM_LEGS]),
+        step_length=float(step_length),
         heading=np.asarray(heading, np.float64),
     )
 
 
-def command_to_action(cmd: GaitCommand, params: GaitParams) -> np.ndarray:
+def command_to_action(cmd: GaitCommand, params: GaitParams, speed: float = 0.0) -> np.ndarray:
     """Inverse of action_to_command: [7] in [-1, 1]."""
     duty_span = max(params.duty_max - params.duty_min, 1e-12)
-    duty = (np.clip(cmd.duty, params.duty_min, params.duty_max) - params.duty_min) / duty_span
-    length = np.clip(cmd.step_length, 0.0, params.step_length_max) / max(
-        params.step_length_max, 1e-12
-    )
-    offsets = wrap01(np.asarray(cmd.offsets, np.float64) - params.offset_seam)
+    duty_clipped = np.clip(cmd.duty, params.duty_min, params.duty_max)
+    duty = (duty_clipped - params.duty_min) / duty_span
+    step = np.clip(cmd.step_length, 0.0, params.step_length_max)
+    if params.step_residual is None:
+        length = step / max(params.step_length_max, 1e-12)
+    else:
+        residual = (step - feedforward_step(speed, duty_clipped, params)) / params.step_residual
+        length = 0.5 * (np.clip(residual, -1.0, 1.0) + 1.0)
+    offsets = wrap01(np.asarray(cmd.offsets, np.float64) - params.offset_center + 0.5)
     u = np.concatenate([[duty], offsets, [length]])
     return 2.0 * u - 1.0
 
@@ -237,7 +268,8 @@ def rhythmic_action(name: str, speed: float, params: GaitParams) -> np.ndarray:
             f"{name} at {speed} m/s needs a {step_length:.3f} m step, over "
             f"step_length_max {params.step_length_max} m"
         )
-    return command_to_action(rhythmic_command(name, step_length, np.array([1.0, 0.0])), params)
+    cmd = rhythmic_command(name, step_length, np.array([1.0, 0.0]))
+    return command_to_action(cmd, params, speed)
 
 
 def heading(command: np.ndarray) -> np.ndarray:
