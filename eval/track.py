@@ -38,6 +38,13 @@ def _wall_seconds(run_dir: str) -> dict[int, float]:
     return {int(r["step"]): float(r["wall/seconds"]) for r in rows if "wall/seconds" in r}
 
 
+def _scored(rows: list[dict], tolerance: float) -> tuple[bool, list[dict]]:
+    """(walks at every speed, rows with their "tracks" flag)."""
+    for row in rows:
+        row["tracks"] = rollout.tracks(row, tolerance)
+    return all(r["tracks"] for r in rows), rows
+
+
 def track(
     run_dir: str,
     speeds: list[float],
@@ -66,14 +73,14 @@ def track(
     results = []
     for step in steps:
         params = policy.restore_policy_params(run_dir, like, step)
-        rows = rollout.sweep_policy(env, run, speeds, seeds=seeds, params=params)
-        for row in rows:
-            row["tracks"] = rollout.tracks(row, tolerance)
+        walks, rows = _scored(
+            rollout.sweep_policy(env, run, speeds, seeds=seeds, params=params), tolerance
+        )
         results.append(
             {
                 "step": step,
                 "wall_seconds": wall.get(step) if step is not None else None,
-                "walks": all(r["tracks"] for r in rows),
+                "walks": walks,
                 "rows": rows,
             }
         )
@@ -93,10 +100,8 @@ def track(
             round(seconds / env.dt),
             randomize=randomize,
         )
-        rows = rollout.sweep_policy(env, zero, speeds, seeds=seeds)
-        for row in rows:
-            row["tracks"] = rollout.tracks(row, tolerance)
-        out["zero_action"] = {"walks": all(r["tracks"] for r in rows), "rows": rows}
+        walks, rows = _scored(rollout.sweep_policy(env, zero, speeds, seeds=seeds), tolerance)
+        out["zero_action"] = {"walks": walks, "rows": rows}
     if all_steps:
         first = next((r for r in results if r["walks"]), None)
         out["checkpoints"] = results

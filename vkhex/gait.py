@@ -117,13 +117,6 @@ def default_config() -> ml_collections.ConfigDict:
     return cfg
 
 
-def offset_center(seam: float, prior: str | None) -> tuple[float, ...]:
-    """Offsets of legs 2..6 at a zero action, cycles: seam + 1/2, or the prior gait's."""
-    if prior is None:
-        return (seam + 0.5,) * (NUM_LEGS - 1)
-    return tuple(float(o) for o in layout.RHYTHMIC_GAITS[prior][1])
-
-
 def _optional_float(x) -> float | None:
     return None if x is None else float(x)
 
@@ -156,7 +149,7 @@ class GaitParams:
     @property
     def offset_center(self) -> tuple[float, ...]:
         """Offsets of legs 2..6 at a zero action, cycles (see ``offset_prior``)."""
-        return offset_center(self.offset_seam, self.offset_prior)
+        return layout.offset_center(self.offset_seam, self.offset_prior)
 
     @classmethod
     def from_config(cls, cfg: ml_collections.ConfigDict) -> GaitParams:

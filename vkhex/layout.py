@@ -45,6 +45,15 @@ RHYTHMIC_GAITS: Mapping[str, tuple[float, tuple[float, ...]]] = {
     "wave": (1 / 6, (1 / 6, 2 / 6, 5 / 6, 4 / 6, 3 / 6)),
 }
 
+
+def offset_center(seam: float, prior: str | None) -> tuple[float, ...]:
+    """Offsets of legs 2..6 at a zero offset action, cycles (``gait.offset_prior``):
+    seam + 1/2 for every leg (the paper's mapping), or the prior gait's offsets."""
+    if prior is None:
+        return (seam + 0.5,) * dict(ACTION_LAYOUT)["phase_offsets"]
+    return tuple(float(o) for o in RHYTHMIC_GAITS[prior][1])
+
+
 OBS_SIZE = sum(n for _, n in OBS_LAYOUT)
 ACTION_SIZE = sum(n for _, n in ACTION_LAYOUT)
 

@@ -61,7 +61,7 @@ def rhythmic_action(env: VkHexEnv, name: str, speed: float) -> jax.Array:
     """
     duty, _ = gait.RHYTHMIC_GAITS[name]
     params = env._gait_params
-    step = speed * (1.0 - duty) * params.cycle_time
+    step = gait.feedforward_step(speed, duty, params)
     if step > params.step_length_max + 1e-9:
         raise ValueError(
             f"{name} at {speed} m/s needs a {step:.3f} m step, over step_length_max "
@@ -314,7 +314,6 @@ def sweep_speeds(
     *,
     seeds: Sequence[int] = (0,),
     warmup_seconds: float = 2.0,
-    params: Any = None,
 ) -> list[dict[str, Any]]:
     """One rhythmic gait at many commanded speeds, all in one ``run`` call.
 

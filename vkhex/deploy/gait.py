@@ -35,10 +35,8 @@ class GaitParams:
 
     @property
     def offset_center(self) -> np.ndarray:
-        """[5] offsets of legs 2..6 at a zero action, cycles (vkhex.gait.offset_center)."""
-        if self.offset_prior is None:
-            return np.full(NUM_LEGS - 1, self.offset_seam + 0.5)
-        return np.asarray(RHYTHMIC_GAITS[self.offset_prior][1], np.float64)
+        """[5] offsets of legs 2..6 at a zero action, cycles (``layout.offset_center``)."""
+        return np.asarray(layout.offset_center(self.offset_seam, self.offset_prior), np.float64)
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any]) -> GaitParams:
@@ -262,7 +260,7 @@ def rhythmic_action(name: str, speed: float, params: GaitParams) -> np.ndarray:
     Raises ValueError when the step would exceed step_length_max.
     """
     duty, _ = RHYTHMIC_GAITS[name]
-    step_length = speed * (1.0 - duty) * params.cycle_time
+    step_length = feedforward_step(speed, duty, params)
     if step_length > params.step_length_max + 1e-9:
         raise ValueError(
             f"{name} at {speed} m/s needs a {step_length:.3f} m step, over "
