@@ -143,3 +143,26 @@ def test_ppo_privileged_policy_item_runs_on_the_plain_observation():
     assert jax.tree.structure(like) == jax.tree.structure(item)
     got = ppo.deterministic_policy(plain, item)(batch["state"][:5])
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_track_scores_every_checkpoint_and_the_gait_prior(tmp_path):
+    """eval.track --all-steps --zero-action on a tiny cpu-preset run: one row per kept
+    checkpoint with its logged wall time, and the gait prior's zero action (a tripod at
+    the commanded speed) walks within 15 % where the tiny policy need not."""
+    from eval import track
+    from vkhex import checkpoint as ckpt
+
+    run = tmp_path / "sac"
+    _train("sac", run, "--preset", "cpu", "--keep_checkpoints", "5")
+    checkpointer = ckpt.Checkpointer(run)
+    kept = checkpointer.steps()
+    checkpointer.close()
+    out = track.track(str(run), [0.3], 4.0, False, [0], 0.15, all_steps=True, zero_action=True)
+    assert [c["step"] for c in out["checkpoints"]] == kept and len(kept) >= 2
+    for c in out["checkpoints"]:
+        assert c["wall_seconds"] is not None and c["wall_seconds"] > 0
+        assert [r["cmd"] for r in c["rows"]] == [0.3]
+    zero = out["zero_action"]["rows"][0]
+    assert out["zero_action"]["walks"], zero
+    assert abs(zero["mean_speed"] - 0.3) <= 0.15 * 0.3 and not zero["fell"]
