@@ -289,6 +289,34 @@ def test_td3_losses_match_numpy(loss_setup):
     np.testing.assert_allclose(got, want, rtol=1e-4)
 
 
+def test_prior_penalty_adds_the_pull_toward_the_zero_action(loss_setup):
+    """actor_prior_weight w: the actor losses gain w * mean|min Q| * mean(a_mode^2), with
+    Q's scale held constant (the gradient only pulls the action toward 0)."""
+    s, w = loss_setup, 0.5
+    norm, obs = s["norm"], s["batch"].obs
+    k_net, _, _, k_act = s["keys"]
+    for name in ("sac", "td3"):
+        nets = s[name]
+        actor, critic = nets.init(k_net)
+        mode = np.asarray(nets.mode(nets.actor_apply(norm, actor, obs)))
+        if name == "sac":
+            a, _ = nets.sample(nets.actor_apply(norm, actor, obs), k_act)
+            base, _ = losses.sac_actor_loss(actor, nets, critic, norm, 0.2, obs, k_act)
+            got, _ = losses.sac_actor_loss(actor, nets, critic, norm, 0.2, obs, k_act, w)
+        else:
+            a = mode
+            base = losses.deterministic_actor_loss(actor, nets, critic, norm, obs)
+            got = losses.deterministic_actor_loss(actor, nets, critic, norm, obs, w)
+        q = np.asarray(nets.critic_apply(norm, critic, obs, a))
+        want = float(base) + w * np.mean(np.abs(q.min(-1))) * np.mean(mode**2)
+        np.testing.assert_allclose(float(got), want, rtol=1e-5)
+    # Q's scale is a constant: the penalty's gradient w.r.t. the action is w |Q| 2a / (B A).
+    q, act = jp.asarray(np.full((4, 2), -3.0)), jp.asarray(np.linspace(-1, 1, 12).reshape(4, 3))
+    grad_q, grad_a = jax.grad(losses.prior_penalty, argnums=(0, 1))(q, act, w)
+    np.testing.assert_allclose(grad_q, 0.0)
+    np.testing.assert_allclose(grad_a, w * 3.0 * 2.0 * np.asarray(act) / act.size, rtol=1e-6)
+
+
 # ---------------------------------------------------------------- replay buffer
 
 

@@ -61,6 +61,12 @@ class OffPolicyConfig:
     # policy's mean actions are ~+-0.5 (offsets a quarter cycle off the tripod's) and it
     # falls. Andrychowicz et al. 2021 (what matters in on-policy RL) recommend 0.01.
     actor_init_scale: float = 1.0
+    # Not in Table 2: weight of losses.prior_penalty, a pull of the actor's action toward
+    # 0 (the gait prior's gait) in units of |Q|; 0 = the plain algorithms. Measured (cpu
+    # preset, 260k CPU steps): without it SAC's and TD3's first updates wreck the prior
+    # (eval return 4082 -> 1700-2500 within 20k steps, no checkpoint tracks); with 0.5
+    # every SAC checkpoint tracks 0.1-0.4 m/s and the return stays 3970-4170.
+    actor_prior_weight: float = 0.0
     # Not in Table 2: running mean/std normalization of observations (vkhex addition).
     normalize_observations: bool = True
     # Evaluation with the deterministic policy on a separate env, every eval_every env steps.
@@ -109,6 +115,7 @@ PRESETS: dict[str, OffPolicyConfig] = {
         alpha=None,
         init_alpha=0.1,
         actor_init_scale=0.01,
+        actor_prior_weight=0.5,
         eval_every=20_000,
         num_eval_envs=8,
     ),
@@ -123,6 +130,7 @@ PRESETS: dict[str, OffPolicyConfig] = {
         alpha=None,
         init_alpha=0.1,
         actor_init_scale=0.01,
+        actor_prior_weight=0.5,
         eval_every=500_000,
         num_eval_envs=128,
     ),

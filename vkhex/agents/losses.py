@@ -74,6 +74,19 @@ def deterministic_actor_objective(q: jax.Array) -> jax.Array:
     return -jp.mean(q[..., 0])
 
 
+def prior_penalty(q: jax.Array, action: jax.Array, weight: float) -> jax.Array:
+    """weight * mean_B|min_i Q_i| * mean_{B,A} a^2 (Q's scale gradient-stopped).
+
+    A pull of the deterministic action toward 0, i.e. toward the gait prior's gait
+    under ``gait.offset_prior``/``gait.step_residual`` (a TD3+BC-style regulariser,
+    Fujimoto & Gu 2021, with the zero action as the behaviour to stay near); scaled
+    by |Q| so that the weight does not depend on the reward's scale. q: [B, N],
+    action: [B, A] in [-1, 1].
+    """
+    scale = jax.lax.stop_gradient(jp.mean(jp.abs(jp.min(q, axis=-1))))
+    return weight * scale * jp.mean(action**2)
+
+
 def smoothed_target_action(
     action: jax.Array, noise: jax.Array, sigma: float, noise_clip: float
 ) -> jax.Array:
@@ -116,10 +129,16 @@ def sac_actor_loss(
     alpha: jax.Array,
     obs: jax.Array,
     key: jax.Array,
+    prior_weight: float = 0.0,
 ) -> tuple[jax.Array, dict[str, Any]]:
-    action, log_prob = nets.sample(nets.actor_apply(normalizer, actor_params, obs), key)
+    """prior_weight: ``prior_penalty`` on the mode action tanh(mean); 0 = plain SAC."""
+    out = nets.actor_apply(normalizer, actor_params, obs)
+    action, log_prob = nets.sample(out, key)
     q = nets.critic_apply(normalizer, critic_params, obs, action)
-    return sac_actor_objective(q, log_prob, alpha), {"entropy": -jp.mean(log_prob)}
+    loss = sac_actor_objective(q, log_prob, alpha)
+    if prior_weight:
+        loss = loss + prior_penalty(q, nets.mode(out), prior_weight)
+    return loss, {"entropy": -jp.mean(log_prob)}
 
 
 def sac_alpha_loss(
@@ -161,6 +180,12 @@ def deterministic_actor_loss(
     critic_params: Params,
     normalizer: NormalizerParams,
     obs: jax.Array,
+    prior_weight: float = 0.0,
 ) -> jax.Array:
+    """prior_weight: ``prior_penalty`` on the actor's action; 0 = plain TD3 / DDPG."""
     action = nets.mode(nets.actor_apply(normalizer, actor_params, obs))
-    return deterministic_actor_objective(nets.critic_apply(normalizer, critic_params, obs, action))
+    q = nets.critic_apply(normalizer, critic_params, obs, action)
+    loss = deterministic_actor_objective(q)
+    if prior_weight:
+        loss = loss + prior_penalty(q, action, prior_weight)
+    return loss

@@ -263,7 +263,14 @@ def make_trainer(
             critic_tx, grad, ts.critic_opt_state, ts.critic_params
         )
         (actor_loss, a_aux), grad = jax.value_and_grad(losses.sac_actor_loss, has_aux=True)(
-            ts.actor_params, nets, critic_params, ts.normalizer, alpha, batch.obs, k_actor
+            ts.actor_params,
+            nets,
+            critic_params,
+            ts.normalizer,
+            alpha,
+            batch.obs,
+            k_actor,
+            cfg.actor_prior_weight,
         )
         actor_params, actor_opt_state = _apply_gradients(
             actor_tx, grad, ts.actor_opt_state, ts.actor_params
@@ -310,7 +317,12 @@ def make_trainer(
 
         def actor_update(ts: TrainState) -> tuple[TrainState, jax.Array]:
             actor_loss, grad = jax.value_and_grad(losses.deterministic_actor_loss)(
-                ts.actor_params, nets, ts.critic_params, ts.normalizer, batch.obs
+                ts.actor_params,
+                nets,
+                ts.critic_params,
+                ts.normalizer,
+                batch.obs,
+                cfg.actor_prior_weight,
             )
             actor_params, actor_opt_state = _apply_gradients(
                 actor_tx, grad, ts.actor_opt_state, ts.actor_params
