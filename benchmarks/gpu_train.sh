@@ -5,6 +5,8 @@
 # first checkpoint that walks and its `wall/seconds` (compile included).
 #
 #   OUT=out/gpu SECONDS_EACH=450 MODE=parallel JOBS="ppo ppo_priv sac" bash benchmarks/gpu_train.sh
+#   OUT=out/gpu SECONDS_EACH=280 MODE=sequential JOBS="sac ppo" NUM_TIMESTEPS=20000000 \
+#     EVAL_EVERY=250000 bash benchmarks/gpu_train.sh     # clean time-to-gait timings
 #
 # MODE=parallel shares one GPU between the jobs (each gets 1/n of its memory):
 # their wall times then carry that caveat; MODE=sequential gives clean timings.
@@ -20,10 +22,13 @@ n=$(echo "$jobs_list" | wc -w)
 if [ "$mode" = parallel ]; then
   export XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9 / $n, 2))")
 fi
-common=(--keep_checkpoints 60 --num_timesteps 200000000)
+# PPO evaluates (and keeps a checkpoint) every NUM_TIMESTEPS / num_evals steps: a
+# smaller NUM_TIMESTEPS resolves time to gait finer; the timeout ends the run anyway.
+common=(--keep_checkpoints 60 --num_timesteps "${NUM_TIMESTEPS:-200000000}")
+eval_every=${EVAL_EVERY:-1000000}  # off-policy evaluation interval, env steps
 ppo=(python3 -m train.ppo --preset fast --num_envs 4096 --agent.num_evals=40)
-sac=(python3 -m train.sac --preset fast --num_envs 2048 --eval_every 1000000 --no-checkpoint-buffer)
-offp=(--preset fast --num_envs 2048 --eval_every 1000000 --no-checkpoint-buffer)
+offp=(--preset fast --num_envs 2048 --eval_every "$eval_every" --no-checkpoint-buffer)
+sac=(python3 -m train.sac "${offp[@]}")
 cmd_for() {
   case $1 in
     ppo) echo "${ppo[*]}" ;;

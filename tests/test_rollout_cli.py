@@ -97,7 +97,17 @@ def test_summarize_hand_computed():
     traj["offsets"][2:, 0, 1] = [0.95, 0.05]
     traj["offsets"][2:, 0, 2] = [0.25, 0.35]
     traj["x"][:, 0, 0] = [0.0, 0.1, 0.3, 0.6]
+    # Rewards: rollout 1 falls at step 1, so its return stops there (the fall's
+    # penalty in); the terms sum to the reward.
+    traj["reward/vel"] = np.array([[1.0, 2.0], [1.0, -30.0], [1.0, 7.0], [1.0, 7.0]])
+    traj["reward/energy"] = np.array([[0.5, 0.0], [0.5, 0.0], [0.5, 0.0], [-2.0, 9.0]])
+    traj["reward"] = traj["reward/vel"] + traj["reward/energy"]
     rows = rollout.summarize(traj, mass, dt, warmup_steps=2)
+    assert rows[0]["return"] == pytest.approx(4.0 + 1.5 - 2.0)
+    assert rows[0]["return/vel"] == pytest.approx(4.0)
+    assert rows[0]["return/energy"] == pytest.approx(-0.5)
+    assert rows[1]["return"] == pytest.approx(2.0 - 30.0)
+    assert rollout.aggregate(rows)["return/vel"] == pytest.approx((4.0 - 28.0) / 2)
     r0, r1 = rows
     assert r0["mean_speed"] == pytest.approx(0.35)
     assert r0["distance"] == pytest.approx((0.3 + 0.4) * dt)

@@ -11,6 +11,7 @@ import json
 import subprocess
 import sys
 
+import ml_collections
 import numpy as np
 import pytest
 
@@ -146,10 +147,11 @@ def test_ppo_privileged_policy_item_runs_on_the_plain_observation():
 
 
 @pytest.mark.slow
-def test_track_scores_every_checkpoint_and_the_gait_prior(tmp_path):
+def test_track_and_gait_returns_on_a_tiny_run(tmp_path):
     """eval.track --all-steps --zero-action on a tiny cpu-preset run: one row per kept
     checkpoint with its logged wall time, and the gait prior's zero action (a tripod at
-    the commanded speed) walks within 15 % where the tiny policy need not."""
+    the commanded speed) walks within 15 % where the tiny policy need not. Then
+    eval.gait_returns on the same run (one trainer compile for both)."""
     from eval import track
     from vkhex import checkpoint as ckpt
 
@@ -166,3 +168,37 @@ def test_track_scores_every_checkpoint_and_the_gait_prior(tmp_path):
     zero = out["zero_action"]["rows"][0]
     assert out["zero_action"]["walks"], zero
     assert abs(zero["mean_speed"] - 0.3) <= 0.15 * 0.3 and not zero["fell"]
+    # eval.gait_returns on the same run: every candidate at one speed, the returns
+    # are their terms' sums, the summary picks the best fixed gait, and the zero
+    # action's return equals a plain loop of the env's jitted step from the same key.
+    import jax
+    import jax.numpy as jp
+
+    from eval import gait_returns
+    from vkhex import rollout
+    from vkhex.env import VkHexEnv
+
+    res = gait_returns.main(["--run", str(run), "--speeds", "0.3", "--seeds", "1", "--nominal"])
+    assert set(res["results"]) == {*gait_returns.FIXED, "policy"}
+    assert res["episode_steps"] == 20
+    for name, (row,) in res["results"].items():
+        terms = [v for k, v in row.items() if k.startswith("return/") and not k.endswith("_sd")]
+        assert len(terms) == 5 and row["return"] == pytest.approx(sum(terms), rel=1e-5), name
+    (summ,) = res["summary"]
+    fixed = {k: v for k, v in summ["return"].items() if k in gait_returns.FIXED}
+    assert summ["best_fixed"] == max(fixed, key=fixed.get)
+    assert summ["policy_minus_zero"] == pytest.approx(summ["return"]["policy"] - fixed["zero"])
+
+    cfg = rollout.eval_config(base=ml_collections.ConfigDict(experiment.read_config(run)["env"]))
+    env = VkHexEnv(cfg)
+    step = jax.jit(env.step)
+    state = env.set_command(
+        env.reset(jax.random.fold_in(jax.random.PRNGKey(0), 0)), jp.array([0.3, 0.0, 0.0])
+    )
+    total = 0.0
+    for _ in range(cfg.episode_length):
+        state = step(state, jp.zeros(env.action_size))
+        total += float(state.reward)
+        if float(state.done):
+            break
+    assert res["results"]["zero"][0]["return"] == pytest.approx(total, rel=1e-4)

@@ -122,7 +122,12 @@ def make_rollout(
                 # Summed here, not read from the nominal mj_model, so CoT uses the
                 # randomized mass of each rollout.
                 "mass": jp.sum(env.sys.body_mass),
-                **{k: v for k, v in nxt.metrics.items() if k.startswith("term/")},
+                # Termination conditions, and eq. 15's weighted terms (they sum to reward).
+                **{
+                    k: v
+                    for k, v in nxt.metrics.items()
+                    if k.startswith("term/") or k.startswith("reward/")
+                },
             }
             return nxt.replace(done=jp.zeros_like(nxt.done)), out
 
@@ -188,7 +193,10 @@ def summarize(
     traj["mass"] [T, B], the rollout's own model mass, overrides it where present);
     duty_factor and phase_offsets: time-averaged latched values (offsets as a
     circular mean, cycles in [0, 1), legs 2..6); world_speed_x: world-frame x
-    displacement over the window / its duration, m/s (a check on heading drift).
+    displacement over the window / its duration, m/s (a check on heading drift);
+    return: the episode return from reset (warm-up included) up to and including
+    the first terminated step, as training counts it, and ``return/<term>`` its
+    eq. 15 terms (where traj holds ``reward/<term>``; they sum to return).
     """
     traj = {k: np.asarray(v) for k, v in traj.items()}
     out = []
@@ -213,6 +221,11 @@ def summarize(
             "phase_offsets": [float(x) for x in mean_off[1:]],
             "distance": distance,
         }
+        if "reward" in traj:
+            end = int(np.argmax(done)) + 1 if fell else len(done)
+            row["return"] = float(np.sum(traj["reward"][:end, b]))
+            for k in (k for k in traj if k.startswith("reward/")):
+                row["return/" + k.removeprefix("reward/")] = float(np.sum(traj[k][:end, b]))
         if "x" in traj:
             x = traj["x"][:, b, 0]
             start = x[warmup_steps - 1] if warmup_steps > 0 else x[0]
@@ -239,7 +252,8 @@ def aggregate(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     any rollout did not move (infinite CoT); phase_offsets: circular mean, cycles.
     """
     out: dict[str, Any] = {}
-    for key in ("mean_speed", "cot", "duty_factor", "world_speed_x"):
+    returns = sorted({k for r in rows for k in r if k == "return" or k.startswith("return/")})
+    for key in ("mean_speed", "cot", "duty_factor", "world_speed_x", *returns):
         if all(key in r for r in rows):
             out[key], out[f"{key}_sd"] = _mean_sd([r[key] for r in rows])
     fells = [bool(r["fell"]) for r in rows]
@@ -317,17 +331,41 @@ def sweep_speeds(
 ) -> list[dict[str, Any]]:
     """One rhythmic gait at many commanded speeds, all in one ``run`` call.
 
-    run: ``make_rollout(env, None, ...)`` (fixed per-rollout actions). Each speed
-    runs once per seed (key ``PRNGKey(seed)`` folded with the speed's index, so
-    adding a speed does not change the others). A speed whose step would exceed
-    ``step_length_max`` is not run; its row says so under ``skipped``. Returns one
-    row per speed: cmd (m/s) plus ``aggregate`` figures over its seeds.
+    ``sweep_actions`` with ``rhythmic_action(env, name, speed)``: a speed whose step
+    would exceed ``step_length_max`` is not run; its row says so under ``skipped``.
+    """
+    return sweep_actions(
+        env,
+        run,
+        speeds,
+        lambda v: rhythmic_action(env, name, v),
+        seeds=seeds,
+        warmup_seconds=warmup_seconds,
+    )
+
+
+def sweep_actions(
+    env: VkHexEnv,
+    run: Rollout,
+    speeds: Sequence[float],
+    action_for: Callable[[float], jax.Array],
+    *,
+    seeds: Sequence[int] = (0,),
+    warmup_seconds: float = 2.0,
+) -> list[dict[str, Any]]:
+    """A fixed action per commanded speed (+x), all speeds in one ``run`` call.
+
+    run: ``make_rollout(env, None, ...)`` (fixed per-rollout actions). action_for(v):
+    the [7] action at speed v; a ValueError skips the speed (its row says why under
+    ``skipped``). Each speed runs once per seed (key ``PRNGKey(seed)`` folded with the
+    speed's index, so adding a speed does not change the others). Returns one row
+    per speed: cmd (m/s) plus ``aggregate`` figures over its seeds.
     """
     rows: list[dict[str, Any]] = []
     keys, commands, actions, owner = [], [], [], []
     for i, v in enumerate(speeds):
         try:
-            action = rhythmic_action(env, name, float(v))
+            action = action_for(float(v))
         except ValueError as e:
             rows.append({"cmd": float(v), "skipped": str(e)})
             continue
@@ -335,7 +373,7 @@ def sweep_speeds(
         for s in seeds:
             keys.append(jax.random.fold_in(jax.random.PRNGKey(s), i))
             commands.append(jp.array([v, 0.0, 0.0], jp.float32))
-            actions.append(action)
+            actions.append(jp.asarray(action, jp.float32))
             owner.append(len(rows) - 1)
     if not keys:
         return rows
