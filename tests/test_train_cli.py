@@ -146,6 +146,56 @@ def test_ppo_privileged_policy_item_runs_on_the_plain_observation():
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5, atol=1e-6)
 
 
+def test_ppo_prior_loss_adds_the_pull_and_is_swapped_in_only_while_training():
+    """prior_loss = Brax's loss + w mean(tanh(loc)^2) (loc = the policy's pre-tanh mean,
+    computed here with NumPy), with a gradient into the policy; _loss_with_prior
+    replaces Brax's compute_ppo_loss only inside its block, and not at all for w = 0."""
+    import types
+
+    import jax
+    import jax.numpy as jp
+    from brax.training.acme import running_statistics
+    from brax.training.agents.ppo import losses as ppo_losses
+
+    from vkhex import ppo
+
+    cfg = ppo.PPOConfig(policy_hidden_sizes=(8,), value_hidden_sizes=(8,))
+    nets = ppo.make_networks(cfg, layout.OBS_SIZE, layout.ACTION_SIZE)
+    rng = np.random.default_rng(4)
+    obs = jp.asarray(rng.normal(0.5, 2.0, (3, 5, layout.OBS_SIZE)), jp.float32)
+    normalizer = running_statistics.update(
+        running_statistics.init_state(jp.zeros(layout.OBS_SIZE)), obs
+    )
+    params = ppo_losses.PPONetworkParams(
+        policy=nets.policy_network.init(jax.random.PRNGKey(1)),
+        value=nets.value_network.init(jax.random.PRNGKey(2)),
+    )
+    data = types.SimpleNamespace(observation=obs)
+
+    def base(params, normalizer_params, data, rng, ppo_network, **kwargs):
+        return jp.float32(2.0), {"policy_loss": jp.float32(2.0)}
+
+    w = 0.7
+    total, metrics = ppo.prior_loss(base, w)(params, normalizer, data, None, nets, entropy_cost=0.1)
+    logits = np.asarray(nets.policy_network.apply(normalizer, params.policy, obs))
+    want = w * np.mean(np.tanh(logits[..., : layout.ACTION_SIZE]) ** 2)
+    assert float(metrics["prior_loss"]) == pytest.approx(want, rel=1e-5)
+    assert float(total) == pytest.approx(2.0 + want, rel=1e-5)
+    grad = jax.grad(
+        lambda pp: ppo.prior_loss(base, w)(params.replace(policy=pp), normalizer, data, None, nets)[
+            0
+        ]
+    )(params.policy)
+    assert any(float(jp.abs(g).max()) > 0 for g in jax.tree.leaves(grad))
+
+    original = ppo_losses.compute_ppo_loss
+    with ppo._loss_with_prior(0.0):
+        assert ppo_losses.compute_ppo_loss is original
+    with ppo._loss_with_prior(w):
+        assert ppo_losses.compute_ppo_loss is not original
+    assert ppo_losses.compute_ppo_loss is original
+
+
 @pytest.mark.slow
 def test_track_and_gait_returns_on_a_tiny_run(tmp_path):
     """eval.track --all-steps --zero-action on a tiny cpu-preset run: one row per kept

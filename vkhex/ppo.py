@@ -1,4 +1,11 @@
-"""The PPO backend of ``vkhex.experiment.run``: Brax's PPO trainer, unchanged.
+"""The PPO backend of ``vkhex.experiment.run``: Brax's PPO trainer.
+
+Brax's trainer and loss are used as they are, with one optional addition:
+``prior_weight`` > 0 adds w * mean(a_mode^2) to Brax's PPO loss (``prior_loss``), a
+pull of the policy's mode action toward the gait prior's zero action, the PPO
+counterpart of the off-policy ``actor_prior_weight``. Brax's ``ppo.train`` has no
+hook for the loss, so ``_loss_with_prior`` swaps ``brax...ppo.losses.compute_ppo_loss``
+for the wrapped one while ``train`` runs (it reads that attribute when it starts).
 
 Hyperparameters are named presets (data, not code). Networks follow the
 paper's sizes: policy [256, 256] tanh (Fig. 4, Table 2), value [400, 300].
@@ -11,6 +18,7 @@ counts steps from the checkpoint's step. The off-policy trainers resume exactly.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 from collections.abc import Mapping
@@ -20,6 +28,7 @@ import jax
 import jax.numpy as jp
 import numpy as np
 from brax.training.acme import running_statistics
+from brax.training.agents.ppo import losses as ppo_losses
 from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.ppo import train as brax_ppo
 from flax import linen
@@ -67,15 +76,32 @@ class PPOConfig:
     value_hidden_sizes: tuple[int, ...] = (400, 300)
     num_evals: int = 20
     num_eval_envs: int = 128
+    # Brax's default evaluates the stochastic policy (deterministic_eval=False); vkhex
+    # evaluates the deterministic one, as the off-policy trainers and load_policy do,
+    # so eval/episode_reward is comparable across the four algorithms (Fig. 8).
+    deterministic_eval: bool = True
     seed: int = 0
+    # w of ``prior_loss``: 0 = Brax's loss exactly (the paper has no such term). In
+    # units of Brax's clipped surrogate on normalised advantages (O(1)). Why it
+    # exists: under the cpu preset's gait prior, PPO without it walked at its first
+    # checkpoint (41k steps) and then drifted (0.048 m/s at a 0.1 command by 369k
+    # steps, falls at 0.5-0.6 m/s on randomised models, episode return 330-570 below
+    # the zero action's at every speed: eval.gait_returns).
+    prior_weight: float = 0.0
 
+
+# The cpu/fast presets' pull toward the gait prior (their env has one, see
+# ``vkhex.experiment.PRESET_ENV_OVERRIDES``).
+PRIOR_WEIGHT = 1.0
 
 PRESETS: dict[str, PPOConfig] = {
     # PPO has no Table 2 of its own in the paper; "paper" keeps Table 2's shared
     # settings (lr, discount, network sizes) with standard Brax-scale batching.
     "paper": PPOConfig(),
     # Thousands of GPU envs, tuned for wall-clock time to a walking gait.
-    "fast": PPOConfig(num_envs=4096, num_timesteps=30_000_000, batch_size=1024),
+    "fast": PPOConfig(
+        num_envs=4096, num_timesteps=30_000_000, batch_size=1024, prior_weight=PRIOR_WEIGHT
+    ),
     # The 2-core CPU default: few envs, short unrolls, a few minutes.
     "cpu": PPOConfig(
         num_envs=64,
@@ -86,8 +112,40 @@ PRESETS: dict[str, PPOConfig] = {
         num_updates_per_batch=4,
         num_evals=10,
         num_eval_envs=16,
+        prior_weight=PRIOR_WEIGHT,
     ),
 }
+
+
+def prior_loss(base_loss, weight: float):
+    """Brax's PPO loss plus ``weight * mean(a_mode^2)``, a_mode = the policy's mode
+    action (tanh of the mean for Brax's tanh-normal), over the batch and the 7 action
+    entries; logged as ``training/prior_loss``. Same signature as ``base_loss``."""
+
+    def loss(params, normalizer_params, data, rng, ppo_network, **kwargs):
+        total, metrics = base_loss(params, normalizer_params, data, rng, ppo_network, **kwargs)
+        logits = ppo_network.policy_network.apply(
+            normalizer_params, params.policy, data.observation
+        )
+        mode = ppo_network.parametric_action_distribution.mode(logits)
+        penalty = weight * jp.mean(jp.square(mode))
+        return total + penalty, {**metrics, "prior_loss": penalty}
+
+    return loss
+
+
+@contextlib.contextmanager
+def _loss_with_prior(weight: float):
+    """Brax's ``compute_ppo_loss`` wrapped by ``prior_loss`` inside the block (w > 0)."""
+    if weight <= 0:
+        yield
+        return
+    base = ppo_losses.compute_ppo_loss
+    ppo_losses.compute_ppo_loss = prior_loss(base, weight)
+    try:
+        yield
+    finally:
+        ppo_losses.compute_ppo_loss = base
 
 
 def preset_names() -> tuple[str, ...]:
@@ -209,32 +267,34 @@ def train(ctx: experiment.RunContext) -> None:
 
     network_factory = functools.partial(make_networks, cfg)
     try:
-        brax_ppo.train(
-            environment=env,
-            num_timesteps=cfg.num_timesteps,
-            num_envs=cfg.num_envs,
-            episode_length=cfg.episode_length,
-            randomization_fn=env.randomization_fn,
-            learning_rate=cfg.learning_rate,
-            entropy_cost=cfg.entropy_cost,
-            discounting=cfg.discounting,
-            unroll_length=cfg.unroll_length,
-            batch_size=cfg.batch_size,
-            num_minibatches=cfg.num_minibatches,
-            num_updates_per_batch=cfg.num_updates_per_batch,
-            gae_lambda=cfg.gae_lambda,
-            clipping_epsilon=cfg.clipping_epsilon,
-            reward_scaling=cfg.reward_scaling,
-            max_grad_norm=cfg.max_grad_norm,
-            normalize_observations=cfg.normalize_observations,
-            network_factory=network_factory,
-            num_evals=cfg.num_evals,
-            num_eval_envs=cfg.num_eval_envs,
-            seed=cfg.seed,
-            progress_fn=progress_fn,
-            policy_params_fn=policy_params_fn,
-            restore_params=restore,
-        )
+        with _loss_with_prior(cfg.prior_weight):
+            brax_ppo.train(
+                environment=env,
+                num_timesteps=cfg.num_timesteps,
+                num_envs=cfg.num_envs,
+                episode_length=cfg.episode_length,
+                randomization_fn=env.randomization_fn,
+                learning_rate=cfg.learning_rate,
+                entropy_cost=cfg.entropy_cost,
+                discounting=cfg.discounting,
+                unroll_length=cfg.unroll_length,
+                batch_size=cfg.batch_size,
+                num_minibatches=cfg.num_minibatches,
+                num_updates_per_batch=cfg.num_updates_per_batch,
+                gae_lambda=cfg.gae_lambda,
+                clipping_epsilon=cfg.clipping_epsilon,
+                reward_scaling=cfg.reward_scaling,
+                max_grad_norm=cfg.max_grad_norm,
+                normalize_observations=cfg.normalize_observations,
+                network_factory=network_factory,
+                num_evals=cfg.num_evals,
+                num_eval_envs=cfg.num_eval_envs,
+                deterministic_eval=cfg.deterministic_eval,
+                seed=cfg.seed,
+                progress_fn=progress_fn,
+                policy_params_fn=policy_params_fn,
+                restore_params=restore,
+            )
     except KeyboardInterrupt:
         steps = ctx.checkpointer.steps()
         print(f"\ninterrupted: last checkpoint at env step {steps[-1] if steps else 0:,}")
