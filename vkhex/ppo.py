@@ -1,9 +1,9 @@
 """The PPO backend of ``vkhex.experiment.run``: Brax's PPO trainer.
 
 Brax's trainer and loss are used as they are, with one optional addition:
-``prior_weight`` > 0 adds w * mean(a_mode^2) to Brax's PPO loss (``prior_loss``), a
-pull of the policy's mode action toward the gait prior's zero action, the PPO
-counterpart of the off-policy ``actor_prior_weight``. Brax's ``ppo.train`` has no
+``actor_prior_weight`` > 0 adds w * mean(a_mode^2) to Brax's PPO loss (``prior_loss``), a
+pull of the policy's mode action toward the gait prior's zero action: the same
+setting as the off-policy trainers', in the units of PPO's loss. Brax's ``ppo.train`` has no
 hook for the loss, so ``_loss_with_prior`` swaps ``brax...ppo.losses.compute_ppo_loss``
 for the wrapped one while ``train`` runs (it reads that attribute when it starts).
 
@@ -87,11 +87,13 @@ class PPOConfig:
     # checkpoint (41k steps) and then drifted (0.048 m/s at a 0.1 command by 369k
     # steps, falls at 0.5-0.6 m/s on randomised models, episode return 330-570 below
     # the zero action's at every speed: eval.gait_returns).
-    prior_weight: float = 0.0
+    actor_prior_weight: float = 0.0
 
 
 # The cpu/fast presets' pull toward the gait prior (their env has one, see
-# ``vkhex.experiment.PRESET_ENV_OVERRIDES``).
+# ``vkhex.experiment.PRESET_ENV_OVERRIDES``). The only value tried; measured with it,
+# the cpu preset walks from 82k steps and every later checkpoint does (to 369k),
+# and the fast preset's 4096 envs on an H100 walk at the first checkpoint (655k).
 PRIOR_WEIGHT = 1.0
 
 PRESETS: dict[str, PPOConfig] = {
@@ -100,7 +102,7 @@ PRESETS: dict[str, PPOConfig] = {
     "paper": PPOConfig(),
     # Thousands of GPU envs, tuned for wall-clock time to a walking gait.
     "fast": PPOConfig(
-        num_envs=4096, num_timesteps=30_000_000, batch_size=1024, prior_weight=PRIOR_WEIGHT
+        num_envs=4096, num_timesteps=30_000_000, batch_size=1024, actor_prior_weight=PRIOR_WEIGHT
     ),
     # The 2-core CPU default: few envs, short unrolls, a few minutes.
     "cpu": PPOConfig(
@@ -112,7 +114,7 @@ PRESETS: dict[str, PPOConfig] = {
         num_updates_per_batch=4,
         num_evals=10,
         num_eval_envs=16,
-        prior_weight=PRIOR_WEIGHT,
+        actor_prior_weight=PRIOR_WEIGHT,
     ),
 }
 
@@ -267,7 +269,7 @@ def train(ctx: experiment.RunContext) -> None:
 
     network_factory = functools.partial(make_networks, cfg)
     try:
-        with _loss_with_prior(cfg.prior_weight):
+        with _loss_with_prior(cfg.actor_prior_weight):
             brax_ppo.train(
                 environment=env,
                 num_timesteps=cfg.num_timesteps,
