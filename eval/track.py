@@ -94,13 +94,11 @@ def track(
         "rows": results[-1]["rows"],
     }
     if zero_action:
-        zero = rollout.make_rollout(
-            env,
-            lambda obs: jp.zeros(obs.shape[:-1] + (env.action_size,)),
-            round(seconds / env.dt),
-            randomize=randomize,
+        fixed = rollout.make_rollout(env, None, round(seconds / env.dt), randomize=randomize)
+        zeros = rollout.sweep_actions(
+            env, fixed, speeds, lambda v: jp.zeros(env.action_size), seeds=seeds
         )
-        walks, rows = _scored(rollout.sweep_policy(env, zero, speeds, seeds=seeds), tolerance)
+        walks, rows = _scored(zeros, tolerance)
         out["zero_action"] = {"walks": walks, "rows": rows}
     if all_steps:
         first = next((r for r in results if r["walks"]), None)
