@@ -49,8 +49,8 @@ import mujoco
 from brax.envs.wrappers import training as brax_training
 from mujoco import mjx
 
-from vkhex import env as vkenv
 from vkhex import layout
+from vkhex.sim import env as vkenv
 
 _COMPILE_EVENTS = (
     "/jax/core/compile/jaxpr_trace_duration",

@@ -71,9 +71,9 @@ def measure(
 ) -> dict[str, Any]:
     import jax
 
-    from vkhex import env as vkenv
-    from vkhex.agents import make_config
-    from vkhex.agents.offpolicy import make_trainer
+    from vkhex.learn.agents import make_config
+    from vkhex.learn.agents.offpolicy import make_trainer
+    from vkhex.sim import env as vkenv
 
     env_cfg = vkenv.default_config()
     env_cfg.randomization.enabled = args.randomize

@@ -37,8 +37,10 @@ from typing import Any
 import ml_collections
 import numpy as np
 
-from vkhex import experiment, gait, rollout
-from vkhex.env import VkHexEnv
+from vkhex.learn import experiment
+from vkhex.robot import gait
+from vkhex.sim import rollout
+from vkhex.sim.env import VkHexEnv
 
 DEFAULT_SPEEDS = "0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9,1.0,1.1"  # m/s, paper §4.4
 POLICY = "rl"
@@ -87,7 +89,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 
 def _load_policy(run_dir: str) -> rollout.Policy:
-    from vkhex.policy import load_policy
+    from vkhex.learn.policy import load_policy
 
     return load_policy(run_dir)
 

@@ -30,9 +30,11 @@ from typing import Any
 import jax.numpy as jp
 import ml_collections
 
-from vkhex import env as env_lib
-from vkhex import experiment, gait, policy, rollout
-from vkhex.env import VkHexEnv
+from vkhex.learn import experiment, policy
+from vkhex.robot import gait
+from vkhex.sim import env as env_lib
+from vkhex.sim import rollout
+from vkhex.sim.env import VkHexEnv
 
 FIXED = ("zero", *gait.RHYTHMIC_GAITS)
 

@@ -19,8 +19,8 @@ import time
 
 import numpy as np
 
-from vkhex import rollout
-from vkhex.env import VkHexEnv
+from vkhex.sim import rollout
+from vkhex.sim.env import VkHexEnv
 
 
 def _grid(lo: float, hi: float, step: float, edges: tuple[float, ...]) -> list[float]:

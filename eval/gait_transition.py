@@ -35,8 +35,9 @@ import jax.numpy as jp
 import ml_collections
 import numpy as np
 
-from vkhex import experiment, rollout
-from vkhex.env import VkHexEnv
+from vkhex.learn import experiment
+from vkhex.sim import rollout
+from vkhex.sim.env import VkHexEnv
 
 # Rank of each gait along the paper's speed order (Fig. 10: wave -> quadruped -> tripod).
 GAIT_ORDER = ("wave", "quadruped", "tripod")
@@ -148,7 +149,8 @@ def plot(
     title: str,
 ) -> None:
     """Support/swing diagram (``vkhex.phase_plot``) with cycle bounds and labels."""
-    from vkhex import constants, phase_plot
+    from vkhex import constants
+    from vkhex.viz import phase_plot
 
     fig = phase_plot.plot_phases(np.asarray(traj["swing"])[:, 0], dt, None, title=title)
     ax = fig.axes[0]
@@ -174,7 +176,7 @@ def plot(
 
 def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, np.ndarray], VkHexEnv]:
     """Builds the ramp env from the run, rolls the policy out once; (report, traj, env)."""
-    from vkhex.policy import load_policy
+    from vkhex.learn.policy import load_policy
 
     record = experiment.read_config(args.run_dir)
     cfg = ramp_config(

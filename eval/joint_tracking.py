@@ -24,8 +24,9 @@ import mujoco
 import numpy as np
 
 from vkhex import constants as C
-from vkhex import control, export, kinematics
 from vkhex.deploy import kinematics as dkin
+from vkhex.learn import export
+from vkhex.robot import control, kinematics
 
 TAU_MAX = 2.697  # N·m: 27.5 kg·cm servo stall torque (paper Table 1)
 
@@ -36,7 +37,7 @@ Controller = Callable[
 
 
 def nominal_stance() -> np.ndarray:
-    """(hip, knee, ankle) stance angles, rad, from vkhex.kinematics.default_config()."""
+    """(hip, knee, ankle) stance angles, rad, from vkhex.robot.kinematics.default_config()."""
     cfg = kinematics.default_config()
     return np.array([cfg.stance_hip, cfg.stance_knee, cfg.stance_ankle], dtype=np.float64)
 

@@ -35,8 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from vkhex import experiment
-from vkhex.rollout import json_safe
+from vkhex.learn import experiment
+from vkhex.sim.rollout import json_safe
 
 _PASSTHROUGH = ("--env.", "--agent.")
 

@@ -20,8 +20,8 @@ from typing import Any
 import jax.numpy as jp
 import numpy as np
 
-from vkhex import rollout
-from vkhex.env import VkHexEnv
+from vkhex.sim import rollout
+from vkhex.sim.env import VkHexEnv
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -52,7 +52,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def _load_policy(run_dir: str) -> rollout.Policy:
     try:
-        from vkhex.policy import load_policy
+        from vkhex.learn.policy import load_policy
     except ModuleNotFoundError as e:
         if e.name != "vkhex.policy":
             raise
@@ -107,7 +107,7 @@ def write_outputs(
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps(rollout.json_safe(report), indent=2))
     if args.phase_plot:
-        from vkhex import phase_plot
+        from vkhex.viz import phase_plot
 
         phase_plot.plot_phases(
             traj["swing"][:, 0],
@@ -117,7 +117,7 @@ def write_outputs(
             f"measured {report['rollouts'][0]['mean_speed']:.3f} m/s",
         )
     if args.video:
-        from vkhex import render
+        from vkhex.viz import render
 
         frames, fps = render.render_rollout(
             env.mj_model, traj["qpos"][:, 0], env.dt, fps=args.fps, max_frames=args.max_frames

@@ -371,7 +371,7 @@ def _write_video(path: str, rows: list[dict], dt: float) -> None:
     m = mujoco.MjModel.from_xml_path(str(constants.SCENE_XML))
     qpos = np.concatenate([r["episodes"][0]["qpos"] for r in rows])
     try:
-        from vkhex import render
+        from vkhex.viz import render
     except ImportError:
         render = None
     if render is not None:

@@ -18,7 +18,7 @@ import numpy as np
 
 from eval import joint_tracking as jt
 from vkhex import constants as C
-from vkhex import control
+from vkhex.robot import control
 
 TRIPOD_STANCE_LEGS = ("RF", "RR", "LM")
 

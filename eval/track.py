@@ -24,9 +24,10 @@ import pathlib
 import jax.numpy as jp
 import ml_collections
 
-from vkhex import checkpoint as ckpt
-from vkhex import experiment, policy, rollout
-from vkhex.env import VkHexEnv
+from vkhex.learn import checkpoint as ckpt
+from vkhex.learn import experiment, policy
+from vkhex.sim import rollout
+from vkhex.sim.env import VkHexEnv
 
 
 def _wall_seconds(run_dir: str) -> dict[int, float]:

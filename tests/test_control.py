@@ -13,7 +13,7 @@ import pytest
 
 from eval import joint_tracking as jt
 from vkhex import constants as C
-from vkhex import control
+from vkhex.robot import control
 
 J = C.NUM_JOINTS
 DT = 0.002

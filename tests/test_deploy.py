@@ -21,11 +21,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from vkhex import constants, control, export, gait, kinematics, layout, trajectory
+from vkhex import constants, layout
 from vkhex import deploy as dp
-from vkhex import env as vkenv
 from vkhex.deploy import control as dcontrol
 from vkhex.deploy import gait as dgait
+from vkhex.learn import export
+from vkhex.robot import control, gait, kinematics, trajectory
+from vkhex.sim import env as vkenv
 
 TICKS = 300  # 1500 substeps (3 s, ~4 gait cycles)
 DEPLOY_DIR = pathlib.Path(dp.__file__).parent

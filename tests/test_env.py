@@ -16,9 +16,11 @@ import pytest
 from brax.envs.wrappers import training as brax_training
 from mujoco import mjx
 
-from vkhex import constants, kinematics, layout, rewards, rollout
-from vkhex import env as vkenv
-from vkhex import gait as gait_lib
+from vkhex import constants, layout
+from vkhex.robot import gait as gait_lib
+from vkhex.robot import kinematics
+from vkhex.sim import env as vkenv
+from vkhex.sim import rewards, rollout
 
 BATCH = 4
 

@@ -15,7 +15,8 @@ import onnx
 import pytest
 
 from train import export as export_cli
-from vkhex import deploy, export, layout, policy
+from vkhex import deploy, layout
+from vkhex.learn import export, policy
 
 NUM_OBS = 4096
 ALGORITHMS = ("sac", "td3", "ppo")

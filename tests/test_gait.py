@@ -9,8 +9,8 @@ import jax.numpy as jp
 import numpy as np
 import pytest
 
-from vkhex import gait
 from vkhex.constants import LEGS, NUM_LEGS
+from vkhex.robot import gait
 
 DT = 0.002  # physics substep, s
 SUBSTEPS = 5  # 100 Hz policy over 500 Hz physics

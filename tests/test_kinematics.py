@@ -8,7 +8,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from vkhex import constants, kinematics
+from vkhex import constants
+from vkhex.robot import kinematics
 
 N_CONFIGS = 1500  # per leg (all six legs get an independent draw per configuration)
 

@@ -12,7 +12,7 @@ from brax.training.acme import running_statistics
 from flax import linen as nn
 from toy_env import PointMass, numbered_transitions
 
-from vkhex.agents import (
+from vkhex.learn.agents import (
     PRESETS,
     OffPolicyConfig,
     actor_policy_params,
@@ -28,7 +28,7 @@ from vkhex.agents import (
     transition_from_step,
     wrap_env,
 )
-from vkhex.agents.networks import tanh_gaussian_log_prob
+from vkhex.learn.agents.networks import tanh_gaussian_log_prob
 
 B, A, OBS, N = 32, 3, 5, 2
 GAMMA = 0.97

@@ -17,8 +17,10 @@ import numpy as np
 import pytest
 
 from eval import cot_compare, gait_transition, learning_curves
-from vkhex import env as env_lib
-from vkhex import export, gait, rollout
+from vkhex.learn import export
+from vkhex.robot import gait
+from vkhex.sim import env as env_lib
+from vkhex.sim import rollout
 
 RAMP = {"start": 0.05, "top": 0.4, "ramp_seconds": 1.5, "seconds": 2.0}
 

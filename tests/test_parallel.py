@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from toy_env import PointMass, numbered_transitions
 
-from vkhex.agents import parallel, replay, wrap_env
+from vkhex.learn.agents import parallel, replay, wrap_env
 
 TESTS = Path(__file__).resolve().parent
 
@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jp
 import numpy as np
 from toy_env import PointMass
-from vkhex.agents import make_config, make_train
+from vkhex.learn.agents import make_config, make_train
 
 assert len(jax.devices()) == 2, jax.devices()
 

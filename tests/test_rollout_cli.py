@@ -17,8 +17,9 @@ import numpy as np
 import pytest
 
 from eval import rollout as cli
-from vkhex import phase_plot, rollout
 from vkhex.constants import LEGS
+from vkhex.sim import rollout
+from vkhex.viz import phase_plot
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 REQUIRED_KEYS = {
@@ -171,7 +172,7 @@ def test_phase_plot_png(tripod):
 def _renderer_or_skip(mj_model):
     import mujoco
 
-    from vkhex import render
+    from vkhex.viz import render
 
     try:
         mujoco.Renderer(mj_model, height=8, width=8).close()
@@ -202,7 +203,7 @@ def test_video_10_frames(tripod):
 
 
 def test_randomized_rollouts_get_their_own_models():
-    from vkhex.env import VkHexEnv
+    from vkhex.sim.env import VkHexEnv
 
     env = VkHexEnv(rollout.eval_config(randomize=True))
     run = rollout.make_rollout(env, None, 5, randomize=True)

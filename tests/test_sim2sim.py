@@ -16,8 +16,9 @@ import pytest
 from mujoco import mjx
 
 from eval import sim2sim
-from vkhex import constants, export
-from vkhex import env as vkenv
+from vkhex import constants
+from vkhex.learn import export
+from vkhex.sim import env as vkenv
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,8 @@ import ml_collections
 import numpy as np
 import pytest
 
-from vkhex import experiment, layout, policy
+from vkhex import layout
+from vkhex.learn import experiment, policy
 
 ALGOS = ("sac", "td3", "ddpg", "ppo")
 TINY_ENV = ["--env.episode_length=20"]
@@ -71,7 +72,7 @@ def test_env_overrides_parse_and_reject_typos():
     )
     assert args.env_overrides == (("reward.vel_k", 4), ("push.enabled", False))
     assert args.agent_overrides == (("batch_size", 8),)
-    from vkhex import env as vkenv
+    from vkhex.sim import env as vkenv
 
     cfg = experiment.apply_overrides(vkenv.default_config(), args.env_overrides)
     assert cfg.reward.vel_k == 4.0 and isinstance(cfg.reward.vel_k, float)
@@ -123,7 +124,7 @@ def test_ppo_privileged_policy_item_runs_on_the_plain_observation():
     from brax.training.acme import running_statistics
     from brax.training.agents.ppo import networks as ppo_networks
 
-    from vkhex import ppo
+    from vkhex.learn import ppo
 
     cfg = ppo.PPOConfig(policy_hidden_sizes=(8,), value_hidden_sizes=(8,))
     sizes = {"state": (layout.OBS_SIZE,), "privileged_state": (40,)}
@@ -157,7 +158,7 @@ def test_ppo_prior_loss_adds_the_pull_and_is_swapped_in_only_while_training():
     from brax.training.acme import running_statistics
     from brax.training.agents.ppo import losses as ppo_losses
 
-    from vkhex import ppo
+    from vkhex.learn import ppo
 
     cfg = ppo.PPOConfig(policy_hidden_sizes=(8,), value_hidden_sizes=(8,))
     nets = ppo.make_networks(cfg, layout.OBS_SIZE, layout.ACTION_SIZE)
@@ -203,7 +204,7 @@ def test_track_and_gait_returns_on_a_tiny_run(tmp_path):
     the commanded speed) walks within 15 % where the tiny policy need not. Then
     eval.gait_returns on the same run (one trainer compile for both)."""
     from eval import track
-    from vkhex import checkpoint as ckpt
+    from vkhex.learn import checkpoint as ckpt
 
     run = tmp_path / "sac"
     _train("sac", run, "--preset", "cpu", "--keep_checkpoints", "5")
@@ -225,8 +226,8 @@ def test_track_and_gait_returns_on_a_tiny_run(tmp_path):
     import jax.numpy as jp
 
     from eval import gait_returns
-    from vkhex import rollout
-    from vkhex.env import VkHexEnv
+    from vkhex.sim import rollout
+    from vkhex.sim.env import VkHexEnv
 
     res = gait_returns.main(["--run", str(run), "--speeds", "0.3", "--seeds", "1", "--nominal"])
     assert set(res["results"]) == {*gait_returns.FIXED, "policy"}

@@ -10,9 +10,9 @@ import jax.numpy as jp
 import numpy as np
 import pytest
 
-from vkhex import gait
-from vkhex import trajectory as tr
 from vkhex.constants import NUM_LEGS
+from vkhex.robot import gait
+from vkhex.robot import trajectory as tr
 
 DT = 0.002  # physics substep, s
 SUBSTEPS = 5  # a new command every 10 ms

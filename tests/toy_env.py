@@ -13,7 +13,7 @@ import jax.numpy as jp
 import numpy as np
 from brax.envs.base import Env, State
 
-from vkhex.agents import replay
+from vkhex.learn.agents import replay
 
 
 def numbered_transitions(start: int, n: int) -> replay.Transition:

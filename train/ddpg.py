@@ -1,6 +1,6 @@
 """python -m train.ddpg: train the VkHex gait policy with DDPG. See --help."""
 
-from vkhex import experiment
+from vkhex.learn import experiment
 
 
 def main(argv: list[str] | None = None) -> None:

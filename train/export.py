@@ -14,7 +14,7 @@ import json
 import pathlib
 from collections.abc import Sequence
 
-from vkhex import export
+from vkhex.learn import export
 
 
 def main(argv: Sequence[str] | None = None) -> dict:

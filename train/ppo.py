@@ -1,6 +1,6 @@
 """python -m train.ppo: train the VkHex gait policy with PPO. See --help."""
 
-from vkhex import experiment
+from vkhex.learn import experiment
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,6 +1,6 @@
 """python -m train.td3: train the VkHex gait policy with TD3. See --help."""
 
-from vkhex import experiment
+from vkhex.learn import experiment
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -32,8 +32,8 @@ import jax
 import ml_collections
 
 import vkhex
-from vkhex import checkpoint as ckpt
-from vkhex import env as vkenv
+from vkhex.learn import checkpoint as ckpt
+from vkhex.sim import env as vkenv
 
 ALGORITHMS = ("sac", "td3", "ddpg", "ppo")
 
@@ -362,13 +362,13 @@ def env_config_for(
 def run(algorithm: str, argv: Sequence[str] | None = None) -> pathlib.Path:
     """Parse, set up the run directory, train, save. Returns the run directory."""
     if algorithm == "ppo":
-        from vkhex import ppo as backend
+        from vkhex.learn import ppo as backend
     else:
-        from vkhex import offpolicy_runner as backend
+        from vkhex.learn import offpolicy_runner as backend
 
     args = parse_args(algorithm, argv, backend.preset_names())
     if args.distributed:  # before anything asks JAX for its backend
-        from vkhex.agents import parallel
+        from vkhex.learn.agents import parallel
 
         parallel.initialize_distributed()
     resume_cfg = read_config(args.resume) if args.resume else None

@@ -60,7 +60,7 @@ def geometry_dict(mj_model) -> dict[str, Any]:
     """
     import jax
 
-    from vkhex import kinematics
+    from vkhex.robot import kinematics
 
     with jax.enable_x64(True):
         g = kinematics.LegGeometry.from_model(mj_model)
@@ -71,8 +71,8 @@ def make_bundle(run_dir: str | os.PathLike, step: int | None = None) -> dict[str
     """The deploy bundle's arrays (see vkhex.deploy.policy) of a run's checkpoint."""
     import mujoco
 
-    from vkhex import checkpoint as ckpt
-    from vkhex import policy
+    from vkhex.learn import checkpoint as ckpt
+    from vkhex.learn import policy
 
     record, _, (normalizer, actor_params) = policy.load_policy_params(run_dir, step)
     algorithm = record["algorithm"]
@@ -231,7 +231,8 @@ def parity(
     """Max |action difference| of the NumPy (and ONNX) policy vs vkhex.policy.load_policy."""
     import jax
 
-    from vkhex import deploy, policy
+    from vkhex import deploy
+    from vkhex.learn import policy
 
     obs = random_observations(np.random.default_rng(seed), num)
     want = np.asarray(jax.jit(policy.load_policy(run_dir))(obs))
@@ -267,9 +268,9 @@ def write_random_run(
     import jax.numpy as jp
     from brax.training.acme import running_statistics
 
-    from vkhex import agents, experiment, ppo
-    from vkhex import checkpoint as ckpt
-    from vkhex import env as vkenv
+    from vkhex.learn import agents, experiment, ppo
+    from vkhex.learn import checkpoint as ckpt
+    from vkhex.sim import env as vkenv
 
     run_dir = pathlib.Path(run_dir)
     env_config = env_config if env_config is not None else vkenv.default_config()

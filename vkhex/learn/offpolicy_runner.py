@@ -9,9 +9,9 @@ from typing import Any
 import jax
 from brax.training.acme import running_statistics
 
-from vkhex import agents, experiment
-from vkhex import env as vkenv
-from vkhex.agents import offpolicy
+from vkhex.learn import agents, experiment
+from vkhex.learn.agents import offpolicy
+from vkhex.sim import env as vkenv
 
 
 def preset_names() -> tuple[str, ...]:

@@ -8,8 +8,9 @@ from typing import Any
 
 import jax
 
-from vkhex import checkpoint as ckpt
-from vkhex import experiment, layout
+from vkhex import layout
+from vkhex.learn import checkpoint as ckpt
+from vkhex.learn import experiment
 
 PolicyFn = Callable[[jax.Array], jax.Array]
 
@@ -17,10 +18,10 @@ PolicyFn = Callable[[jax.Array], jax.Array]
 def policy_networks(record: dict) -> tuple[Any, Any]:
     """(networks, a pytree shaped like the checkpoint's policy item) of a run's record."""
     if record["algorithm"] == "ppo":
-        from vkhex import ppo
+        from vkhex.learn import ppo
 
         return ppo.policy_like(record, layout.OBS_SIZE, layout.ACTION_SIZE)
-    from vkhex import agents, offpolicy_runner
+    from vkhex.learn import agents, offpolicy_runner
 
     cfg = offpolicy_runner.agent_config_from_json(record["agent"])
     nets = agents.networks_from_config(cfg, layout.OBS_SIZE, layout.ACTION_SIZE)
@@ -49,10 +50,10 @@ def policy_apply(record: dict, nets) -> Callable[[Any, jax.Array], jax.Array]:
     run (``record`` = its config.json) with the params as an argument, so one jitted
     function evaluates every checkpoint of the run."""
     if record["algorithm"] == "ppo":
-        from vkhex import ppo
+        from vkhex.learn import ppo
 
         return lambda params, obs: ppo.deterministic_policy(nets, params)(obs)
-    from vkhex import agents
+    from vkhex.learn import agents
 
     return lambda params, obs: agents.deterministic_policy(nets, params)(obs)
 

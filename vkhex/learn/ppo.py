@@ -33,8 +33,8 @@ from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.ppo import train as brax_ppo
 from flax import linen
 
-from vkhex import env as vkenv
-from vkhex import experiment
+from vkhex.learn import experiment
+from vkhex.sim import env as vkenv
 
 
 def _device_put_replicated(x: Any, devices: Any) -> Any:

@@ -30,7 +30,7 @@ import jax.numpy as jp
 import ml_collections
 from flax import struct
 
-from vkhex import gait
+from vkhex.robot import gait
 
 
 def default_config() -> ml_collections.ConfigDict:

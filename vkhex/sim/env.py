@@ -30,7 +30,9 @@ from brax.envs.base import Env, State
 from flax import struct
 from mujoco import mjx
 
-from vkhex import constants, control, gait, kinematics, layout, randomize, rewards, trajectory
+from vkhex import constants, layout
+from vkhex.robot import control, gait, kinematics, trajectory
+from vkhex.sim import randomize, rewards
 
 _GRAVITY = 9.81
 

@@ -15,9 +15,9 @@ import jax.numpy as jp
 import ml_collections
 import numpy as np
 
-from vkhex import env as env_lib
-from vkhex import gait
-from vkhex.env import SimState, VkHexEnv
+from vkhex.robot import gait
+from vkhex.sim import env as env_lib
+from vkhex.sim.env import SimState, VkHexEnv
 
 Policy = Callable[[jax.Array], jax.Array]  # obs [17] -> action [7]
 Rollout = Callable[..., dict[str, jax.Array]]

@@ -4,7 +4,7 @@ Modules: `config` (OffPolicyConfig, PRESETS), `networks`, `losses`, `replay`,
 `wrappers` (env wrapping), `offpolicy` (make_train, make_evaluator, train).
 """
 
-from vkhex.agents.config import (
+from vkhex.learn.agents.config import (
     ALGORITHM_SETTINGS,
     ALGORITHMS,
     PRESETS,
@@ -12,15 +12,15 @@ from vkhex.agents.config import (
     make_config,
     networks_from_config,
 )
-from vkhex.agents.networks import (
+from vkhex.learn.agents.networks import (
     OffPolicyNetworks,
     actor_policy_params,
     deterministic_policy,
     make_inference_fn,
     make_networks,
 )
-from vkhex.agents.offpolicy import TrainState, make_evaluator, make_train, train
-from vkhex.agents.wrappers import (
+from vkhex.learn.agents.offpolicy import TrainState, make_evaluator, make_train, train
+from vkhex.learn.agents.wrappers import (
     FinalObsAutoResetWrapper,
     PrivilegedObsWrapper,
     flatten_privileged,

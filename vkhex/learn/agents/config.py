@@ -11,7 +11,7 @@ there is one gradient step per N transitions (`utd == 1/N`).
 import dataclasses
 from typing import Any
 
-from vkhex.agents.networks import OffPolicyNetworks, make_networks
+from vkhex.learn.agents.networks import OffPolicyNetworks, make_networks
 
 ALGORITHMS = ("sac", "td3", "ddpg")
 

@@ -12,8 +12,8 @@ from typing import Any
 import jax
 import jax.numpy as jp
 
-from vkhex.agents.networks import NormalizerParams, OffPolicyNetworks, Params
-from vkhex.agents.replay import Transition
+from vkhex.learn.agents.networks import NormalizerParams, OffPolicyNetworks, Params
+from vkhex.learn.agents.replay import Transition
 
 
 @dataclasses.dataclass(frozen=True)

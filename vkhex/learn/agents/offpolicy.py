@@ -49,9 +49,9 @@ from brax.envs.base import Env, State
 from brax.training.acme import running_statistics
 from flax import struct
 
-from vkhex.agents import losses, parallel
-from vkhex.agents.config import OffPolicyConfig, networks_from_config
-from vkhex.agents.networks import (
+from vkhex.learn.agents import losses, parallel
+from vkhex.learn.agents.config import OffPolicyConfig, networks_from_config
+from vkhex.learn.agents.networks import (
     NormalizerParams,
     OffPolicyNetworks,
     Params,
@@ -59,14 +59,14 @@ from vkhex.agents.networks import (
     actor_policy_params,
     make_inference_fn,
 )
-from vkhex.agents.replay import (
+from vkhex.learn.agents.replay import (
     EnvRingState,
     Transition,
     env_ring_indices,
     env_ring_init,
     env_ring_insert,
 )
-from vkhex.agents.wrappers import (
+from vkhex.learn.agents.wrappers import (
     RandomizationFn,
     observation_sizes,
     transition_from_step,

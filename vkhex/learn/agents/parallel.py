@@ -45,8 +45,8 @@ from brax.envs.wrappers import training as brax_training
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from vkhex.agents.replay import EnvRingState, Transition, env_ring_gather
-from vkhex.agents.wrappers import RandomizationFn, episodic
+from vkhex.learn.agents.replay import EnvRingState, Transition, env_ring_gather
+from vkhex.learn.agents.wrappers import RandomizationFn, episodic
 
 AXIS = "envs"
 

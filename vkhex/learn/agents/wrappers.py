@@ -9,7 +9,7 @@ import jax.numpy as jp
 from brax.envs.base import Env, State, Wrapper
 from brax.envs.wrappers import training as brax_training
 
-from vkhex.agents.replay import Transition
+from vkhex.learn.agents.replay import Transition
 
 
 class FinalObsAutoResetWrapper(Wrapper):
