@@ -1,10 +1,10 @@
 """python -m train.ddpg: train the VkHex gait policy with DDPG. See --help."""
 
-from vkhex.learn import experiment
+from vkhex.learn import cli
 
 
 def main(argv: list[str] | None = None) -> None:
-    experiment.run("ddpg", argv)
+    cli.run("ddpg", argv)
 
 
 if __name__ == "__main__":

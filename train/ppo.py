@@ -1,10 +1,10 @@
 """python -m train.ppo: train the VkHex gait policy with PPO. See --help."""
 
-from vkhex.learn import experiment
+from vkhex.learn import cli
 
 
 def main(argv: list[str] | None = None) -> None:
-    experiment.run("ppo", argv)
+    cli.run("ppo", argv)
 
 
 if __name__ == "__main__":

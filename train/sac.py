@@ -1,10 +1,10 @@
 """python -m train.sac: train the VkHex gait policy with SAC. See --help."""
 
-from vkhex.learn import experiment
+from vkhex.learn import cli
 
 
 def main(argv: list[str] | None = None) -> None:
-    experiment.run("sac", argv)
+    cli.run("sac", argv)
 
 
 if __name__ == "__main__":

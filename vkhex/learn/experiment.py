@@ -359,13 +359,11 @@ def env_config_for(
     return apply_overrides(base, args.env_overrides)
 
 
-def run(algorithm: str, argv: Sequence[str] | None = None) -> pathlib.Path:
-    """Parse, set up the run directory, train, save. Returns the run directory."""
-    if algorithm == "ppo":
-        from vkhex.learn import ppo as backend
-    else:
-        from vkhex.learn import offpolicy_runner as backend
+def run(algorithm: str, argv: Sequence[str] | None, backend: Any) -> pathlib.Path:
+    """Parse, set up the run directory, train, save. Returns the run directory.
 
+    backend: the algorithm's trainer module (``preset_names()``, ``train(ctx)``), chosen by
+    ``vkhex.learn.cli`` so that this module imports no backend (they import it)."""
     args = parse_args(algorithm, argv, backend.preset_names())
     if args.distributed:  # before anything asks JAX for its backend
         from vkhex.learn.agents import parallel

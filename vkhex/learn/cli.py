@@ -1,0 +1,34 @@
+"""The trainers' entry point: ``run(algorithm, argv)`` picks the backend and calls
+``vkhex.learn.experiment.run``.
+
+``experiment`` holds what every trainer shares (flags, run directory, logging, resume) and
+imports no backend; the backends (``ppo`` for PPO, ``offpolicy_runner`` for SAC / TD3 /
+DDPG) import ``experiment``. The choice lives here, one level above both, so no import runs
+in a circle.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import types
+from collections.abc import Sequence
+
+from vkhex.learn import experiment
+
+
+def backend(algorithm: str) -> types.ModuleType:
+    """The trainer module of an algorithm in ``experiment.ALGORITHMS``."""
+    if algorithm not in experiment.ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algorithm!r}, not in {experiment.ALGORITHMS}")
+    if algorithm == "ppo":
+        from vkhex.learn import ppo
+
+        return ppo
+    from vkhex.learn import offpolicy_runner
+
+    return offpolicy_runner
+
+
+def run(algorithm: str, argv: Sequence[str] | None = None) -> pathlib.Path:
+    """``python -m train.<algorithm>``: parse, train, save. Returns the run directory."""
+    return experiment.run(algorithm, argv, backend(algorithm))
