@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import itertools
 import json
 from collections.abc import Callable
@@ -24,9 +25,7 @@ import mujoco
 import numpy as np
 
 from vkhex import constants as C
-from vkhex.deploy import kinematics as dkin
-from vkhex.learn import export
-from vkhex.robot import control, kinematics
+from vkhex.robot import control, kinematics, mjcf
 
 TAU_MAX = 2.697  # N·m: 27.5 kg·cm servo stall torque (paper Table 1)
 
@@ -42,23 +41,23 @@ def nominal_stance() -> np.ndarray:
     return np.array([cfg.stance_hip, cfg.stance_knee, cfg.stance_ankle], dtype=np.float64)
 
 
-# The deploy runtime's NumPy kinematics (float64), read from the model by vkhex.kinematics.
-LegGeometry = dkin.LegGeometry
+# vkhex.robot.kinematics on float64 NumPy, the geometry read from the model by name.
+LegGeometry = kinematics.LegGeometry
 
 
 def leg_geometry(model: mujoco.MjModel) -> LegGeometry:
     """Hip mounts, link lengths and joint limits of the (compiled) model."""
-    return LegGeometry.from_dict(export.geometry_dict(model))
+    return mjcf.leg_geometry(model)
 
 
 def leg_fk(geo: LegGeometry, q: np.ndarray) -> np.ndarray:
     """Foot centres in the body frame. q: [6, 3] rad. Returns [6, 3] m."""
-    return dkin.fk_body(np.asarray(q, np.float64).reshape(-1), geo)
+    return kinematics.fk_body(np.asarray(q, np.float64).reshape(-1), geo)
 
 
 def leg_ik(geo: LegGeometry, foot: np.ndarray) -> np.ndarray:
     """Knee-up IK (the stance's), clamped. foot: [6, 3] body frame m. Returns q [6, 3] rad."""
-    return dkin.ik_body(np.asarray(foot, np.float64), geo).reshape(C.NUM_LEGS, -1)
+    return kinematics.ik_body(np.asarray(foot, np.float64), geo).reshape(C.NUM_LEGS, -1)
 
 
 def air_model() -> mujoco.MjModel:
@@ -144,22 +143,20 @@ def derivative(f: Callable[[float], np.ndarray], h: float = 1e-4) -> Callable[[f
 
 
 def make_smc(params: control.SMCParams, n: int = C.NUM_JOINTS) -> Controller:
-    """A stateful closure around the jitted smc_torque (state kept between calls)."""
-    fn = jax.jit(control.smc_torque)
-    state = [control.smc_init(n)]
+    """A stateful closure around the jitted (float32) smc_torque (state kept between calls)."""
+    fn = jax.jit(functools.partial(control.smc_torque, params))
+    state = [control.smc_init(n, jax.numpy)]
 
     def ctrl(q_des, qd_des, q, qd, tau_max, dt):
-        tau, state[0] = fn(params, state[0], q_des, qd_des, q, qd, tau_max, dt)
+        tau, state[0] = fn(state[0], q_des, qd_des, q, qd, tau_max, dt)
         return np.asarray(tau)
 
     return ctrl
 
 
 def make_pd(params: control.PDParams) -> Controller:
-    fn = jax.jit(control.pd_torque)
-    return lambda q_des, qd_des, q, qd, tau_max, dt: np.asarray(
-        fn(params, q_des, qd_des, q, qd, tau_max)
-    )
+    fn = jax.jit(functools.partial(control.pd_torque, params))
+    return lambda q_des, qd_des, q, qd, tau_max, dt: np.asarray(fn(q_des, qd_des, q, qd, tau_max))
 
 
 def smc_params(**overrides) -> control.SMCParams:

@@ -16,7 +16,8 @@ by a fixed rhythmic action (the gait planner alone, walking at each speed).
 ``vkhex.randomize`` does for MJX) and adds Table 4 sensor noise (the config's ``noise``
 section) to what the controller reads. The controller keeps the nominal torque limit
 (a robot does not know its servos' spread); MuJoCo clips to the randomized one. No
-pushes. Episodes end on the env's terminations (NumPy port below).
+pushes. Episodes end on the env's terminations (``vkhex.robot.terminations``, the same
+code the MJX env runs, here on native MjData).
 
 Figures per speed, over the window after ``--warmup`` s, as vkhex.rollout.summarize:
 mean speed along the command (body frame), falls, and CoT = Σ|τ ω| dt / (m g d) with
@@ -39,7 +40,8 @@ import mujoco
 import numpy as np
 
 from vkhex import constants, deploy
-from vkhex.deploy import gait as dgait
+from vkhex.robot import gait as dgait
+from vkhex.robot import mjcf, observation, terminations
 
 _GRAVITY = 9.81
 
@@ -47,59 +49,24 @@ _GRAVITY = 9.81
 # ------------------------------------------------------------------ model and ids
 @dataclasses.dataclass(frozen=True)
 class Ids:
-    """Addresses resolved once by name."""
+    """Addresses resolved once by name: the joints', the terminations' and the bodies and
+    geoms that Table 3 randomizes (leg_bodies [18], friction_geoms: floor and feet)."""
 
-    qadr: np.ndarray  # [18] joint qpos addresses, JOINT_NAMES order
-    vadr: np.ndarray  # [18]
-    act: np.ndarray  # [18] actuator ids
-    root_qadr: int
-    root_vadr: int
-    torso: int
-    torso_geom: int
-    link_geoms: np.ndarray
-    foot_sites: np.ndarray
-    femur_bodies: np.ndarray
-    tibia_bodies: np.ndarray
-    neighbours: np.ndarray  # [P, 2] leg indices whose links can meet
-    femur_radius: float
-    foot_radius: float
+    joints: mjcf.JointIds
+    term: terminations.TerminationIds
     leg_bodies: np.ndarray
     friction_geoms: np.ndarray
 
     @classmethod
     def of(cls, m: mujoco.MjModel) -> Ids:
-        def ids(kind: mujoco.mjtObj, names: Sequence[str]) -> np.ndarray:
-            out = np.array([mujoco.mj_name2id(m, kind, n) for n in names], np.int64)
-            if np.any(out < 0):
-                raise ValueError(f"missing names in the model: {names}")
-            return out
-
         body, geom = mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_GEOM
-        joints = ids(mujoco.mjtObj.mjOBJ_JOINT, constants.JOINT_NAMES)
-        root = m.joint(constants.ROOT_JOINT)
-        leg = {name: i for i, name in enumerate(constants.LEGS)}
-        # The same neighbour pairs as vkhex.env.VkHexEnv.
-        pairs = (("RF", "RM"), ("RM", "RR"), ("LF", "LM"), ("LM", "LR"), ("RF", "LF"), ("RR", "LR"))
+        legs = tuple(f"{lg}_{k}" for lg in constants.LEGS for k in ("coxa", "femur", "tibia"))
+        friction = (constants.FLOOR_GEOM, *constants.FOOT_GEOMS)
         return cls(
-            qadr=m.jnt_qposadr[joints].copy(),
-            vadr=m.jnt_dofadr[joints].copy(),
-            act=ids(mujoco.mjtObj.mjOBJ_ACTUATOR, constants.ACTUATOR_NAMES),
-            root_qadr=int(root.qposadr[0]),
-            root_vadr=int(root.dofadr[0]),
-            torso=int(ids(body, (constants.ROOT_BODY,))[0]),
-            torso_geom=int(ids(geom, (constants.BODY_GEOM,))[0]),
-            link_geoms=ids(geom, constants.LINK_GEOMS),
-            foot_sites=ids(mujoco.mjtObj.mjOBJ_SITE, constants.FOOT_SITES),
-            femur_bodies=ids(body, tuple(f"{lg}_femur" for lg in constants.LEGS)),
-            tibia_bodies=ids(body, tuple(f"{lg}_tibia" for lg in constants.LEGS)),
-            neighbours=np.array([(leg[a], leg[b]) for a, b in pairs], np.int64),
-            femur_radius=float(m.geom("RF_femur").size[0]),
-            foot_radius=float(m.geom(constants.FOOT_GEOMS[0]).size[0]),
-            leg_bodies=ids(
-                body,
-                tuple(f"{lg}_{k}" for lg in constants.LEGS for k in ("coxa", "femur", "tibia")),
-            ),
-            friction_geoms=ids(geom, (constants.FLOOR_GEOM, *constants.FOOT_GEOMS)),
+            joints=mjcf.joint_ids(m),
+            term=mjcf.termination_ids(m),
+            leg_bodies=np.array([mujoco.mj_name2id(m, body, n) for n in legs]),
+            friction_geoms=np.array([mujoco.mj_name2id(m, geom, n) for n in friction]),
         )
 
 
@@ -108,7 +75,7 @@ def randomize_model(
 ) -> mujoco.MjModel:
     """Draws paper Table 3 physics into m, in place (same fields and ranges as
     vkhex.randomize); cfg: the env config's ``randomization`` section. Returns m."""
-    m.body_ipos[ids.torso] += rng.uniform(-cfg["com_offset"], cfg["com_offset"], 3)
+    m.body_ipos[ids.joints.torso] += rng.uniform(-cfg["com_offset"], cfg["com_offset"], 3)
     off = cfg["link_mass_offset"]
     m.body_mass[ids.leg_bodies] += rng.uniform(-off, off, len(ids.leg_bodies))
     m.body_inertia[:] *= rng.uniform(*cfg["inertia_scale"], (m.nbody, 1))
@@ -120,63 +87,16 @@ def randomize_model(
 
 
 # ------------------------------------------------------------------ terminations
-def _segment_distance(p1, q1, p2, q2) -> np.ndarray:
-    """Closest distance between segments [p1, q1] and [p2, q2]; [..., 3] m (as vkhex.env)."""
-    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a = np.sum(d1 * d1, -1)
-    e = np.sum(d2 * d2, -1)
-    f = np.sum(d2 * r, -1)
-    c = np.sum(d1 * r, -1)
-    b = np.sum(d1 * d2, -1)
-    denom = np.maximum(a * e - b * b, 1e-12)
-    s = np.clip((b * f - c * e) / denom, 0.0, 1.0)
-    t = np.clip((b * s + f) / np.maximum(e, 1e-12), 0.0, 1.0)
-    s = np.clip((b * t - c) / np.maximum(a, 1e-12), 0.0, 1.0)
-    diff = (p1 + d1 * s[..., None]) - (p2 + d2 * t[..., None])
-    return np.linalg.norm(diff, axis=-1)
-
-
-def terminations(
-    m: mujoco.MjModel, d: mujoco.MjData, ids: Ids, cfg: Mapping[str, Any]
-) -> dict[str, bool]:
-    """Paper §3.5 conditions of vkhex.env.VkHexEnv._terminations on native MjData;
-    cfg: the env config's ``termination`` section. Adds ``nan`` (non-finite or
-    exploded state, cfg max_qvel)."""
-    rot = d.xmat[ids.torso].reshape(3, 3)
-    roll = np.arctan2(rot[2, 1], rot[2, 2])
-    pitch = -np.arcsin(np.clip(rot[2, 0], -1.0, 1.0))
-    roll_pitch = abs(roll) > cfg["max_roll"] or abs(pitch) > cfg["max_pitch"]
-    height = d.qpos[ids.root_qadr + 2] < cfg["min_height"]
-
-    half = m.geom_size[ids.torso_geom]
-    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-    gmat = d.geom_xmat[ids.torso_geom].reshape(3, 3)
-    torso_low = np.min((d.geom_xpos[ids.torso_geom] + (signs * half) @ gmat.T)[:, 2])
-    radius = m.geom_size[ids.link_geoms, 0]
-    half_len = m.geom_size[ids.link_geoms, 1]
-    axis_z = d.geom_xmat[ids.link_geoms].reshape(-1, 3, 3)[:, 2, 2]
-    link_low = d.geom_xpos[ids.link_geoms, 2] - np.abs(axis_z) * half_len - radius
-    margin = cfg["ground_margin"]
-    link_ground = torso_low < margin or bool(np.any(link_low < margin))
-
-    knee, ankle = d.xpos[ids.femur_bodies], d.xpos[ids.tibia_bodies]
-    foot = d.site_xpos[ids.foot_sites]
-    segs = np.stack([np.stack([knee, ankle], 1), np.stack([ankle, foot], 1)], 1)
-    radii = np.array([ids.femur_radius, ids.foot_radius])
-    a, b = ids.neighbours[:, 0], ids.neighbours[:, 1]
-    sa, sb = segs[a][:, :, None], segs[b][:, None, :]
-    dist = _segment_distance(sa[..., 0, :], sa[..., 1, :], sb[..., 0, :], sb[..., 1, :])
-    reach = radii[:, None] + radii[None, :] + cfg["self_collision_margin"]
-    self_collision = bool(np.any(dist < reach))
-    finite = np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
-    nan = not (finite and np.all(np.abs(d.qvel) < cfg["max_qvel"]))
-    return {
-        "roll_pitch": bool(roll_pitch),
-        "height": bool(height),
-        "link_ground": bool(link_ground),
-        "self_collision": self_collision,
-        "nan": bool(nan),
-    }
+def fall_reason(
+    m: mujoco.MjModel, d: mujoco.MjData, ids: Ids, params: terminations.TerminationParams
+) -> str | None:
+    """The first paper §3.5 condition (``terminations.CONDITIONS`` order, then ``nan``:
+    non-finite or exploded physics) that native MjData meets, or None."""
+    hits = terminations.check(
+        terminations.pose(d, ids.term), terminations.sizes(m, ids.term), params
+    )
+    hits["nan"] = terminations.exploded(d.qpos, d.qvel, params)
+    return next((name for name, hit in hits.items() if hit), None)
 
 
 # ------------------------------------------------------------------ one episode
@@ -227,11 +147,13 @@ def run_episode(
         raise ValueError(f"bundle physics_dt {ctrl.physics_dt} != model {m.opt.timestep}")
     command = np.array([speed, 0.0, 0.0])
     heading = dgait.heading(command)
-    fixed = None if gait is None else dgait.rhythmic_action(gait, speed, ctrl.gait_params)
+    fixed = None if gait is None else dgait.rhythmic_action(gait, speed, ctrl.gait_params, np)
+    term = terminations.TerminationParams.from_config(cfg["termination"])
+    j = ids.joints
     q0 = ctrl.reset(command, initial_gait=gait)
     d.qpos[:] = m.qpos0
-    d.qpos[ids.root_qadr + 2] = ctrl.stance_height
-    d.qpos[ids.qadr] = q0
+    d.qpos[j.root_qadr + 2] = ctrl.stance_height
+    d.qpos[j.qadr] = q0
     d.qvel[:] = 0.0
     mujoco.mj_forward(m, d)
 
@@ -240,42 +162,41 @@ def run_episode(
     dt = ctrl.physics_dt
     speeds, energy, qpos, x_at = [], [], [], {}
     reason = None
+
+    def v_body() -> np.ndarray:
+        rot = d.xmat[j.torso].reshape(3, 3)
+        return observation.body_linvel(rot, d.qvel[j.root_vadr : j.root_vadr + 3])
+
     for k in range(ticks):
         if k == warm:
-            x_at["start"] = d.qpos[ids.root_qadr : ids.root_qadr + 2].copy()
-        rot = d.xmat[ids.torso].reshape(3, 3)
-        v_body = rot.T @ d.qvel[ids.root_vadr : ids.root_vadr + 3]
+            x_at["start"] = d.qpos[j.root_qadr : j.root_qadr + 2].copy()
         if fixed is not None:
             ctrl.set_action(fixed, command)
         else:
             ctrl.policy_step(
                 deploy.Sensors(
-                    base_linvel=v_body + noise.base_linvel * rng.standard_normal(3),
-                    base_angvel=d.qvel[ids.root_vadr + 3 : ids.root_vadr + 6]
+                    base_linvel=v_body() + noise.base_linvel * rng.standard_normal(3),
+                    base_angvel=d.qvel[j.root_vadr + 3 : j.root_vadr + 6]
                     + noise.base_angvel * rng.standard_normal(3),
-                    base_height=d.qpos[ids.root_qadr + 2]
-                    + noise.base_height * rng.standard_normal(),
-                    q=d.qpos[ids.qadr],
-                    qd=d.qvel[ids.vadr],
+                    base_height=d.qpos[j.root_qadr + 2] + noise.base_height * rng.standard_normal(),
+                    q=d.qpos[j.qadr],
+                    qd=d.qvel[j.vadr],
                     target_vel=command,
                 )
             )
         e = 0.0
         for _ in range(ctrl.n_substeps):
-            q = d.qpos[ids.qadr] + noise.joint_pos * rng.standard_normal(constants.NUM_JOINTS)
-            qd = d.qvel[ids.vadr] + noise.joint_vel * rng.standard_normal(constants.NUM_JOINTS)
-            d.ctrl[ids.act] = ctrl.substep(q, qd)
+            q = d.qpos[j.qadr] + noise.joint_pos * rng.standard_normal(constants.NUM_JOINTS)
+            qd = d.qvel[j.vadr] + noise.joint_vel * rng.standard_normal(constants.NUM_JOINTS)
+            d.ctrl[j.act] = ctrl.substep(q, qd)
             mujoco.mj_step(m, d)
-            e += float(np.sum(np.abs(d.actuator_force[ids.act] * d.qvel[ids.vadr]))) * dt
-        rot = d.xmat[ids.torso].reshape(3, 3)
-        v_body = rot.T @ d.qvel[ids.root_vadr : ids.root_vadr + 3]
-        speeds.append(float(v_body[:2] @ heading))
+            e += float(np.sum(np.abs(d.actuator_force[j.act] * d.qvel[j.vadr]))) * dt
+        speeds.append(float(v_body()[:2] @ heading))
         energy.append(e)
         if record:
             qpos.append(d.qpos.copy())
-        terms = terminations(m, d, ids, cfg["termination"])
-        if any(terms.values()):
-            reason = next(name for name, hit in terms.items() if hit)
+        reason = fall_reason(m, d, ids, term)
+        if reason is not None:
             break
     window = slice(warm, None)
     walked = len(speeds[window]) * float(cfg["ctrl_dt"])
@@ -291,7 +212,7 @@ def run_episode(
         "fall_time": (len(speeds) * float(cfg["ctrl_dt"])) if reason else None,
         "cot": cot,
         "world_speed_x": (
-            float((d.qpos[ids.root_qadr] - x_at["start"][0]) / walked)
+            float((d.qpos[j.root_qadr] - x_at["start"][0]) / walked)
             if "start" in x_at and walked > 0
             else None
         ),

@@ -4,6 +4,7 @@ SMC-vs-PD tracking comparison in native MuJoCo."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jp
@@ -42,10 +43,11 @@ def np_smc(p: dict, st: dict, q_des, qd_des, q, qd, tau_max, dt, use_edd, edd_ta
 
 
 def np_params(params) -> dict:
+    """The per-joint gain arrays of a params dataclass."""
     return {
         f.name: np.asarray(getattr(params, f.name), np.float64)
         for f in dataclasses.fields(params)
-        if f.metadata.get("pytree_node", True)
+        if isinstance(getattr(params, f.name), np.ndarray)
     }
 
 
@@ -59,12 +61,13 @@ def smc(request, cfg):
     c = cfg.smc.copy_and_resolve_references()
     c.use_edd = request.param
     params = control.SMCParams.from_config(c)
-    return params, jax.jit(control.smc_torque)
+    return params, jax.jit(functools.partial(control.smc_torque, params))
 
 
 @pytest.fixture(scope="module")
 def pd(cfg):
-    return control.PDParams.from_config(cfg.pd), jax.jit(control.pd_torque)
+    params = control.PDParams.from_config(cfg.pd)
+    return params, jax.jit(functools.partial(control.pd_torque, params))
 
 
 def random_inputs(rng, batch, err_scale=0.05):
@@ -99,7 +102,7 @@ def test_smc_matches_numpy(smc):
     )
     state = control.SMCState(**{k: jp.asarray(v, jp.float32) for k, v in st.items()})
     args = {k: jp.asarray(v, jp.float32) for k, v in inp.items()}
-    tau, new = fn(params, state, **args, dt=DT)
+    tau, new = fn(state, **args, dt=DT)
     ref_tau, ref_int, ref_edd = np_smc(
         np_params(params), st, **inp, dt=DT, use_edd=params.use_edd,
         edd_tau=params.edd_filter_tau,
@@ -112,6 +115,12 @@ def test_smc_matches_numpy(smc):
     # Some joints must saturate and some not, or the clip / windup paths went untested.
     sat = np.isclose(np.abs(ref_tau), inp["tau_max"])
     assert 0 < sat.sum() < sat.size
+    # The same function on float64 NumPy is the reference to rounding.
+    tau64, new64 = control.smc_torque(params, control.SMCState(**st), **inp, dt=DT)
+    assert isinstance(tau64, np.ndarray) and tau64.dtype == np.float64
+    np.testing.assert_allclose(tau64, ref_tau, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(new64.integral, ref_int, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(new64.edd, ref_edd, rtol=1e-12, atol=1e-9)
 
 
 def test_smc_vmap_matches_batch(smc):
@@ -119,28 +128,32 @@ def test_smc_vmap_matches_batch(smc):
     inp = {
         k: jp.asarray(v, jp.float32) for k, v in random_inputs(np.random.default_rng(1), 4).items()
     }
-    state = control.smc_init(J)
-    vm = jax.jit(jax.vmap(control.smc_torque, in_axes=(None, None, 0, 0, 0, 0, 0, None)))
-    tau_v, _ = vm(params, state, *inp.values(), DT)
+    state = control.smc_init(J, jp)
+    vm = jax.jit(
+        jax.vmap(functools.partial(control.smc_torque, params), in_axes=(None, 0, 0, 0, 0, 0, None))
+    )
+    tau_v, _ = vm(state, *inp.values(), DT)
     for b in range(4):
-        tau_b, _ = fn(params, state, *(v[b] for v in inp.values()), DT)
+        tau_b, _ = fn(state, *(v[b] for v in inp.values()), DT)
         np.testing.assert_allclose(tau_v[b], tau_b, rtol=1e-6, atol=1e-6)
 
 
 def test_pd_matches_numpy(pd):
     params, fn = pd
     inp = random_inputs(np.random.default_rng(2), 16)
-    tau = fn(params, **{k: jp.asarray(v, jp.float32) for k, v in inp.items()})
+    tau = fn(**{k: jp.asarray(v, jp.float32) for k, v in inp.items()})
     p = np_params(params)
     ref = p["k_p"] * (inp["q_des"] - inp["q"]) + p["k_d"] * (inp["qd_des"] - inp["qd"])
-    np.testing.assert_allclose(tau, np.clip(ref, -inp["tau_max"], inp["tau_max"]), atol=1e-4)
+    ref = np.clip(ref, -inp["tau_max"], inp["tau_max"])
+    np.testing.assert_allclose(tau, ref, atol=1e-4)
+    np.testing.assert_allclose(control.pd_torque(params, **inp), ref, rtol=1e-13, atol=1e-12)
 
 
 def test_torques_within_per_joint_limit(smc, pd):
     rng = np.random.default_rng(3)
     inp = {k: jp.asarray(v, jp.float32) for k, v in random_inputs(rng, 64, err_scale=2.0).items()}
-    tau_s, _ = smc[1](smc[0], control.smc_init(J), **inp, dt=DT)
-    tau_p = pd[1](pd[0], **inp)
+    tau_s, _ = smc[1](control.smc_init(J, jp), **inp, dt=DT)
+    tau_p = pd[1](**inp)
     for tau in (np.asarray(tau_s), np.asarray(tau_p)):
         assert np.all(np.abs(tau) <= np.asarray(inp["tau_max"]) + 1e-6)
         assert np.mean(np.isclose(np.abs(tau), inp["tau_max"])) > 0.5
@@ -148,11 +161,11 @@ def test_torques_within_per_joint_limit(smc, pd):
 
 def run_const(params, fn, e, steps, tau_max):
     """Holds a constant error e (q̇ = q̇_des = 0) for `steps` controller steps."""
-    state = control.smc_init(J)
+    state = control.smc_init(J, jp)
     q_des = jp.full((J,), e, jp.float32)
     z = jp.zeros((J,), jp.float32)
     for _ in range(steps):
-        tau, state = fn(params, state, q_des, z, z, z, jp.full((J,), tau_max), DT)
+        tau, state = fn(state, q_des, z, z, z, jp.full((J,), tau_max), DT)
     return np.asarray(tau), state
 
 
@@ -176,19 +189,19 @@ def test_tracks_on_rigid_joint(cfg):
     """Plant I q̈ = τ (a bare joint, I in kg·m²), unsaturated: the SMC must pull a 0.3 rad
     initial error in and track a 1 Hz sinusoid; fails on any sign error in eqs. 8-9."""
     params = control.SMCParams.from_config(cfg.smc)
-    fn = jax.jit(control.smc_torque)
+    fn = jax.jit(functools.partial(control.smc_torque, params))
     inertia = 0.02
     rng = np.random.default_rng(4)
     q = jp.asarray(rng.uniform(-0.3, 0.3, J), jp.float32)
     qd = jp.zeros((J,), jp.float32)
-    state = control.smc_init(J)
+    state = control.smc_init(J, jp)
     big = jp.full((J,), 1e6, jp.float32)
     errs = []
     for k in range(1000):
         t = k * DT
         q_des = jp.full((J,), 0.2 * np.sin(2 * np.pi * t), jp.float32)
         qd_des = jp.full((J,), 0.4 * np.pi * np.cos(2 * np.pi * t), jp.float32)
-        tau, state = fn(params, state, q_des, qd_des, q, qd, big, DT)
+        tau, state = fn(state, q_des, qd_des, q, qd, big, DT)
         qd = qd + tau / inertia * DT
         q = q + qd * DT
         errs.append(np.abs(np.asarray(q_des - q)).max())
@@ -200,18 +213,18 @@ def test_integral_removes_static_sag(cfg, pd):
     """Plant I q̈ = τ - 0.5 N·m (a gravity-like load) held at a fixed target: the SMC's
     integral drives the error to ~0 where PD keeps load / k_p."""
     params = control.SMCParams.from_config(cfg.smc)
-    fn = jax.jit(control.smc_torque)
+    fn = jax.jit(functools.partial(control.smc_torque, params))
     load, inertia = 0.5, 0.02
     lim = jp.full((J,), TAU_MAX, jp.float32)
     z = jp.zeros((J,), jp.float32)
     final = {}
     for name in ("smc", "pd"):
-        q, qd, state = z, z, control.smc_init(J)
+        q, qd, state = z, z, control.smc_init(J, jp)
         for _ in range(1500):
             if name == "smc":
-                tau, state = fn(params, state, z, z, q, qd, lim, DT)
+                tau, state = fn(state, z, z, q, qd, lim, DT)
             else:
-                tau = pd[1](pd[0], z, z, q, qd, lim)
+                tau = pd[1](z, z, q, qd, lim)
             qd = qd + (tau - load) / inertia * DT
             q = q + qd * DT
         final[name] = np.abs(np.asarray(q)).max()

@@ -1,15 +1,20 @@
-"""The NumPy deploy runtime against the JAX hierarchy, and its independence from JAX.
+"""The robot runtime (vkhex.deploy) and the one source of the stack below the policy.
 
-Both sides get identical random action sequences (one per 10 ms tick) and random joint
-readings (one per 2 ms substep); the JAX side runs exactly the functions the env's
-substep runs (gait.step, trajectory.foot_offsets, kinematics.ik_body, control.smc_torque),
-jitted. Compared: foot targets, joint targets and torques at every substep.
+The env and the runtime run the same ``vkhex.robot.hierarchy.substep``; what can still differ
+is the backend. Parity is checked by construction: the jitted float32 JAX stack (as in the
+env) and the float64 NumPy runtime (``deploy.Controller``) get the same long random action
+sequence (one action per 10 ms tick, held a few ticks like a policy, saturated at times, a
+heading reversal halfway) and the same random joint readings (one per 2 ms substep); foot
+targets, joint targets and torques are compared at every substep, and the run must contain
+many lift-off latch events and offset slews. With JAX in float64 the two backends agree to
+rounding. The runtime also must not import JAX, Flax, Brax, MuJoCo or ml_collections.
 """
 
 from __future__ import annotations
 
 import ast
 import json
+import operator
 import pathlib
 import subprocess
 import sys
@@ -21,28 +26,35 @@ import mujoco
 import numpy as np
 import pytest
 
+import vkhex
 from vkhex import constants, layout
 from vkhex import deploy as dp
-from vkhex.deploy import control as dcontrol
-from vkhex.deploy import gait as dgait
 from vkhex.learn import export
-from vkhex.robot import control, gait, kinematics, trajectory
+from vkhex.robot import control, gait, hierarchy, mjcf
 from vkhex.sim import env as vkenv
 
-TICKS = 300  # 1500 substeps (3 s, ~4 gait cycles)
-DEPLOY_DIR = pathlib.Path(dp.__file__).parent
+TICKS = 1000  # 5000 substeps (10 s, 12.5 gait cycles: ~70 lift-offs)
+PACKAGE_DIR = pathlib.Path(vkhex.__file__).parent
 FORBIDDEN = ("jax", "jaxlib", "flax", "brax", "mujoco", "optax", "orbax")
+# The robot path: the runtime and the stages (vkhex.robot.mjcf, the MJCF reader, is
+# used by the env, the exporter and sim2sim, never by the runtime).
+ROBOT_PATH = [
+    *sorted((PACKAGE_DIR / "deploy").glob("*.py")),
+    *sorted((PACKAGE_DIR / "robot").glob("*.py")),
+]
+ROBOT_PATH = [p for p in ROBOT_PATH if p.name != "mjcf.py"]
 
 
-@pytest.fixture(scope="module")
-def env_cfg():
-    # The parity tolerances below were derived on this random-action sample with the
-    # first offset mapping (seam 0). The default seam maps the same actions to other
-    # gaits, some of which pass near the folded ankle, where the IK amplifies float32
-    # rounding (measured: tau max 0.30 N.m, median 5e-4). The seam itself is compared
-    # by test_action_mapping_matches_jax.
+def _variant_config(variant: str):
     cfg = vkenv.default_config()
-    cfg.gait.offset_seam = 0.0
+    if variant == "pd":
+        cfg.controller = "pd"
+    elif variant == "live_mean":
+        cfg.gait.live_support_speed = True
+        cfg.gait.latch = "mean"
+    elif variant == "prior":  # the cpu / fast presets' action mapping
+        cfg.gait.step_residual = 0.05
+        cfg.gait.offset_prior = "tripod"
     return cfg
 
 
@@ -51,17 +63,13 @@ def mj_model():
     return mujoco.MjModel.from_xml_path(str(constants.SCENE_XML))
 
 
-@pytest.fixture(scope="module")
-def np_controller(env_cfg, mj_model):
-    geom = dp.LegGeometry.from_dict(export.geometry_dict(mj_model))
-    tau_max = mj_model.actuator_ctrlrange[:, 1]
-    return dp.Controller(env_cfg.to_dict(), geom, None, tau_max, float(mj_model.opt.timestep))
-
-
 def _inputs(seed: int = 0):
-    """Random actions [TICKS, 7] (some saturated), commands [TICKS, 3] and joint readings."""
+    """Random actions [TICKS, 7] in (-1, 1), commands [TICKS, 3], joint readings."""
     rng = np.random.default_rng(seed)
-    actions = rng.uniform(-1.3, 1.3, (TICKS, layout.ACTION_SIZE))
+    # Inside (-1, 1): a saturated offset action under the tripod prior is an offset of
+    # exactly 0 or 1/2 cycle, a multiple of dt / T, where a lift-off is an exact tie that
+    # each float format breaks its own way (one substep apart).
+    actions = rng.uniform(-0.999, 0.999, (TICKS, layout.ACTION_SIZE))
     # Held for a few ticks at a time, like a policy, so that legs latch several values.
     actions = np.repeat(actions[::4], 4, axis=0)[:TICKS]
     angle = rng.uniform(-np.pi, np.pi)
@@ -74,63 +82,65 @@ def _inputs(seed: int = 0):
     return actions, command, q, qd
 
 
-def _run_jax(env_cfg, mj_model, actions, command, q, qd):
-    """The env's substep sequence in JAX; returns feet, q_des, tau per substep and lifts."""
-    gp = gait.GaitParams.from_config(env_cfg.gait)
-    tp = trajectory.TrajectoryParams.from_config(env_cfg.trajectory)
-    geom = kinematics.LegGeometry.from_model(mj_model)
-    smc = control.SMCParams.from_config(env_cfg.control.smc)
-    footholds = kinematics.nominal_footholds(env_cfg.kinematics, geom)
+def _run_jax(cfg, mj_model, actions, command, q, qd):
+    """The env's stack (hierarchy.command, hierarchy.substep) jitted as one lax.scan over
+    the substeps, in JAX's default float (float32, or float64 under jax.enable_x64)."""
     dt = float(mj_model.opt.timestep)
+    h = hierarchy.Hierarchy.from_config(cfg, mjcf.leg_geometry(mj_model), dt, jp)
     tau_max = jp.asarray(mj_model.actuator_ctrlrange[:, 1])
-    heading = vkenv.VkHexEnv._heading
+    per_substep = [jp.asarray(np.repeat(x, 5, axis=0)) for x in (actions, command)]
 
     @jax.jit
-    def to_command(action, cmd):
-        return gait.action_to_command(jp.clip(action, -1.0, 1.0), heading(cmd), gp)
+    def run(actions, command, q, qd):
+        cmd0 = gait.rhythmic_command(cfg.initial_gait, 0.0, jp.array([1.0, 0.0]))
+        start = hierarchy.command(h, gait.command_to_action(cmd0, h.gait), command[0])
+        gstate, q_des = hierarchy.start(h, start)
 
-    @jax.jit
-    def substep(gstate, cstate, q_prev, gcmd, q, qd):
-        gstate = gait.step(gstate, gcmd, gp, dt)
-        feet = footholds + trajectory.foot_offsets(gstate, tp)
-        q_des = kinematics.ik_body(feet, geom)
-        qd_des = (q_des - q_prev) / dt
-        tau, cstate = control.smc_torque(smc, cstate, q_des, qd_des, q, qd, tau_max, dt)
-        return gstate, cstate, q_des, feet, tau
+        def body(carry, x):
+            gstate, cstate, q_prev = carry
+            action, target_vel, q, qd = x
+            # The env computes the command once per tick; these are the same values.
+            gcmd = hierarchy.command(h, action, target_vel)
+            s = hierarchy.substep(h, gstate, cstate, q_prev, gcmd, q, qd, tau_max)
+            out = {"feet": s.feet, "q_des": s.q_des, "tau": s.tau, "gait": s.gait, "ctrl": s.ctrl}
+            out.update(clock=s.gait.clock, offsets=s.gait.offsets)
+            return (s.gait, s.ctrl, s.q_des), out
 
-    cmd0 = gait.rhythmic_command(env_cfg.initial_gait, 0.0, jp.array([1.0, 0.0]))
-    gcmd = to_command(gait.command_to_action(cmd0, gp), jp.asarray(command[0]))
-    gstate = gait.init_state(gcmd, gp)
-    q_prev = kinematics.ik_body(footholds + trajectory.foot_offsets(gstate, tp), geom)
-    cstate = control.smc_init(constants.NUM_JOINTS)
-    out = {"feet": [], "q_des": [], "tau": [], "lifts": 0}
-    k = 0
-    for t in range(TICKS):
-        gcmd = to_command(jp.asarray(actions[t]), jp.asarray(command[t]))
-        for _ in range(5):
-            clock = np.asarray(gstate.clock)
-            gstate, cstate, q_prev, feet, tau = substep(
-                gstate, cstate, q_prev, gcmd, jp.asarray(q[k]), jp.asarray(qd[k])
-            )
-            out["lifts"] += int(np.sum(np.asarray(gstate.clock) < clock))
-            out["feet"].append(np.asarray(feet))
-            out["q_des"].append(np.asarray(q_prev))
-            out["tau"].append(np.asarray(tau))
-            k += 1
-    return {key: np.asarray(v) for key, v in out.items()}
+        carry = (gstate, control.smc_init(constants.NUM_JOINTS, jp), q_des)
+        return jax.lax.scan(body, carry, (actions, command, q, qd))[1]
+
+    out = run(*per_substep, jp.asarray(q), jp.asarray(qd))
+    return jax.tree.map(lambda x: np.asarray(x, np.float64), out)
 
 
-def _run_numpy(ctrl: dp.Controller, actions, command, q, qd):
+def _run_numpy(cfg, mj_model, actions, command, q, qd, lockstep=None):
+    """The robot runtime: deploy.Controller (float64 NumPy) with actions set per tick.
+
+    lockstep: a _run_jax result; the controller then starts every tick from that run's
+    state (planner, SMC, q_des), so only one tick of float32 rounding separates them.
+    """
+    geom = mjcf.leg_geometry(mj_model)
+    ctrl = dp.Controller(
+        cfg.to_dict(), geom, None, mj_model.actuator_ctrlrange[:, 1], float(mj_model.opt.timestep)
+    )
     ctrl.reset(command[0])
-    out = {"feet": [], "q_des": [], "tau": []}
+    out = {"feet": [], "q_des": [], "tau": [], "clock": [], "offsets": []}
     k = 0
     for t in range(TICKS):
+        if lockstep is not None and k > 0:
+            at = operator.itemgetter(k - 1)
+            ctrl.gait_state = jax.tree.map(at, lockstep["gait"])
+            ctrl.smc_state = jax.tree.map(at, lockstep["ctrl"])
+            ctrl.q_des = at(lockstep["q_des"])
         ctrl.set_action(actions[t], command[t])
         for _ in range(ctrl.n_substeps):
             ctrl.substep(q[k], qd[k])
+            assert ctrl.last.tau.dtype == np.float64
             out["feet"].append(ctrl.last.feet)
             out["q_des"].append(ctrl.last.q_des)
             out["tau"].append(ctrl.last.tau)
+            out["clock"].append(ctrl.gait_state.clock)
+            out["offsets"].append(ctrl.gait_state.offsets)
             k += 1
     return {key: np.asarray(v) for key, v in out.items()}
 
@@ -140,116 +150,103 @@ def inputs():
     return _inputs()
 
 
-@pytest.fixture(scope="module")
-def numpy_run(np_controller, inputs):
-    return _run_numpy(np_controller, *inputs)
+def _lifts(run) -> np.ndarray:
+    """[T - 1, 6] bool: the leg's clock wrapped (a lift-off, where it latches the command)."""
+    return run["clock"][1:] < run["clock"][:-1]
 
 
-def _max_errors(a, b) -> dict[str, float]:
-    return {k: float(np.max(np.abs(a[k] - b[k]))) for k in ("feet", "q_des", "tau")}
+def _slewing(run) -> np.ndarray:
+    """[T - 1] bool: some realized offset moved toward the command in this substep."""
+    return np.any(np.abs(np.diff(run["offsets"], axis=0)) > 1e-9, axis=-1)
 
 
-def test_parity_float64(env_cfg, mj_model, inputs, numpy_run):
-    """With JAX in float64 the two implementations agree to rounding."""
-    with jax.enable_x64(True):
-        ref = _run_jax(env_cfg, mj_model, *inputs)
-    assert ref["lifts"] >= 15, "too few latch events to test latching"
-    err = _max_errors(ref, numpy_run)
-    print("float64 parity", err)
-    # Not bit-exact: vkhex.control stores the SMC gains as float32 (0.05 -> 0.0500000007),
-    # and near the folded ankle (q3 -> -178 deg) the IK maps 1 m of foot error to ~200 rad.
-    assert err["feet"] < 1e-8 and err["q_des"] < 1e-6 and err["tau"] < 1e-5
+def _errors(a, b) -> dict[str, float]:
+    return {k: float(np.max(np.abs(a[k] - b[k]))) for k in ("feet", "q_des", "tau", "clock")}
 
 
-def test_parity_float32(env_cfg, mj_model, inputs, numpy_run):
-    """The env's float32 hierarchy vs the float64 runtime.
+@pytest.fixture(scope="module", params=["default", "prior", "live_mean", "pd"])
+def float32_runs(request, mj_model, inputs):
+    """(variant, the env's float32 stack, the float64 runtime free-running, in lockstep)."""
+    cfg = _variant_config(request.param)
+    ref = _run_jax(cfg, mj_model, *inputs)
+    free = _run_numpy(cfg, mj_model, *inputs)
+    lockstep = _run_numpy(cfg, mj_model, *inputs, lockstep=ref)
+    return request.param, ref, free, lockstep
 
-    Foot targets agree to ~2e-6 m (float32 phase clock). Near the folded ankle the IK
-    turns that into up to ~4e-4 rad, and the finite-difference q̇_des = Δq_des / 2 ms and
-    the SMC gain (eta2 = 60 /s) into up to ~1e-2 N·m; the typical step is far closer.
+
+def _per_substep(a, b, key: str) -> np.ndarray:
+    return np.max(np.abs(a[key] - b[key]), axis=-1)
+
+
+def test_parity_float32_jax_vs_float64_numpy_per_tick(float32_runs):
+    """Every one of the 1000 ticks (latches and slews included), from the same state: the
+    float64 runtime gives the float32 env's foot targets, joint targets and torques to
+    float32 rounding.
+
+    Measured (4 variants x 3 seeds): feet <= 2.9e-7 m, q_des <= 2.5e-5 rad (medians 3e-8 m,
+    2.2e-6 rad: the IK amplifies float32 rounding, most near the folded ankle), tau median
+    3e-4 N·m: the SMC turns joint-target differences into torque at ~2000 N·m/rad
+    (q̇_des = Δq_des / 2 ms, then eta2 = 60 /s). In at most 2 of 5000 substeps a rounding
+    difference flips the SMC's anti-windup switch (|tau_trial| > tau_max) and that torque
+    differs by up to 1 N·m.
     """
-    ref = _run_jax(env_cfg, mj_model, *inputs)
-    err = _max_errors(ref, numpy_run)
-    per_step = {k: np.max(np.abs(ref[k] - numpy_run[k]), axis=1) for k in ("q_des", "tau")}
-    med = {k: float(np.median(v)) for k, v in per_step.items()}
-    print("float32 parity max", err, "median", med)
-    assert err["feet"] < 1e-5
-    assert err["q_des"] < 2e-3 and med["q_des"] < 1e-5
-    assert err["tau"] < 5e-2 and med["tau"] < 2e-3
+    variant, ref, _, got = float32_runs
+    np.testing.assert_array_equal(_lifts(got), _lifts(ref))
+    events = {"lifts": int(_lifts(got).sum()), "slewing_substeps": int(_slewing(got).sum())}
+    assert events["lifts"] >= 60 and events["slewing_substeps"] >= 500, events
+    err = _errors(ref, got)
+    tau = _per_substep(ref, got, "tau")
+    med = {k: float(np.median(_per_substep(ref, got, k))) for k in ("feet", "q_des", "tau")}
+    print(f"{variant} per tick: float32 vs float64 max {err}, median {med}, {events}")
+    assert err["clock"] < 1e-6 and err["feet"] < 1e-6 and med["feet"] < 1e-7
+    assert err["q_des"] < 1e-4 and med["q_des"] < 1e-5
+    assert med["tau"] < 2e-3 and np.mean(tau > 0.05) <= 1e-3
 
 
-@pytest.mark.parametrize(("step_residual", "offset_prior"), [(None, None), (0.05, "tripod")])
-def test_action_mapping_matches_jax(step_residual, offset_prior):
-    """The default config's action <-> command mapping (offset seam included), and
-    the time-to-gait presets' residual step and tripod offset prior."""
-    cfg = vkenv.default_config().gait
-    cfg.step_residual = step_residual
-    cfg.offset_prior = offset_prior
-    jgp, ngp = gait.GaitParams.from_config(cfg), dgait.GaitParams.from_config(cfg.to_dict())
-    assert ngp.offset_seam == jgp.offset_seam > 0.0
-    assert ngp.step_residual == jgp.step_residual == step_residual
-    np.testing.assert_allclose(ngp.offset_center, jgp.offset_center)
-    heading = np.array([0.6, 0.8])
-    rng = np.random.default_rng(4)
-    for a in rng.uniform(-1.0, 1.0, (20, layout.ACTION_SIZE)):
-        speed = float(rng.uniform(0.0, 0.6))
-        jc = gait.action_to_command(jp.asarray(a, jp.float32), jp.asarray(heading), jgp, speed)
-        nc = dgait.action_to_command(a, heading, ngp, speed)
-        np.testing.assert_allclose(nc.offsets, np.asarray(jc.offsets), atol=1e-6)
-        np.testing.assert_allclose([nc.duty, nc.step_length], [jc.duty, jc.step_length], atol=1e-6)
-        back = dgait.command_to_action(nc, ngp, speed)
-        want = np.asarray(gait.command_to_action(jc, jgp, speed))
-        np.testing.assert_allclose(back, want, atol=2e-5)
+def test_parity_float32_jax_vs_float64_numpy_free_running(float32_runs):
+    """The same 5000 substeps without resynchronizing: the float32 clock drifts by
+    ~1e-5 cycles, which moves every target by its speed times that time.
+
+    Both backends lift each leg off at the same substeps in these runs (a lift-off that
+    the drift puts within ~1e-5 cycles of a substep can fall one substep apart; then the
+    leg may latch the next tick's command). Measured (4 variants): clock 1.2e-5, feet
+    <= 2.6e-5 m, q_des <= 1.9e-3 rad; medians q_des 2e-5 rad, tau 1.7e-3 N·m (SMC). The
+    controllers amplify joint-target differences (the SMC as above, and its anti-windup
+    switch keeps integrals apart once flipped; PD k_p 480 N·m/rad plus k_d on q̇_des), so
+    single torques differ by up to 1.5 N·m.
+    """
+    variant, ref, got, _ = float32_runs
+    np.testing.assert_array_equal(_lifts(got), _lifts(ref))
+    np.testing.assert_array_equal(_slewing(got), _slewing(ref))
+    err = _errors(ref, got)
+    med = {k: float(np.median(_per_substep(ref, got, k))) for k in ("feet", "q_des", "tau")}
+    print(f"{variant} free-running: float32 vs float64 max {err}, median {med}")
+    assert err["clock"] < 3e-5 and err["feet"] < 1e-4
+    assert err["q_des"] < 5e-3 and med["q_des"] < 1e-4
+    assert med["tau"] < 1e-2
 
 
-@pytest.mark.parametrize("variant", ["live_support_speed", "latch_mean"])
-def test_planner_options_match_jax(variant):
-    """The NumPy planner against the JAX one under random commands, per option."""
-    cfg = vkenv.default_config().gait
-    cfg[variant.replace("latch_mean", "latch")] = "mean" if variant == "latch_mean" else True
-    jgp, ngp = gait.GaitParams.from_config(cfg), dgait.GaitParams.from_config(cfg.to_dict())
-    assert getattr(jgp, variant) and getattr(ngp, variant)
-    rng = np.random.default_rng(5)
-    actions = rng.uniform(-1.0, 1.0, (150, layout.ACTION_SIZE))
-    heading = np.array([0.8, -0.6])
-    first = gait.action_to_command(jp.asarray(actions[0], jp.float32), jp.asarray(heading), jgp)
-    js = gait.init_state(first, jgp)
-    ns = dgait.init_state(dgait.action_to_command(actions[0], heading, ngp), ngp)
-    jstep = jax.jit(lambda s, c: gait.step(s, c, jgp, 0.002))
-    for a in actions:
-        jc = gait.action_to_command(jp.asarray(a, jp.float32), jp.asarray(heading), jgp)
-        nc = dgait.action_to_command(a, heading, ngp)
-        for _ in range(5):
-            js, ns = jstep(js, jc), dgait.step(ns, nc, ngp, 0.002)
-        for f in ("clock", "duty", "touchdown", "liftoff", "support", "command_sum"):
-            np.testing.assert_allclose(
-                np.asarray(getattr(js, f)), getattr(ns, f), rtol=1e-5, atol=1e-4, err_msg=f
-            )
-
-
-def test_pd_matches_jax(env_cfg):
-    rng = np.random.default_rng(3)
-    q_des, qd_des, q, qd = rng.standard_normal((4, constants.NUM_JOINTS))
-    tau_max = np.full(constants.NUM_JOINTS, 2.7)
+def test_parity_float64_jax_vs_numpy(mj_model, inputs):
+    """With JAX in float64 the one stack gives the same numbers on both backends."""
+    cfg = _variant_config("default")
     with jax.enable_x64(True):
-        want = control.pd_torque(
-            control.PDParams.from_config(env_cfg.control.pd), q_des, qd_des, q, qd, tau_max
-        )
-    got = dcontrol.pd_torque(
-        dcontrol.PDParams.from_config(env_cfg.control.pd.to_dict()), q_des, qd_des, q, qd, tau_max
-    )
-    np.testing.assert_allclose(got, np.asarray(want), atol=1e-9)
+        ref = _run_jax(cfg, mj_model, *inputs)
+    got = _run_numpy(cfg, mj_model, *inputs)
+    err = _errors(ref, got)
+    print("float64 parity", err)
+    assert err["clock"] < 1e-12 and err["feet"] < 1e-12
+    assert err["q_des"] < 1e-9 and err["tau"] < 1e-7
 
 
-def test_rhythmic_gaits_match_jax():
-    assert set(dgait.RHYTHMIC_GAITS) == set(gait.RHYTHMIC_GAITS)
-    for name, (duty, offsets) in gait.RHYTHMIC_GAITS.items():
-        d_duty, d_offsets = dgait.RHYTHMIC_GAITS[name]
-        assert d_duty == duty and tuple(d_offsets) == tuple(offsets)
-
-
-def test_observation_follows_layout(np_controller):
+def test_observation_follows_layout(mj_model):
     rng = np.random.default_rng(1)
+    ctrl = dp.Controller(
+        vkenv.default_config().to_dict(),
+        mjcf.leg_geometry(mj_model),
+        None,
+        mj_model.actuator_ctrlrange[:, 1],
+        float(mj_model.opt.timestep),
+    )
     s = dp.Sensors(
         base_linvel=rng.standard_normal(3),
         base_angvel=rng.standard_normal(3),
@@ -258,8 +255,8 @@ def test_observation_follows_layout(np_controller):
         qd=np.zeros(constants.NUM_JOINTS),
         target_vel=np.array([0.2, 0.1, 0.0]),
     )
-    np_controller.reset(s.target_vel)
-    np_controller.set_action(np.linspace(-0.9, 0.9, layout.ACTION_SIZE), s.target_vel)
+    ctrl.reset(s.target_vel)
+    ctrl.set_action(np.linspace(-0.9, 0.9, layout.ACTION_SIZE), s.target_vel)
     parts = {
         "base_linvel": s.base_linvel,
         "base_angvel": s.base_angvel,
@@ -268,22 +265,30 @@ def test_observation_follows_layout(np_controller):
         "target_vel": s.target_vel,
     }
     want = np.concatenate([parts[name] for name, _ in layout.OBS_LAYOUT])
-    np.testing.assert_array_equal(np_controller.observation(s), want)
+    np.testing.assert_array_equal(ctrl.observation(s), want)
 
 
 def test_no_forbidden_imports_in_source():
-    """No module of vkhex.deploy imports JAX, Flax, Brax or MuJoCo, at any depth."""
-    for path in DEPLOY_DIR.glob("*.py"):
+    """No module of the robot path (vkhex.deploy, vkhex.robot but its MJCF reader) imports
+    JAX, Flax, Brax or MuJoCo, at any depth, and none reaches outside it but for
+    vkhex.constants and vkhex.layout."""
+    assert {p.parent.name for p in ROBOT_PATH} == {"deploy", "robot"} and len(ROBOT_PATH) > 8
+    for path in ROBOT_PATH:
         for node in ast.walk(ast.parse(path.read_text())):
             names = []
             if isinstance(node, ast.Import):
                 names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module == "vkhex":
+                names = [f"vkhex.{a.name}" for a in node.names]
             elif isinstance(node, ast.ImportFrom) and node.module:
                 names = [node.module]
             for name in names:
                 assert name.split(".")[0] not in FORBIDDEN, f"{path.name} imports {name}"
-                if name.startswith("vkhex.") and not name.startswith("vkhex.deploy"):
-                    assert name in ("vkhex.constants", "vkhex.layout"), f"{path.name}: {name}"
+                if name.startswith("vkhex"):
+                    assert name in ("vkhex.constants", "vkhex.layout") or name.startswith(
+                        ("vkhex.deploy", "vkhex.robot")
+                    ), f"{path.name}: {name}"
+                    assert name != "vkhex.robot.mjcf", f"{path.name} imports the MJCF reader"
 
 
 @pytest.fixture(scope="module")
@@ -296,11 +301,13 @@ def exported(tmp_path_factory):
 
 
 def test_tick_with_jax_blocked(exported):
-    """A fresh interpreter where importing jax/flax/brax/mujoco raises runs a tick."""
+    """A fresh interpreter where importing jax/flax/brax/mujoco/ml_collections raises runs
+    a tick with both policy runtimes."""
+    blocked = (*FORBIDDEN, "ml_collections")
     script = textwrap.dedent(
         f"""
         import importlib.abc, sys
-        BLOCKED = {FORBIDDEN!r}
+        BLOCKED = {blocked!r}
         class Block(importlib.abc.MetaPathFinder):
             def find_spec(self, name, path=None, target=None):
                 if name.split(".")[0] in BLOCKED:

@@ -203,7 +203,7 @@ def _stance_qpos(env, height=None, joints=None, quat=(1.0, 0.0, 0.0, 0.0)) -> ja
     qpos = np.array(env.mj_model.qpos0)
     qpos[2] = env._stance_height if height is None else height
     qpos[3:7] = quat
-    q = np.array(kinematics.stance_joint_angles(env.config.kinematics))
+    q = kinematics.stance_joint_angles(env.config.kinematics, np)
     if joints is not None:
         for name, value in joints.items():
             q[constants.JOINT_NAMES.index(name)] = value

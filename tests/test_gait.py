@@ -397,3 +397,35 @@ def test_matches_numpy_reference(gp, run_actions, variant):
     np.testing.assert_allclose(phi, _np_phase(states.clock, states.duty), atol=1e-5)
     # Offsets were actually slewed (not just copied), and clocks never ran backwards.
     assert np.any(np.abs(states.offsets[:, 1:, 1:] - states.offsets[:, :-1, 1:]) > 1e-7)
+
+
+@pytest.mark.parametrize(
+    "variant", ["default", "live_support_speed", "latch_mean"], ids=lambda v: v
+)
+def test_numpy_backend_matches_numpy_reference(gp, variant):
+    """The same gait.step on float64 NumPy (the robot's backend), step by step against the
+    plain-Python reference, over random actions with latches and slews."""
+    if variant != "default":
+        gp = dataclasses.replace(gp, **{variant: True})
+    actions, headings = (
+        np.asarray(x, np.float64) for x in _random_actions(np.random.default_rng(4), 2, 200)
+    )
+    fields = gait.GaitState._fields
+    n_lift = 0
+    for b in range(actions.shape[0]):
+        state = gait.init_state(gait.action_to_command(actions[b, 0], headings[b, 0], gp), gp)
+        for t in range(actions.shape[1]):
+            cmd = gait.action_to_command(actions[b, t], headings[b, t], gp)
+            assert isinstance(cmd.offsets, np.ndarray) and cmd.offsets.dtype == np.float64
+            for _ in range(SUBSTEPS):
+                prev = state._asdict()
+                want = _np_step(prev, cmd._asdict(), gp, DT)
+                state = gait.step(state, cmd, gp, DT)
+                for f in fields:
+                    np.testing.assert_allclose(getattr(state, f), want[f], atol=1e-12, err_msg=f)
+                n_lift += int(np.sum(state.clock < prev["clock"]))
+    assert n_lift > 20
+    assert isinstance(gait.leg_phase(state), np.ndarray)
+    np.testing.assert_allclose(
+        gait.leg_phase(state), _np_phase(state.clock, state.duty), atol=1e-12
+    )

@@ -1,4 +1,5 @@
-"""Leg FK / IK / Jacobian: against MuJoCo's own kinematics, a NumPy reference and Table 1."""
+"""Leg FK / IK / Jacobian: against MuJoCo's own kinematics, a NumPy reference and Table 1,
+the one implementation on both backends (jitted float32 JAX, float64 NumPy)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 
 from vkhex import constants
-from vkhex.robot import kinematics
+from vkhex.robot import kinematics, mjcf
 
 N_CONFIGS = 1500  # per leg (all six legs get an independent draw per configuration)
 
@@ -21,13 +22,13 @@ def mj_model() -> mujoco.MjModel:
 
 @pytest.fixture(scope="module")
 def geom(mj_model: mujoco.MjModel) -> kinematics.LegGeometry:
-    return kinematics.LegGeometry.from_model(mj_model)
+    return mjcf.leg_geometry(mj_model)
 
 
 @pytest.fixture(scope="module")
 def g64(geom: kinematics.LegGeometry) -> dict:
     """The geometry as float64 NumPy, for the reference implementation."""
-    return {k: np.asarray(v, dtype=np.float64) for k, v in vars(geom).items()}
+    return {k: np.asarray(v, dtype=np.float64) for k, v in geom.to_dict().items()}
 
 
 @pytest.fixture(scope="module")
@@ -172,6 +173,16 @@ def test_ik_round_trip_through_mujoco(fns: dict, mujoco_feet: tuple) -> None:
     assert dq.max() < 1e-3
 
 
+def test_numpy_backend_matches_mujoco(geom: kinematics.LegGeometry, mujoco_feet: tuple) -> None:
+    """The same fk_body / ik_body on float64 NumPy: MuJoCo's feet to rounding."""
+    q, feet = mujoco_feet
+    got = kinematics.fk_body(q, geom)
+    assert isinstance(got, np.ndarray) and got.dtype == np.float64
+    assert np.max(np.abs(got - feet)) < 1e-12
+    q_ik = kinematics.ik_body(feet, geom)
+    assert np.max(np.linalg.norm(kinematics.fk_body(q_ik, geom) - feet, axis=-1)) < 1e-9
+
+
 # ---------------------------------------------------------------- (b) unreachable targets
 
 
@@ -311,11 +322,11 @@ def test_geometry_rejects_a_leg_it_cannot_model(mj_model: mujoco.MjModel) -> Non
     femur = model.joint(constants.JOINT_NAMES[1]).bodyid[0]
     model.body_pos[femur, 1] = 0.01
     with pytest.raises(ValueError):
-        kinematics.LegGeometry.from_model(model)
+        mjcf.leg_geometry(model)
     model = mujoco.MjModel.from_xml_path(str(constants.ROBOT_XML))
     model.body_pos[femur, 0] += 0.01
     with pytest.raises(ValueError, match="link lengths"):
-        kinematics.LegGeometry.from_model(model)
+        mjcf.leg_geometry(model)
 
 
 # ---------------------------------------------------------------- (e) jit/vmap vs NumPy
@@ -341,6 +352,14 @@ def test_body_fk_ik_match_numpy_reference(fns: dict, g64: dict) -> None:
     )
     frac_close = np.mean(np.abs(got - ref_q) < 1e-4)
     assert frac_close > 0.999, frac_close
+    # Float64 NumPy: the same angles as the textbook IK wherever the leg is bent (at the
+    # stretched leg the sqrt floor that keeps gradients finite leaves q3 ~ -4e-6 rad).
+    geom = kinematics.LegGeometry.from_dict(g64)
+    got64 = kinematics.ik_body(feet, geom)
+    bent = np.repeat(np.abs(ref_q[:, 2::3]) > 1e-3, 3, axis=1)
+    assert bent.mean() > 0.5
+    assert np.max(np.abs(got64 - ref_q)[bent]) < 1e-9
+    np.testing.assert_allclose(kinematics.fk_body(q, geom), ref_feet, atol=1e-14)
 
 
 # ---------------------------------------------------------------- stance
@@ -348,9 +367,9 @@ def test_body_fk_ik_match_numpy_reference(fns: dict, g64: dict) -> None:
 
 def test_stance(mj_model: mujoco.MjModel, geom: kinematics.LegGeometry, g64: dict) -> None:
     cfg = kinematics.default_config()
-    q = np.asarray(kinematics.stance_joint_angles(cfg))
+    q = np.asarray(kinematics.stance_joint_angles(cfg, jp))
     assert q.shape == (constants.NUM_JOINTS,)
-    feet = np.asarray(kinematics.nominal_footholds(cfg, geom))
+    feet = np.asarray(kinematics.nominal_footholds(cfg, geom, jp))
     assert feet.shape == (constants.NUM_LEGS, 3)
     np.testing.assert_allclose(feet, np_to_body(np_leg_fk(q.reshape(-1, 3), g64), g64), atol=1e-6)
     np.testing.assert_allclose(kinematics.ik_body(jp.asarray(feet), geom), q, atol=1e-5)
@@ -358,7 +377,11 @@ def test_stance(mj_model: mujoco.MjModel, geom: kinematics.LegGeometry, g64: dic
     _, q2, q3 = q[:3]
     rho = g64["l1"] + g64["l2"] * np.cos(q2) + g64["l3"] * np.cos(q2 + q3)
     height = g64["l3"] * np.sin(-(q2 + q3)) - g64["l2"] * np.sin(q2) + g64["foot_radius"]
-    assert kinematics.stance_height(cfg, geom) == pytest.approx(height, abs=1e-6)
+    assert kinematics.stance_height(cfg, geom, jp) == pytest.approx(height, abs=1e-6)
+    # In float64 (NumPy) the stance height is FK of the float64 stance angles.
+    _, q2_64, q3_64 = kinematics.stance_joint_angles(cfg, np)[:3]
+    height64 = g64["l3"] * np.sin(-(q2_64 + q3_64)) - g64["l2"] * np.sin(q2_64) + g64["foot_radius"]
+    assert kinematics.stance_height(cfg, geom, np) == pytest.approx(height64, abs=1e-12)
     assert 0.28 < height < 0.32
     # The foot sits between the knee and ankle axes, splitting the load moment evenly.
     knee_lever = rho - g64["l1"]

@@ -1,5 +1,5 @@
-"""eval.sim2sim end to end on a random-init policy, and its NumPy terminations and
-randomization against the env's."""
+"""eval.sim2sim end to end on a random-init policy; the shared terminations on native
+MuJoCo (NumPy) against the env's (MJX), and sim2sim's randomization against the config."""
 
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ from mujoco import mjx
 from eval import sim2sim
 from vkhex import constants
 from vkhex.learn import export
+from vkhex.robot import terminations
 from vkhex.sim import env as vkenv
 
 
@@ -60,7 +61,7 @@ def env():
 def _poses():
     """Standing, fallen on the side, leg through the floor, crossed legs, sunk."""
     m = mujoco.MjModel.from_xml_path(str(constants.SCENE_XML))
-    ids = sim2sim.Ids.of(m)
+    ids = sim2sim.Ids.of(m).joints
     rng = np.random.default_rng(0)
     stance = np.tile([0.0, np.deg2rad(60.0), np.deg2rad(-154.67)], constants.NUM_LEGS)
     poses = []
@@ -80,8 +81,11 @@ def _poses():
 
 
 def test_terminations_match_env(env):
-    m, ids, poses = _poses()
-    cfg = env.config.termination.to_dict()
+    """vkhex.robot.terminations on native MjData (NumPy, as sim2sim runs it) flags the same
+    conditions as the env on mjx.Data (jitted JAX), pose by pose."""
+    m, _, poses = _poses()
+    ids = sim2sim.Ids.of(m)
+    params = terminations.TerminationParams.from_config(env.config.termination)
     check = jax.jit(
         lambda q: env._terminations(mjx.forward(env.sys, mjx.make_data(env.sys).replace(qpos=q)))
     )
@@ -90,9 +94,13 @@ def test_terminations_match_env(env):
     for qpos in poses:
         d.qpos[:] = qpos
         mujoco.mj_forward(m, d)
-        got = sim2sim.terminations(m, d, ids, cfg)
+        pose = terminations.pose(d, ids.term)
+        assert isinstance(pose.torso_rot, np.ndarray) and pose.torso_rot.shape == (3, 3)
+        got = terminations.check(pose, terminations.sizes(m, ids.term), params)
         want = {k: bool(v) for k, v in check(jp.asarray(qpos)).items()}
-        assert {k: got[k] for k in want} == want
+        assert {k: bool(v) for k, v in got.items()} == want
+        reason = sim2sim.fall_reason(m, d, ids, params)
+        assert reason == next((k for k in terminations.CONDITIONS if want[k]), None)
         seen |= {k for k, v in want.items() if v}
     assert len(seen) >= 3, f"poses trigger too few conditions: {seen}"
 
@@ -101,13 +109,14 @@ def test_randomization_ranges(env):
     """Each Table 3 field moves, within the env config's ranges."""
     m0 = mujoco.MjModel.from_xml_path(str(constants.SCENE_XML))
     ids = sim2sim.Ids.of(m0)
+    torso = ids.joints.torso
     cfg = env.config.randomization.to_dict()
     for seed in range(5):
         m = sim2sim.randomize_model(
             mujoco.MjModel.from_xml_path(str(constants.SCENE_XML)), ids, cfg,
             np.random.default_rng(seed),
         )  # fmt: skip
-        dcom = m.body_ipos[ids.torso] - m0.body_ipos[ids.torso]
+        dcom = m.body_ipos[torso] - m0.body_ipos[torso]
         assert np.all(np.abs(dcom) <= cfg["com_offset"]) and np.any(dcom != 0)
         dm = m.body_mass[ids.leg_bodies] - m0.body_mass[ids.leg_bodies]
         assert np.all(np.abs(dm) <= cfg["link_mass_offset"] + 1e-12)

@@ -1,4 +1,5 @@
-"""Foot trajectories: profiles, continuity, NumPy reference, random-action continuity."""
+"""Foot trajectories: profiles, continuity, a plain-Python reference (both backends),
+exact velocities, random-action continuity."""
 
 from __future__ import annotations
 
@@ -114,36 +115,46 @@ def test_foot_offset_continuous_at_touchdown_and_liftoff(foot_fn):
 
 
 def test_matches_numpy_reference(tp, foot_fn):
+    """The one foot_offset, jitted float32 and on float64 NumPy, against the reference."""
     rng = np.random.default_rng(1)
     n = 256
     phi = rng.uniform(0.0, 2.0, n)
     phi[:6] = [0.0, 0.25, 0.5, 1.0, 1.5, 1.75]
     lo, td, sup = (rng.uniform(-0.1, 0.1, (n, 2)) for _ in range(3))
+    want = _np_foot(phi, lo, td, sup, tp)
     got = np.asarray(foot_fn(*(jp.asarray(a, jp.float32) for a in (phi, lo, td, sup))))
-    np.testing.assert_allclose(got, _np_foot(phi, lo, td, sup, tp), atol=2e-6)
+    np.testing.assert_allclose(got, want, atol=2e-6)
+    got64 = tr.foot_offset(phi, lo, td, sup, tp)
+    assert isinstance(got64, np.ndarray) and got64.dtype == np.float64
+    np.testing.assert_allclose(got64, want, atol=1e-14)
 
 
-def test_foot_velocity_matches_finite_difference(tp):
+def test_foot_velocity_is_the_derivative_of_the_offset(tp):
+    """The analytic foot_velocity against forward-mode autodiff of foot_offset (float32)
+    and against a central difference of the float64 NumPy foot_offset."""
     rng = np.random.default_rng(2)
     n = 64
     # Stay away from φ = 1 and 0/2, where the horizontal velocity changes at touchdown.
-    phi = jp.asarray(np.concatenate([rng.uniform(0.02, 0.98, n), rng.uniform(1.02, 1.98, n)]))
-    lo, td, sup, sv = (jp.asarray(rng.uniform(-0.1, 0.1, (2 * n, 2)), jp.float32) for _ in range(4))
-    rate = jp.asarray(rng.uniform(1.0, 10.0, 2 * n), jp.float32)
-    vel = jax.vmap(lambda p, r, a, b, c, d: tr.foot_velocity(p, r, a, b, c, d, tp))(
-        phi, rate, lo, td, sup, sv
-    )
-    h = 1e-3
-
-    def fd(p, r, a, b, c):
-        return (
-            r * (tr.foot_offset(p + h, a, b, c, tp) - tr.foot_offset(p - h, a, b, c, tp)) / (2 * h)
-        )
-
-    want = np.array(jax.vmap(fd)(phi, rate, lo, td, sup))
+    phi = np.concatenate([rng.uniform(0.02, 0.98, n), rng.uniform(1.02, 1.98, n)])
+    lo, td, sup, sv = (rng.uniform(-0.1, 0.1, (2 * n, 2)) for _ in range(4))
+    rate = rng.uniform(1.0, 10.0, 2 * n)
+    f32 = [jp.asarray(a, jp.float32) for a in (phi, rate, lo, td, sup, sv)]
+    vel = np.asarray(tr.foot_velocity(f32[0], f32[1], f32[2], f32[3], f32[5], tp))
+    _, jvp = jax.jvp(lambda p: tr.foot_offset(p, f32[2], f32[3], f32[4], tp), (f32[0],), (f32[1],))
     # In support the foot also moves with the planner's support velocity.
-    want[n:, :2] += np.asarray(sv)[n:]
-    np.testing.assert_allclose(np.asarray(vel), want, atol=2e-3, rtol=1e-3)
+    want = np.array(jvp)
+    want[n:, :2] += sv[n:]
+    np.testing.assert_allclose(vel, want, atol=1e-5, rtol=1e-5)
+
+    h = 1e-6
+    fd = (
+        rate[:, None]
+        * (tr.foot_offset(phi + h, lo, td, sup, tp) - tr.foot_offset(phi - h, lo, td, sup, tp))
+        / (2 * h)
+    )
+    fd[n:, :2] += sv[n:]
+    vel64 = tr.foot_velocity(phi, rate, lo, td, sv, tp)
+    np.testing.assert_allclose(vel64, fd, atol=1e-7, rtol=1e-7)
 
 
 def _cycle_rollout(gp, tp):

@@ -8,11 +8,12 @@ Two rates, two calls::
     every  2 ms:  tau = ctrl.substep(q, qd)          # joint torques (or ctrl.last.q_des)
 
 ``tick(sensors)`` does both for a loop that runs only at 100 Hz (one policy step, then
-the n_substeps low-level steps on the same joint reading). The order of operations is
-the env's (``vkhex.env.VkHexEnv.step``): the action latches a gait command with the
-heading of the target velocity; every substep advances the phase clock, evaluates the
-foot trajectories at the nominal footholds, solves the IK, differentiates the joint
-targets by finite difference and runs the joint controller.
+the n_substeps low-level steps on the same joint reading). The stages are the env's own
+(``vkhex.robot``, here on float64 NumPy) in the env's order (``vkhex.sim.env.VkHexEnv.step``):
+the action latches a gait command with the heading of the target velocity; every substep
+advances the phase clock, evaluates the foot trajectories at the nominal footholds, solves
+the IK, differentiates the joint targets by finite difference and runs the joint controller.
+What is only the robot's lives here: the two rates, the state between calls, the sensors.
 """
 
 from __future__ import annotations
@@ -24,12 +25,10 @@ from typing import Any
 import numpy as np
 
 from vkhex import constants, layout
-from vkhex.deploy import control, gait, kinematics, trajectory
 from vkhex.deploy.policy import Bundle, NumpyPolicy
+from vkhex.robot import control, gait, hierarchy, kinematics, observation
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]  # obs [17] -> action [7]
-
-_OBS = layout.slices(layout.OBS_LAYOUT)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,15 +82,10 @@ class Controller:
         self.n_substeps = round(ctrl_dt / self.physics_dt)
         if abs(self.n_substeps * self.physics_dt - ctrl_dt) > 1e-9:
             raise ValueError(f"ctrl_dt {ctrl_dt} is not a multiple of physics_dt {physics_dt}")
-        self.controller_kind = env_config["controller"]
-        if self.controller_kind not in ("smc", "pd"):
-            raise ValueError(f"unknown controller {self.controller_kind!r}")
-        self.gait_params = gait.GaitParams.from_config(env_config["gait"])
-        self.traj_params = trajectory.TrajectoryParams.from_config(env_config["trajectory"])
-        self.smc_params = control.SMCParams.from_config(env_config["control"]["smc"])
-        self.pd_params = control.PDParams.from_config(env_config["control"]["pd"])
-        self.footholds = kinematics.nominal_footholds(env_config["kinematics"], geometry)
-        self.stance_height = kinematics.stance_height(env_config["kinematics"], geometry)
+        self.hierarchy = hierarchy.Hierarchy.from_config(env_config, geometry, self.physics_dt, np)
+        self.gait_params = self.hierarchy.gait
+        self.footholds = self.hierarchy.footholds
+        self.stance_height = kinematics.stance_height(env_config["kinematics"], geometry, np)
         self.reset()
 
     @classmethod
@@ -117,41 +111,33 @@ class Controller:
         """Standing start. Returns q_des [18] rad, the pose to put the robot in."""
         self.command = np.zeros(3) if target_vel is None else np.asarray(target_vel, np.float64)
         self.last_action = self.initial_action(initial_gait)
-        self.gait_command = gait.action_to_command(
-            self.last_action, gait.heading(self.command), self.gait_params, self.speed
-        )
-        self.gait_state = gait.init_state(self.gait_command, self.gait_params)
-        feet = self.footholds + trajectory.foot_offsets(self.gait_state, self.traj_params)
-        self.q_des = kinematics.ik_body(feet, self.geometry)
-        self.smc_state = control.smc_init(constants.NUM_JOINTS)
+        self.gait_command = hierarchy.command(self.hierarchy, self.last_action, self.command)
+        self.gait_state, self.q_des = hierarchy.start(self.hierarchy, self.gait_command)
+        feet = hierarchy.foot_targets(self.hierarchy, self.gait_state)
+        self.smc_state = control.smc_init(constants.NUM_JOINTS, np)
         self.last = JointCommand(
             feet, self.q_des, np.zeros_like(self.q_des), np.zeros_like(self.q_des)
         )
         return self.q_des.copy()
 
-    @property
-    def speed(self) -> float:
-        """Commanded planar speed |v_cmd xy|, m/s (the step feed-forward's input)."""
-        return float(np.linalg.norm(self.command[:2]))
-
     # ------------------------------------------------------------------ 100 Hz
     def observation(self, sensors: Sensors) -> np.ndarray:
-        """[17] policy observation in vkhex.layout.OBS_LAYOUT order."""
-        obs = np.empty(layout.OBS_SIZE)
-        obs[_OBS["base_linvel"]] = sensors.base_linvel
-        obs[_OBS["base_angvel"]] = sensors.base_angvel
-        obs[_OBS["base_height"]] = sensors.base_height
-        obs[_OBS["last_action"]] = self.last_action
-        obs[_OBS["target_vel"]] = sensors.target_vel
-        return obs
+        """[17] policy observation in vkhex.layout.OBS_LAYOUT order (float64)."""
+        return observation.build(
+            {
+                "base_linvel": sensors.base_linvel,
+                "base_angvel": sensors.base_angvel,
+                "base_height": sensors.base_height,
+                "last_action": self.last_action,
+                "target_vel": sensors.target_vel,
+            }
+        )
 
     def set_action(self, action: np.ndarray, target_vel: np.ndarray) -> None:
         """Latches a [7] action in [-1, 1] (clipped) for the next n_substeps substeps."""
         action = np.clip(np.asarray(action, np.float64).reshape(layout.ACTION_SIZE), -1.0, 1.0)
         self.command = np.asarray(target_vel, np.float64)
-        self.gait_command = gait.action_to_command(
-            action, gait.heading(self.command), self.gait_params, self.speed
-        )
+        self.gait_command = hierarchy.command(self.hierarchy, action, self.command)
         self.last_action = action
 
     def policy_step(self, sensors: Sensors) -> np.ndarray:
@@ -168,20 +154,19 @@ class Controller:
 
         The step's targets are kept in ``self.last`` (feet, q_des, qd_des, tau).
         """
-        dt = self.physics_dt
-        self.gait_state = gait.step(self.gait_state, self.gait_command, self.gait_params, dt)
-        feet = self.footholds + trajectory.foot_offsets(self.gait_state, self.traj_params)
-        q_des = kinematics.ik_body(feet, self.geometry)
-        qd_des = (q_des - self.q_des) / dt
-        if self.controller_kind == "smc":
-            tau, self.smc_state = control.smc_torque(
-                self.smc_params, self.smc_state, q_des, qd_des, q, qd, self.tau_max, dt
-            )
-        else:
-            tau = control.pd_torque(self.pd_params, q_des, qd_des, q, qd, self.tau_max)
-        self.q_des = q_des
-        self.last = JointCommand(feet, q_des, qd_des, tau)
-        return tau
+        out = hierarchy.substep(
+            self.hierarchy,
+            self.gait_state,
+            self.smc_state,
+            self.q_des,
+            self.gait_command,
+            q,
+            qd,
+            self.tau_max,
+        )
+        self.gait_state, self.smc_state, self.q_des = out.gait, out.ctrl, out.q_des
+        self.last = JointCommand(out.feet, out.q_des, out.qd_des, out.tau)
+        return out.tau
 
     def tick(self, sensors: Sensors) -> JointCommand:
         """policy_step, then n_substeps substeps on sensors.q / sensors.qd (100 Hz loops)."""

@@ -1,6 +1,6 @@
 """The exported policy outside JAX: the deploy bundle (.npz), a NumPy MLP and ONNX Runtime.
 
-Bundle (written by ``vkhex.export.write_npz``, read by ``load_bundle``), plain arrays, no
+Bundle (written by ``vkhex.learn.export.write_npz``, read by ``load_bundle``), plain arrays, no
 pickle:
 
     layer_<i>_weight [in, out], layer_<i>_bias [out]   i = 0 .. num_layers - 1
@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from vkhex import layout
-from vkhex.deploy.kinematics import LegGeometry
+from vkhex.robot.kinematics import LegGeometry
 
 ACTIVATIONS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
     "tanh": np.tanh,

@@ -1,7 +1,7 @@
 """Export a trained policy for deployment: a NumPy bundle (.npz) and an ONNX model.
 
 ``make_bundle(run_dir)`` reads the run's newest checkpoint through
-``vkhex.policy.load_policy_params`` and returns the arrays of the deploy bundle
+``vkhex.learn.policy.load_policy_params`` and returns the arrays of the deploy bundle
 (format in ``vkhex.deploy.policy``): the actor MLP's layers, the observation
 normalizer, the layouts, the run's env config, the leg geometry and the torque
 limits of ``assets/scene_flat.xml``. ``build_onnx(bundle)`` turns the same arrays
@@ -30,7 +30,7 @@ import numpy as np
 from vkhex import constants, layout
 
 ONNX_OPSET = 17
-# vkhex.ppo.make_networks builds the PPO policy with linen.tanh.
+# vkhex.learn.ppo.make_networks builds the PPO policy with linen.tanh.
 _PPO_ACTIVATION = "tanh"
 
 
@@ -54,17 +54,10 @@ def _dense_layers(actor_params: Any) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def geometry_dict(mj_model) -> dict[str, Any]:
-    """Leg geometry of the model as plain lists (vkhex.deploy.LegGeometry.from_dict).
+    """Leg geometry of the model as plain float64 lists (``LegGeometry.from_dict``)."""
+    from vkhex.robot import mjcf
 
-    Read in float64 (JAX's default would round the lengths to float32).
-    """
-    import jax
-
-    from vkhex.robot import kinematics
-
-    with jax.enable_x64(True):
-        g = kinematics.LegGeometry.from_model(mj_model)
-    return {k: np.asarray(v).tolist() for k, v in vars(g).items()}
+    return mjcf.leg_geometry(mj_model).to_dict()
 
 
 def make_bundle(run_dir: str | os.PathLike, step: int | None = None) -> dict[str, np.ndarray]:
@@ -228,7 +221,7 @@ def parity(
     num: int = 4096,
     seed: int = 0,
 ) -> dict[str, float]:
-    """Max |action difference| of the NumPy (and ONNX) policy vs vkhex.policy.load_policy."""
+    """Max |action difference| of the NumPy (and ONNX) policy vs vkhex.learn.policy.load_policy."""
     import jax
 
     from vkhex import deploy
@@ -260,7 +253,7 @@ def write_random_run(
 
     For tests and for trying the export / deploy pipeline before a policy is trained.
     The normalizer gets a random mean and std so that its export is exercised too.
-    env_config: the env ConfigDict (default vkhex.env.default_config()).
+    env_config: the env ConfigDict (default vkhex.sim.env.default_config()).
     """
     import dataclasses
 

@@ -18,20 +18,25 @@ A hobby servo takes a position / velocity command, not a torque; its inner veloc
 command into the joint torque MuJoCo applies.
 
 Every function is elementwise over joints: pass [J] arrays (J = 18 for the robot, leg-major
-hip/knee/ankle) or any broadcastable batch [..., J]. Gains are per joint type in config and
-expanded to J joints by `expand_joint_types`.
+hip/knee/ankle) or any broadcastable batch [..., J], NumPy float64 or jax.numpy float32
+(``vkhex.robot.xp``). Gains are per joint type in config and expanded to J joints (float64
+NumPy constants) by `expand_joint_types`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import dataclasses
+from collections.abc import Mapping, Sequence
+from types import ModuleType
+from typing import TYPE_CHECKING, Any, NamedTuple
 
-import jax
-import jax.numpy as jp
-import ml_collections
-from flax import struct
+import numpy as np
 
 from vkhex.constants import JOINTS_PER_LEG, NUM_LEGS
+from vkhex.robot.xp import Array, clip, namespace
+
+if TYPE_CHECKING:
+    import ml_collections
 
 
 def default_config() -> ml_collections.ConfigDict:
@@ -42,6 +47,8 @@ def default_config() -> ml_collections.ConfigDict:
     the SMC-vs-PD comparison); without noise a simulated PD improves without bound as its
     gain grows, which no hobby servo or noisy encoder allows.
     """
+    import ml_collections
+
     smc = ml_collections.ConfigDict(
         dict(
             # Weight of e in s; dimensionless. 1 makes s an error in rad.
@@ -86,95 +93,101 @@ def default_config() -> ml_collections.ConfigDict:
     return ml_collections.ConfigDict(dict(smc=smc, pd=pd))
 
 
-def expand_joint_types(
-    per_type: Sequence[float] | jax.Array, num_legs: int = NUM_LEGS
-) -> jax.Array:
+def expand_joint_types(per_type: Sequence[float], num_legs: int = NUM_LEGS) -> np.ndarray:
     """Tiles a (hip, knee, ankle) triple over legs, leg-major like JOINT_NAMES.
 
-    per_type: [len(JOINTS_PER_LEG)]. Returns [num_legs * len(JOINTS_PER_LEG)].
+    per_type: [len(JOINTS_PER_LEG)]. Returns [num_legs * len(JOINTS_PER_LEG)] float64.
     """
-    per_type = jp.asarray(per_type, dtype=jp.float32)
-    if per_type.shape != (len(JOINTS_PER_LEG),):
+    arr = np.asarray(per_type, dtype=np.float64)
+    if arr.shape != (len(JOINTS_PER_LEG),):
         raise ValueError(f"expected one value per joint type {JOINTS_PER_LEG}, got {per_type}")
-    return jp.tile(per_type, num_legs)
+    return np.tile(arr, num_legs)
 
 
-@struct.dataclass
+_SMC_GAINS = ("k_p", "k_i", "k_d", "lam", "eta1", "eta2", "phi", "k_v", "integral_limit")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
 class SMCParams:
     """Sliding-mode gains, each [J] (one per joint); units as in default_config()."""
 
-    k_p: jax.Array
-    k_i: jax.Array
-    k_d: jax.Array
-    lam: jax.Array
-    eta1: jax.Array
-    eta2: jax.Array
-    phi: jax.Array
-    k_v: jax.Array
-    integral_limit: jax.Array
-    edd_filter_tau: float = struct.field(pytree_node=False, default=0.01)
-    use_edd: bool = struct.field(pytree_node=False, default=False)
+    k_p: np.ndarray
+    k_i: np.ndarray
+    k_d: np.ndarray
+    lam: np.ndarray
+    eta1: np.ndarray
+    eta2: np.ndarray
+    phi: np.ndarray
+    k_v: np.ndarray
+    integral_limit: np.ndarray
+    edd_filter_tau: float = 0.01
+    use_edd: bool = False
 
     @classmethod
-    def from_config(cls, cfg: ml_collections.ConfigDict, num_legs: int = NUM_LEGS) -> SMCParams:
-        """cfg: the `smc` section of default_config()."""
-        names = ("k_p", "k_i", "k_d", "lam", "eta1", "eta2", "phi", "k_v", "integral_limit")
-        arrays = {n: expand_joint_types(cfg[n], num_legs) for n in names}
-        return cls(**arrays, edd_filter_tau=float(cfg.edd_filter_tau), use_edd=bool(cfg.use_edd))
-
-
-@struct.dataclass
-class PDParams:
-    """PD gains, each [J]: k_p N·m/rad, k_d N·m·s/rad."""
-
-    k_p: jax.Array
-    k_d: jax.Array
-
-    @classmethod
-    def from_config(cls, cfg: ml_collections.ConfigDict, num_legs: int = NUM_LEGS) -> PDParams:
-        """cfg: the `pd` section of default_config()."""
+    def from_config(cls, cfg: Mapping[str, Any], num_legs: int = NUM_LEGS) -> SMCParams:
+        """cfg: the `smc` section of default_config() (or of a bundle's plain dict)."""
+        arrays = {n: expand_joint_types(cfg[n], num_legs) for n in _SMC_GAINS}
         return cls(
-            k_p=expand_joint_types(cfg.k_p, num_legs), k_d=expand_joint_types(cfg.k_d, num_legs)
+            **arrays, edd_filter_tau=float(cfg["edd_filter_tau"]), use_edd=bool(cfg["use_edd"])
         )
 
 
-@struct.dataclass
-class SMCState:
+@dataclasses.dataclass(frozen=True, eq=False)
+class PDParams:
+    """PD gains, each [J]: k_p N·m/rad, k_d N·m·s/rad."""
+
+    k_p: np.ndarray
+    k_d: np.ndarray
+
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any], num_legs: int = NUM_LEGS) -> PDParams:
+        """cfg: the `pd` section of default_config()."""
+        return cls(
+            k_p=expand_joint_types(cfg["k_p"], num_legs),
+            k_d=expand_joint_types(cfg["k_d"], num_legs),
+        )
+
+
+class SMCState(NamedTuple):
     """Per-joint controller memory, carried in the env state.
 
     integral: [J] ∫ρ(λe) dτ, rad·s. prev_ed: [J] last ė, rad/s. edd: [J] filtered ë, rad/s².
     primed: [J] 1 once prev_ed holds a real sample (0 right after init / reset).
     """
 
-    integral: jax.Array
-    prev_ed: jax.Array
-    edd: jax.Array
-    primed: jax.Array
+    integral: Array
+    prev_ed: Array
+    edd: Array
+    primed: Array
+
+    def replace(self, **fields: Array) -> SMCState:
+        return self._replace(**fields)
 
 
-def smc_init(n: int) -> SMCState:
-    """Zero state for n joints."""
-    z = jp.zeros((n,), dtype=jp.float32)
+def smc_init(n: int, xp: ModuleType) -> SMCState:
+    """Zero state for n joints, in the backend's default float."""
+    z = xp.zeros((n,))
     return SMCState(integral=z, prev_ed=z, edd=z, primed=z)
 
 
-def rho(lam: jax.Array, e: jax.Array) -> jax.Array:
+def rho(lam: Array, e: Array) -> Array:
     """Eq. 7, ρ(λe) = λ tanh(λe). e: [..., J] rad."""
-    return lam * jp.tanh(lam * e)
+    return lam * namespace(e).tanh(lam * e)
 
 
 def _smc_velocity_command(
     params: SMCParams,
-    integral: jax.Array,
-    edd: jax.Array,
-    e: jax.Array,
-    ed: jax.Array,
-    qd_des: jax.Array,
-) -> jax.Array:
+    integral: Array,
+    edd: Array,
+    e: Array,
+    ed: Array,
+    qd_des: Array,
+    xp: ModuleType,
+) -> Array:
     """Eqs. 8-9 with sgn -> sat. Returns q̇_cmd [..., J] rad/s."""
     r = rho(params.lam, e)
     s = params.k_p * e + params.k_i * integral + params.k_d * ed
-    sat = jp.clip(s / params.phi, -1.0, 1.0)
+    sat = clip(s / params.phi, -1.0, 1.0, xp)
     edd_term = params.k_d * edd if params.use_edd else 0.0
     return (params.eta1 * sat + params.eta2 * s + params.k_i * r + edd_term) / params.k_p + qd_des
 
@@ -182,51 +195,53 @@ def _smc_velocity_command(
 def smc_torque(
     params: SMCParams,
     state: SMCState,
-    q_des: jax.Array,
-    qd_des: jax.Array,
-    q: jax.Array,
-    qd: jax.Array,
-    tau_max: jax.Array,
-    dt: float | jax.Array,
-) -> tuple[jax.Array, SMCState]:
+    q_des: Array,
+    qd_des: Array,
+    q: Array,
+    qd: Array,
+    tau_max: Array,
+    dt: float | Array,
+) -> tuple[Array, SMCState]:
     """One control step of the integral SMC through the servo velocity loop.
 
     q_des, q: [..., J] rad; qd_des, qd: [..., J] rad/s; tau_max: [..., J] N·m (> 0, may be
     randomized per joint); dt: controller period, s. Returns (tau [..., J] N·m with
     |tau| <= tau_max, new state).
     """
+    xp = namespace(q_des, qd_des, q, qd, tau_max, *state)
     e = q_des - q
     ed = qd_des - qd
 
     a = dt / (params.edd_filter_tau + dt)
-    edd_raw = jp.where(state.primed > 0, (ed - state.prev_ed) / dt, 0.0)
+    edd_raw = xp.where(state.primed > 0, (ed - state.prev_ed) / dt, 0.0)
     edd = state.edd + a * (edd_raw - state.edd)
 
     # Conditional integration: while the servo is saturated in the direction the integral
     # would push, integrating only stores error the actuator cannot act on (windup).
     r = rho(params.lam, e)
-    trial = jp.clip(state.integral + r * dt, -params.integral_limit, params.integral_limit)
-    tau_trial = params.k_v * (_smc_velocity_command(params, trial, edd, e, ed, qd_des) - qd)
-    winding = (jp.abs(tau_trial) > tau_max) & (jp.sign(r) == jp.sign(tau_trial))
-    integral = jp.where(winding, state.integral, trial)
+    trial = clip(state.integral + r * dt, -params.integral_limit, params.integral_limit, xp)
+    tau_trial = params.k_v * (_smc_velocity_command(params, trial, edd, e, ed, qd_des, xp) - qd)
+    winding = (xp.abs(tau_trial) > tau_max) & (xp.sign(r) == xp.sign(tau_trial))
+    integral = xp.where(winding, state.integral, trial)
 
-    tau_raw = params.k_v * (_smc_velocity_command(params, integral, edd, e, ed, qd_des) - qd)
-    tau = jp.clip(tau_raw, -tau_max, tau_max)
-    new_state = SMCState(integral=integral, prev_ed=ed, edd=edd, primed=jp.ones_like(state.primed))
+    tau_raw = params.k_v * (_smc_velocity_command(params, integral, edd, e, ed, qd_des, xp) - qd)
+    tau = clip(tau_raw, -tau_max, tau_max, xp)
+    new_state = SMCState(integral=integral, prev_ed=ed, edd=edd, primed=xp.ones_like(state.primed))
     return tau, new_state
 
 
 def pd_torque(
     params: PDParams,
-    q_des: jax.Array,
-    qd_des: jax.Array,
-    q: jax.Array,
-    qd: jax.Array,
-    tau_max: jax.Array,
-) -> jax.Array:
+    q_des: Array,
+    qd_des: Array,
+    q: Array,
+    qd: Array,
+    tau_max: Array,
+) -> Array:
     """PD baseline, tau = k_p (q_des - q) + k_d (q̇_des - q̇), clipped to ±tau_max.
 
     Shapes and units as smc_torque. Returns tau [..., J] N·m.
     """
+    xp = namespace(q_des, qd_des, q, qd, tau_max)
     tau = params.k_p * (q_des - q) + params.k_d * (qd_des - qd)
-    return jp.clip(tau, -tau_max, tau_max)
+    return clip(tau, -tau_max, tau_max, xp)

@@ -29,24 +29,36 @@ With both, the foot speed stays below a bound set by ``step_length_max``, the
 step height and the shortest swing (``duty_min * T``); ``tests/test_trajectory.py``
 derives it and drives random action sequences against it.
 
-Everything here is for one robot (six legs); vmap over environments.
+Everything here is for one robot (six legs, broadcast: no per-leg loop or vmap) and runs
+on NumPy float64 (the robot, ``vkhex.deploy``) and jax.numpy float32 (the MJX env, jitted)
+alike: the namespace comes from the inputs (``vkhex.robot.xp``); vmap over environments.
 """
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jp
-import ml_collections
-from flax import struct
+import dataclasses
+from collections.abc import Mapping
+from types import ModuleType
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from vkhex import layout
 from vkhex.constants import NUM_LEGS
+from vkhex.robot.xp import Array, clip, float_dtype, namespace, set_at
+
+if TYPE_CHECKING:
+    import ml_collections
 
 ACTION_SIZE = 1 + (NUM_LEGS - 1) + 1  # duty, offsets of legs 2..6, step length
 
 
 def default_config() -> ml_collections.ConfigDict:
-    """Gait planner config. The paper gives none of these numbers; each is a vkhex choice."""
+    """Gait planner config. The paper gives none of these numbers; each is a vkhex choice.
+
+    (ml_collections is imported here, not at the top: the robot runtime takes its config from
+    the deploy bundle and never calls this.)
+    """
+    import ml_collections
+
     cfg = ml_collections.ConfigDict()
     # Gait cycle T_sw + T_st, s. Not in the paper's action (SPEC §2); the body
     # speed then follows from v = s / T_st. Measured (nominal model, SMC): at
@@ -117,7 +129,7 @@ def default_config() -> ml_collections.ConfigDict:
     return cfg
 
 
-def _optional_float(x) -> float | None:
+def _optional_float(x: Any) -> float | None:
     return None if x is None else float(x)
 
 
@@ -127,7 +139,7 @@ def _latch_mean(latch: str) -> bool:
     return latch == "mean"
 
 
-@struct.dataclass
+@dataclasses.dataclass(frozen=True)
 class GaitParams:
     """Static gait planner parameters (see ``default_config``).
 
@@ -135,16 +147,16 @@ class GaitParams:
     range of P_swing, in (0, 1). step_length_max: m.
     """
 
-    cycle_time: float = struct.field(pytree_node=False)
-    offset_slew_rate: float = struct.field(pytree_node=False)
-    duty_min: float = struct.field(pytree_node=False)
-    duty_max: float = struct.field(pytree_node=False)
-    step_length_max: float = struct.field(pytree_node=False)
-    offset_seam: float = struct.field(pytree_node=False, default=0.0)
-    live_support_speed: bool = struct.field(pytree_node=False, default=False)
-    latch_mean: bool = struct.field(pytree_node=False, default=False)
-    step_residual: float | None = struct.field(pytree_node=False, default=None)
-    offset_prior: str | None = struct.field(pytree_node=False, default=None)
+    cycle_time: float
+    offset_slew_rate: float
+    duty_min: float
+    duty_max: float
+    step_length_max: float
+    offset_seam: float = 0.0
+    live_support_speed: bool = False
+    latch_mean: bool = False
+    step_residual: float | None = None
+    offset_prior: str | None = None
 
     @property
     def offset_center(self) -> tuple[float, ...]:
@@ -152,14 +164,16 @@ class GaitParams:
         return layout.offset_center(self.offset_seam, self.offset_prior)
 
     @classmethod
-    def from_config(cls, cfg: ml_collections.ConfigDict) -> GaitParams:
-        """Builds and validates params; raises ValueError on an unsafe config."""
+    def from_config(cls, cfg: Mapping[str, Any]) -> GaitParams:
+        """cfg: the env config's ``gait`` section (a ConfigDict, or the plain dict of a
+        deploy bundle; keys added after the first bundles default to the first mapping).
+        Raises ValueError on an unsafe config."""
         params = cls(
-            cycle_time=float(cfg.cycle_time),
-            offset_slew_rate=float(cfg.offset_slew_rate),
-            duty_min=float(cfg.duty_min),
-            duty_max=float(cfg.duty_max),
-            step_length_max=float(cfg.step_length_max),
+            cycle_time=float(cfg["cycle_time"]),
+            offset_slew_rate=float(cfg["offset_slew_rate"]),
+            duty_min=float(cfg["duty_min"]),
+            duty_max=float(cfg["duty_max"]),
+            step_length_max=float(cfg["step_length_max"]),
             offset_seam=float(cfg.get("offset_seam", 0.0)),
             live_support_speed=bool(cfg.get("live_support_speed", False)),
             latch_mean=_latch_mean(cfg.get("latch", "instant")),
@@ -194,8 +208,7 @@ class GaitParams:
         return 1.0 / self.cycle_time + self.offset_slew_rate
 
 
-@struct.dataclass
-class GaitCommand:
+class GaitCommand(NamedTuple):
     """What the gait planner is asked for, for one robot.
 
     duty: [] P_swing = T_sw / T (clipped to [duty_min, duty_max] when latched).
@@ -205,14 +218,13 @@ class GaitCommand:
         (a unit vector; a longer one is scaled down to unit length).
     """
 
-    duty: jax.Array
-    offsets: jax.Array
-    step_length: jax.Array
-    heading: jax.Array
+    duty: Array
+    offsets: Array
+    step_length: Array
+    heading: Array
 
 
-@struct.dataclass
-class GaitState:
+class GaitState(NamedTuple):
     """Gait planner state for one robot; per-leg arrays in ``constants.LEGS`` order.
 
     clock: [NUM_LEGS] c_i ∈ [0, 1), cycles.
@@ -231,49 +243,58 @@ class GaitState:
         steps since the leg's last lift-off (``latch = "mean"``).
     """
 
-    clock: jax.Array
-    offsets: jax.Array
-    duty: jax.Array
-    touchdown: jax.Array
-    liftoff: jax.Array
-    support: jax.Array
-    support_velocity: jax.Array
-    command_sum: jax.Array
+    clock: Array
+    offsets: Array
+    duty: Array
+    touchdown: Array
+    liftoff: Array
+    support: Array
+    support_velocity: Array
+    command_sum: Array
+
+    def replace(self, **fields: Array) -> GaitState:
+        return self._replace(**fields)
 
 
-# The table is declared once, in pure Python, for this planner and the NumPy runtime.
+# The table is declared once, in pure Python (vkhex/layout.py).
 RHYTHMIC_GAITS = layout.RHYTHMIC_GAITS
 
 
-def wrap01(x: jax.Array) -> jax.Array:
+def wrap01(x: Array) -> Array:
     """x mod 1 into [0, 1), guarding the float case where x - floor(x) rounds to 1."""
-    r = x - jp.floor(x)
-    return jp.where(r >= 1.0, r - 1.0, r)
+    xp = namespace(x)
+    r = x - xp.floor(x)
+    return xp.where(r >= 1.0, r - 1.0, r)
 
 
-def _wrap_half(x: jax.Array) -> jax.Array:
+def _wrap_half(x: Array) -> Array:
     """x mod 1 into [-1/2, 1/2): the signed shortest way round the circle, cycles."""
-    return x - jp.floor(x + 0.5)
+    return x - namespace(x).floor(x + 0.5)
 
 
-def _full_offsets(cmd: GaitCommand) -> jax.Array:
+def _full_offsets(cmd: GaitCommand) -> Array:
     """[NUM_LEGS] commanded offsets with leg 1's fixed 0, wrapped into [0, 1)."""
-    offsets = jp.asarray(cmd.offsets)
-    return jp.concatenate([jp.zeros((1,), offsets.dtype), wrap01(offsets)])
+    xp = namespace(cmd.offsets)
+    offsets = xp.asarray(cmd.offsets)
+    return xp.concatenate([xp.zeros((1,), offsets.dtype), wrap01(offsets)])
 
 
-def _touchdown(cmd: GaitCommand, params: GaitParams) -> jax.Array:
+def _touchdown(cmd: GaitCommand, params: GaitParams, xp: ModuleType) -> Array:
     """[2] touchdown xy offset, m, from a command, clipped to the configured ranges."""
-    s = jp.clip(cmd.step_length, 0.0, params.step_length_max)
-    heading = jp.asarray(cmd.heading)
+    s = clip(cmd.step_length, 0.0, params.step_length_max, xp)
+    heading = xp.asarray(cmd.heading)
     # Scaling down (never up) keeps |touchdown| <= step_length_max / 2 without a
     # division by zero for a zero heading.
-    heading = heading / jp.maximum(1.0, jp.linalg.norm(heading))
+    heading = heading / xp.maximum(1.0, xp.linalg.norm(heading))
     return 0.5 * s * heading
 
 
-def _duty(cmd: GaitCommand, params: GaitParams) -> jax.Array:
-    return jp.clip(cmd.duty, params.duty_min, params.duty_max)
+def _duty(cmd: GaitCommand, params: GaitParams, xp: ModuleType) -> Array:
+    return clip(cmd.duty, params.duty_min, params.duty_max, xp)
+
+
+def _command_namespace(cmd: GaitCommand) -> ModuleType:
+    return namespace(cmd.duty, cmd.offsets, cmd.step_length, cmd.heading)
 
 
 def init_state(cmd: GaitCommand, params: GaitParams) -> GaitState:
@@ -282,30 +303,31 @@ def init_state(cmd: GaitCommand, params: GaitParams) -> GaitState:
     Every leg steps in place until its first lift-off, where it takes the command.
     Args: cmd, one robot's command. Returns GaitState (shapes in its docstring).
     """
+    xp = _command_namespace(cmd)
     offsets = _full_offsets(cmd)
-    zeros = jp.zeros((NUM_LEGS, 2), offsets.dtype)
+    zeros = xp.zeros((NUM_LEGS, 2), offsets.dtype)
     return GaitState(
         clock=offsets,
         offsets=offsets,
-        duty=jp.full((NUM_LEGS,), _duty(cmd, params), offsets.dtype),
+        duty=xp.full((NUM_LEGS,), _duty(cmd, params, xp), offsets.dtype),
         touchdown=zeros,
         liftoff=zeros,
         support=zeros,
         support_velocity=zeros,
-        command_sum=jp.zeros((NUM_LEGS, 4)),
+        command_sum=xp.zeros((NUM_LEGS, 4)),
     )
 
 
-def _support_velocity(touchdown: jax.Array, duty: jax.Array, params: GaitParams) -> jax.Array:
+def _support_velocity(touchdown: Array, duty: Array, params: GaitParams) -> Array:
     """[NUM_LEGS, 2] m/s: a support from +touchdown to -touchdown in T_st = (1 - P) T."""
     return -2.0 * touchdown / ((1.0 - duty)[:, None] * params.cycle_time)
 
 
-def _hold_in_reach(xy: jax.Array, params: GaitParams) -> jax.Array:
+def _hold_in_reach(xy: Array, params: GaitParams, xp: ModuleType) -> Array:
     """Scales [NUM_LEGS, 2] offsets down to |xy| <= step_length_max / 2."""
     reach = 0.5 * params.step_length_max
-    norm = jp.linalg.norm(xy, axis=-1, keepdims=True)
-    return xy * jp.minimum(1.0, reach / jp.maximum(norm, 1e-12))
+    norm = xp.linalg.norm(xy, axis=-1, keepdims=True)
+    return xy * xp.minimum(1.0, reach / xp.maximum(norm, 1e-12))
 
 
 def step(state: GaitState, cmd: GaitCommand, params: GaitParams, dt: float) -> GaitState:
@@ -315,11 +337,11 @@ def step(state: GaitState, cmd: GaitCommand, params: GaitParams, dt: float) -> G
     call); at the physics rate it is ~0.005.
     Args: state, cmd for one robot; dt in s. Returns the next GaitState.
     """
+    xp = namespace(state.clock, *cmd)
     ref = wrap01(state.clock[0] + dt / params.cycle_time)
     max_slew = params.offset_slew_rate * dt
-    slew = jp.clip(_wrap_half(_full_offsets(cmd) - state.offsets), -max_slew, max_slew)
-    offsets = wrap01(state.offsets + slew)
-    offsets = offsets.at[0].set(0.0)
+    slew = clip(_wrap_half(_full_offsets(cmd) - state.offsets), -max_slew, max_slew, xp)
+    offsets = set_at(wrap01(state.offsets + slew), 0, 0.0)
     clock = wrap01(ref + offsets)
     # Every clock moves forward by at least dt * (1/T - slew rate) > 0 and by less
     # than a cycle, so a decrease is exactly a wrap, i.e. this leg's lift-off.
@@ -327,10 +349,10 @@ def step(state: GaitState, cmd: GaitCommand, params: GaitParams, dt: float) -> G
     # Clock advance in cycles (a wrap is a lift-off), and the support's time base:
     # the support moves as the leg's clock does, so under a constant command it is
     # exactly eq. 5's +touchdown -> -touchdown over c in [P, 1).
-    advance = jp.where(lift, clock + 1.0 - state.clock, clock - state.clock)
-    new_td = jp.broadcast_to(_touchdown(cmd, params)[None, :], state.touchdown.shape)
-    new_duty = jp.full(state.duty.shape, _duty(cmd, params))
-    this = jp.concatenate([new_duty[:, None], new_td, jp.ones_like(new_duty)[:, None]], axis=-1)
+    advance = xp.where(lift, clock + 1.0 - state.clock, clock - state.clock)
+    new_td = xp.broadcast_to(_touchdown(cmd, params, xp)[None, :], state.touchdown.shape)
+    new_duty = xp.full(state.duty.shape, _duty(cmd, params, xp))
+    this = xp.concatenate([new_duty[:, None], new_td, xp.ones_like(new_duty)[:, None]], axis=-1)
     summed = state.command_sum + this
     if params.latch_mean:  # the mean since the last lift-off, this step included
         latch_duty = summed[:, 0] / summed[:, 3]
@@ -341,9 +363,9 @@ def step(state: GaitState, cmd: GaitCommand, params: GaitParams, dt: float) -> G
     end_of_support = (
         state.support + state.support_velocity * ((1.0 - state.clock) * params.cycle_time)[:, None]
     )
-    liftoff = jp.where(lift[:, None], _hold_in_reach(end_of_support, params), state.liftoff)
-    touchdown = jp.where(lift[:, None], latch_td, state.touchdown)
-    duty = jp.where(lift, latch_duty, state.duty)
+    liftoff = xp.where(lift[:, None], _hold_in_reach(end_of_support, params, xp), state.liftoff)
+    touchdown = xp.where(lift[:, None], latch_td, state.touchdown)
+    duty = xp.where(lift, latch_duty, state.duty)
     rate_source = new_td if params.live_support_speed else touchdown
     support_velocity = _support_velocity(rate_source, duty, params)
     # Touch-down (clock crosses P): the support starts at the touchdown point and has
@@ -351,8 +373,8 @@ def step(state: GaitState, cmd: GaitCommand, params: GaitParams, dt: float) -> G
     touch = (state.clock < state.duty) & (clock >= duty) & ~lift
     moved = state.support + support_velocity * (advance * params.cycle_time)[:, None]
     landed = touchdown + support_velocity * ((clock - duty) * params.cycle_time)[:, None]
-    support = jp.where(touch[:, None], landed, moved)
-    support = jp.where((clock >= duty)[:, None], _hold_in_reach(support, params), state.support)
+    support = xp.where(touch[:, None], landed, moved)
+    support = xp.where((clock >= duty)[:, None], _hold_in_reach(support, params, xp), state.support)
     return GaitState(
         clock=clock,
         offsets=offsets,
@@ -361,53 +383,55 @@ def step(state: GaitState, cmd: GaitCommand, params: GaitParams, dt: float) -> G
         liftoff=liftoff,
         support=support,
         support_velocity=support_velocity,
-        command_sum=jp.where(lift[:, None], 0.0, summed),
+        command_sum=xp.where(lift[:, None], 0.0, summed),
     )
 
 
-def duty_factor(state: GaitState) -> jax.Array:
+def duty_factor(state: GaitState) -> Array:
     """[NUM_LEGS] latched P_swing of each leg."""
     return state.duty
 
 
-def in_swing(state: GaitState) -> jax.Array:
+def in_swing(state: GaitState) -> Array:
     """[NUM_LEGS] bool, True where the leg is in swing (c < P)."""
     return state.clock < state.duty
 
 
-def in_support(state: GaitState) -> jax.Array:
+def in_support(state: GaitState) -> Array:
     """[NUM_LEGS] bool, True where the leg is in support (c >= P)."""
     return ~in_swing(state)
 
 
-def leg_tau(state: GaitState) -> jax.Array:
+def leg_tau(state: GaitState) -> Array:
     """[NUM_LEGS] progress τ ∈ [0, 1) within the current swing or support."""
+    xp = namespace(state.clock)
     c, p = state.clock, state.duty
-    tau = jp.where(c < p, c / p, (c - p) / (1.0 - p))
-    return jp.clip(tau, 0.0, jp.nextafter(jp.ones((), tau.dtype), 0.0))
+    tau = xp.where(c < p, c / p, (c - p) / (1.0 - p))
+    return clip(tau, 0.0, xp.nextafter(xp.ones((), tau.dtype), 0.0), xp)
 
 
-def leg_phase(state: GaitState) -> jax.Array:
+def leg_phase(state: GaitState) -> Array:
     """[NUM_LEGS] paper phase φ ∈ [0, 2): [0, 1) swing, [1, 2) support."""
-    return jp.where(in_swing(state), 0.0, 1.0) + leg_tau(state)
+    return namespace(state.clock).where(in_swing(state), 0.0, 1.0) + leg_tau(state)
 
 
-def leg_phase_rate(state: GaitState, params: GaitParams) -> jax.Array:
+def leg_phase_rate(state: GaitState, params: GaitParams) -> Array:
     """[NUM_LEGS] dφ/dt, 1/s, at the nominal clock rate 1/T.
 
     Offset slewing changes a clock's rate by at most ±offset_slew_rate, which this
     ignores (it is meant as a feed-forward term).
     """
-    return (1.0 / params.cycle_time) / jp.where(in_swing(state), state.duty, 1.0 - state.duty)
+    xp = namespace(state.clock)
+    return (1.0 / params.cycle_time) / xp.where(in_swing(state), state.duty, 1.0 - state.duty)
 
 
-def feedforward_step(speed: jax.Array, duty: jax.Array, params: GaitParams) -> jax.Array:
+def feedforward_step(speed: Array | float, duty: Array | float, params: GaitParams) -> Array:
     """[] m: the step that walks at ``speed`` m/s with duty P_swing, s = v (1 - P) T."""
     return speed * (1.0 - duty) * params.cycle_time
 
 
 def action_to_command(
-    action: jax.Array, heading: jax.Array, params: GaitParams, speed: jax.Array | float = 0.0
+    action: Array, heading: Array, params: GaitParams, speed: Array | float = 0.0
 ) -> GaitCommand:
     """Maps a policy action to a command.
 
@@ -419,7 +443,8 @@ def action_to_command(
     ``offset_prior`` gait's), step length onto [0, step_length_max] m, or with
     ``step_residual`` r to feedforward_step + a r.
     """
-    a = jp.clip(action, -1.0, 1.0)
+    xp = namespace(action, heading, speed)
+    a = clip(xp.asarray(action), -1.0, 1.0, xp)
     u = 0.5 * (a + 1.0)
     duty = params.duty_min + u[0] * (params.duty_max - params.duty_min)
     if params.step_residual is None:
@@ -428,56 +453,81 @@ def action_to_command(
         step_length = feedforward_step(speed, duty, params) + a[NUM_LEGS] * params.step_residual
     return GaitCommand(
         duty=duty,
-        offsets=wrap01(jp.asarray(params.offset_center) + 0.5 * a[1:NUM_LEGS]),
+        offsets=wrap01(xp.asarray(params.offset_center) + 0.5 * a[1:NUM_LEGS]),
         step_length=step_length,
-        heading=jp.asarray(heading),
+        heading=xp.asarray(heading),
     )
 
 
-def command_to_action(
-    cmd: GaitCommand, params: GaitParams, speed: jax.Array | float = 0.0
-) -> jax.Array:
+def command_to_action(cmd: GaitCommand, params: GaitParams, speed: Array | float = 0.0) -> Array:
     """Inverse of ``action_to_command``: [ACTION_SIZE] action in [-1, 1] (offsets in [-1, 1)).
 
     A command outside the configured ranges is clipped to them; speed as there.
     """
+    xp = namespace(*cmd, speed)
     duty_span = max(params.duty_max - params.duty_min, 1e-12)
-    duty_clipped = jp.clip(cmd.duty, params.duty_min, params.duty_max)
+    duty_clipped = clip(cmd.duty, params.duty_min, params.duty_max, xp)
     duty = (duty_clipped - params.duty_min) / duty_span
-    step = jp.clip(cmd.step_length, 0.0, params.step_length_max)
+    step = clip(cmd.step_length, 0.0, params.step_length_max, xp)
     if params.step_residual is None:
         length = step / max(params.step_length_max, 1e-12)
     else:
         residual = (step - feedforward_step(speed, duty_clipped, params)) / params.step_residual
-        length = 0.5 * (jp.clip(residual, -1.0, 1.0) + 1.0)
-    u = jp.concatenate(
+        length = 0.5 * (clip(residual, -1.0, 1.0, xp) + 1.0)
+    u = xp.concatenate(
         [
-            jp.atleast_1d(duty),
-            wrap01(jp.asarray(cmd.offsets) - jp.asarray(params.offset_center) + 0.5),
-            jp.atleast_1d(length),
+            xp.atleast_1d(duty),
+            wrap01(xp.asarray(cmd.offsets) - xp.asarray(params.offset_center) + 0.5),
+            xp.atleast_1d(length),
         ]
     )
     return 2.0 * u - 1.0
 
 
-def rhythmic_command(name: str, step_length: float | jax.Array, heading: jax.Array) -> GaitCommand:
+def rhythmic_command(name: str, step_length: Array | float, heading: Array) -> GaitCommand:
     """The fixed command of a rhythmic gait in ``RHYTHMIC_GAITS`` (tripod, quadruped, wave).
 
-    step_length: m. heading: [2] body-frame unit xy direction.
+    step_length: m. heading: [2] body-frame unit xy direction; its backend (NumPy or JAX)
+    is the command's, in the backend's default float.
     """
+    xp = namespace(step_length, heading)
+    dtype = float_dtype(xp)
     duty, offsets = RHYTHMIC_GAITS[name]
     return GaitCommand(
-        duty=jp.asarray(duty, jp.float32),
-        offsets=jp.asarray(offsets, jp.float32),
-        step_length=jp.asarray(step_length, jp.float32),
-        heading=jp.asarray(heading, jp.float32),
+        duty=xp.asarray(duty, dtype),
+        offsets=xp.asarray(offsets, dtype),
+        step_length=xp.asarray(step_length, dtype),
+        heading=xp.asarray(heading, dtype),
     )
 
 
-def heading_from_velocity(velocity: jax.Array, min_speed: float) -> jax.Array:
-    """[2] unit xy direction of a body-frame velocity [..., 2+] m/s; +x below min_speed m/s."""
-    v = jp.asarray(velocity)[..., :2]
-    speed = jp.linalg.norm(v, axis=-1, keepdims=True)
-    forward = jp.zeros_like(v).at[..., 0].set(1.0)
-    safe = jp.maximum(speed, max(min_speed, 1e-9))
-    return jp.where(speed > min_speed, v / safe, forward)
+def rhythmic_action(name: str, speed: float, params: GaitParams, xp: ModuleType) -> Array:
+    """[ACTION_SIZE] fixed action of a rhythmic gait walking at ``speed`` m/s along +x.
+
+    The planner's speed is v = s / T_st with T_st = (1 - P_swing) T (SPEC §2), so the
+    step length is s = v (1 - P_swing) T; with ``step_residual`` the action is the
+    residual on that step, so the command must then be ``speed``. Raises ValueError
+    when the step would exceed step_length_max.
+    """
+    duty, _ = RHYTHMIC_GAITS[name]
+    step_length = feedforward_step(speed, duty, params)
+    if step_length > params.step_length_max + 1e-9:
+        raise ValueError(
+            f"{name} at {speed} m/s needs a {step_length:.3f} m step, over "
+            f"step_length_max {params.step_length_max} m"
+        )
+    cmd = rhythmic_command(name, step_length, xp.asarray([1.0, 0.0]))
+    return command_to_action(cmd, params, speed)
+
+
+def heading(velocity: Array) -> Array:
+    """[2] unit xy direction of a body-frame velocity [3] m/s; +x below 1e-6 m/s."""
+    xp = namespace(velocity)
+    v = velocity[:2]
+    n = xp.linalg.norm(v)
+    return xp.where(n > 1e-6, v / xp.maximum(n, 1e-6), xp.asarray([1.0, 0.0]))
+
+
+def planar_speed(velocity: Array) -> Array:
+    """[] |v_xy| of a body-frame velocity [3], m/s (the input of ``step_residual``)."""
+    return namespace(velocity).linalg.norm(velocity[:2])

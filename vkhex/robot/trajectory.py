@@ -16,25 +16,30 @@ the gait planner (``vkhex.gait``):
   ``touchdown (1 - 2τ)``, from +s/2 back to -s/2; see ``gait.GaitState``),
   ``z = -δ sin(πτ) - η δ sin(2πτ)`` (eq. 5, the "virtual depth").
 
-``foot_offset`` is written for one leg; ``foot_offsets`` vmaps it over a gait state.
-Time derivatives are exact (forward-mode through the same expressions) and use
-the gait planner's nominal phase rate, which ignores offset slewing.
+``foot_offset`` broadcasts over any leading axes (legs, samples); ``foot_offsets`` applies
+it to a gait state's six legs. Time derivatives are the exact derivatives of the same
+profiles (tested against autodiff) at the gait planner's nominal phase rate, which ignores
+offset slewing. NumPy and jax.numpy inputs alike (``vkhex.robot.xp``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
-
-import jax
-import jax.numpy as jp
-import ml_collections
-from flax import struct
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
 
 from vkhex.robot import gait
+from vkhex.robot.xp import Array, namespace
+
+if TYPE_CHECKING:
+    import ml_collections
 
 
 def default_config() -> ml_collections.ConfigDict:
     """Foot trajectory config; δ and η are the paper's (Fig. 6)."""
+    import ml_collections
+
     cfg = ml_collections.ConfigDict()
     # Step height h, m. Eq. 3 prints "h is the step length"; h scales the vertical
     # profile, so it is the step height. The paper gives no value: 0.06 m clears
@@ -46,97 +51,123 @@ def default_config() -> ml_collections.ConfigDict:
     return cfg
 
 
-@struct.dataclass
+@dataclasses.dataclass(frozen=True)
 class TrajectoryParams:
     """Static foot trajectory parameters. step_height h, m; delta δ, m; eta η, 1."""
 
-    step_height: float = struct.field(pytree_node=False)
-    delta: float = struct.field(pytree_node=False)
-    eta: float = struct.field(pytree_node=False)
+    step_height: float
+    delta: float
+    eta: float
 
     @classmethod
-    def from_config(cls, cfg: ml_collections.ConfigDict) -> TrajectoryParams:
-        return cls(step_height=float(cfg.step_height), delta=float(cfg.delta), eta=float(cfg.eta))
+    def from_config(cls, cfg: Mapping[str, Any]) -> TrajectoryParams:
+        """cfg: the env config's ``trajectory`` section."""
+        return cls(
+            step_height=float(cfg["step_height"]), delta=float(cfg["delta"]), eta=float(cfg["eta"])
+        )
 
 
-def swing_profile(tau: jax.Array) -> tuple[jax.Array, jax.Array]:
+def swing_profile(tau: Array) -> tuple[Array, Array]:
     """Normalized swing profiles (eq. 4) at τ [...] ∈ [0, 1].
 
     Returns (horizontal [...] from 0 to 1, vertical [...] from 0 up to 1 at τ = 1/2
     and back to 0).
     """
-    horizontal = tau - jp.sin(2.0 * math.pi * tau) / (2.0 * math.pi)
-    u = 2.0 * (tau - jp.sin(4.0 * math.pi * tau) / (4.0 * math.pi)) - 1.0
+    xp = namespace(tau)
+    horizontal = tau - xp.sin(2.0 * math.pi * tau) / (2.0 * math.pi)
+    u = 2.0 * (tau - xp.sin(4.0 * math.pi * tau) / (4.0 * math.pi)) - 1.0
     # u rises monotonically from -1 to 1 with u(1/2) = 0, so sgn(1/2 - τ) u = -|u|:
     # the same function as eq. 4 without a sgn(0) case at the apex.
-    vertical = 1.0 - jp.abs(u)
+    vertical = 1.0 - xp.abs(u)
     return horizontal, vertical
 
 
-def support_profile(tau: jax.Array, params: TrajectoryParams) -> jax.Array:
+def swing_profile_rate(tau: Array) -> tuple[Array, Array]:
+    """d/dτ of ``swing_profile`` at τ [...] ∈ [0, 1]: (horizontal [...], vertical [...])."""
+    xp = namespace(tau)
+    u = 2.0 * (tau - xp.sin(4.0 * math.pi * tau) / (4.0 * math.pi)) - 1.0
+    horizontal = 1.0 - xp.cos(2.0 * math.pi * tau)
+    vertical = -xp.sign(u) * 2.0 * (1.0 - xp.cos(4.0 * math.pi * tau))
+    return horizontal, vertical
+
+
+def support_profile(tau: Array, params: TrajectoryParams) -> Array:
     """Support height (eq. 5) at τ [...] ∈ [0, 1], m; 0 at both ends, negative between."""
-    return -params.delta * jp.sin(math.pi * tau) - params.eta * params.delta * jp.sin(
+    xp = namespace(tau)
+    return -params.delta * xp.sin(math.pi * tau) - params.eta * params.delta * xp.sin(
         2.0 * math.pi * tau
     )
 
 
-def foot_offset(
-    phi: jax.Array,
-    liftoff: jax.Array,
-    touchdown: jax.Array,
-    support: jax.Array,
-    params: TrajectoryParams,
-) -> jax.Array:
-    """Target foot offset of one leg from its nominal foothold.
+def support_profile_rate(tau: Array, params: TrajectoryParams) -> Array:
+    """d/dτ of ``support_profile`` at τ [...], m."""
+    xp = namespace(tau)
+    return (
+        -math.pi
+        * params.delta
+        * (xp.cos(math.pi * tau) + 2.0 * params.eta * xp.cos(2.0 * math.pi * tau))
+    )
 
-    phi: [] paper phase φ ∈ [0, 2) ([0, 1) swing, [1, 2) support).
-    liftoff, touchdown, support: [2] body-frame xy offsets, m (see ``gait.GaitState``).
-    Returns [3] body-frame offset, m.
+
+def foot_offset(
+    phi: Array, liftoff: Array, touchdown: Array, support: Array, params: TrajectoryParams
+) -> Array:
+    """Target foot offset from the nominal foothold.
+
+    phi: [...] paper phase φ ∈ [0, 2) ([0, 1) swing, [1, 2) support).
+    liftoff, touchdown, support: [..., 2] body-frame xy offsets, m (see ``gait.GaitState``).
+    Returns [..., 3] body-frame offset, m.
     """
+    xp = namespace(phi, liftoff, touchdown, support)
     swing = phi < 1.0
-    tau = jp.where(swing, phi, phi - 1.0)
+    tau = xp.where(swing, phi, phi - 1.0)
     horizontal, vertical = swing_profile(tau)
-    xy_swing = liftoff + (touchdown - liftoff) * horizontal
-    xy = jp.where(swing, xy_swing, support)
-    z = jp.where(swing, params.step_height * vertical, support_profile(tau, params))
-    return jp.concatenate([xy, z[None]])
+    xy_swing = liftoff + (touchdown - liftoff) * horizontal[..., None]
+    xy = xp.where(swing[..., None], xy_swing, support)
+    z = xp.where(swing, params.step_height * vertical, support_profile(tau, params))
+    return xp.concatenate([xy, z[..., None]], axis=-1)
 
 
 def foot_velocity(
-    phi: jax.Array,
-    phi_rate: jax.Array,
-    liftoff: jax.Array,
-    touchdown: jax.Array,
-    support: jax.Array,
-    support_velocity: jax.Array,
+    phi: Array,
+    phi_rate: Array,
+    liftoff: Array,
+    touchdown: Array,
+    support_velocity: Array,
     params: TrajectoryParams,
-) -> jax.Array:
-    """[3] body-frame foot target velocity, m/s, of one leg; phi_rate: [] dφ/dt, 1/s;
-    support_velocity: [2] m/s, the support foot's horizontal velocity."""
-    _, velocity = jax.jvp(
-        lambda p: foot_offset(p, liftoff, touchdown, support, params), (phi,), (phi_rate,)
+) -> Array:
+    """[..., 3] body-frame foot target velocity, m/s: the time derivative of ``foot_offset``
+    at dφ/dt = phi_rate [...] 1/s, plus the support foot's horizontal motion,
+    support_velocity [..., 2] m/s (liftoff, touchdown as there)."""
+    xp = namespace(phi, phi_rate, liftoff, touchdown, support_velocity)
+    swing = phi < 1.0
+    tau = xp.where(swing, phi, phi - 1.0)
+    d_horizontal, d_vertical = swing_profile_rate(tau)
+    xy = xp.where(
+        swing[..., None],
+        (touchdown - liftoff) * (d_horizontal * phi_rate)[..., None],
+        support_velocity,
     )
-    in_support = phi >= 1.0
-    return velocity + jp.where(in_support, jp.append(support_velocity, 0.0), 0.0)
+    z = phi_rate * xp.where(
+        swing, params.step_height * d_vertical, support_profile_rate(tau, params)
+    )
+    return xp.concatenate([xy, z[..., None]], axis=-1)
 
 
-def foot_offsets(state: gait.GaitState, params: TrajectoryParams) -> jax.Array:
+def foot_offsets(state: gait.GaitState, params: TrajectoryParams) -> Array:
     """[NUM_LEGS, 3] body-frame target offsets from the nominal footholds, m."""
-    return jax.vmap(foot_offset, in_axes=(0, 0, 0, 0, None))(
-        gait.leg_phase(state), state.liftoff, state.touchdown, state.support, params
-    )
+    return foot_offset(gait.leg_phase(state), state.liftoff, state.touchdown, state.support, params)
 
 
 def foot_velocities(
     state: gait.GaitState, gait_params: gait.GaitParams, params: TrajectoryParams
-) -> jax.Array:
+) -> Array:
     """[NUM_LEGS, 3] body-frame target velocities, m/s, at the nominal clock rate."""
-    return jax.vmap(foot_velocity, in_axes=(0, 0, 0, 0, 0, 0, None))(
+    return foot_velocity(
         gait.leg_phase(state),
         gait.leg_phase_rate(state, gait_params),
         state.liftoff,
         state.touchdown,
-        state.support,
         state.support_velocity,
         params,
     )

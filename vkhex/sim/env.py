@@ -1,11 +1,17 @@
 """The VkHex MJX environment: paper §3's MDP with the whole hierarchy in the step.
 
 One env step is one 100 Hz policy tick. Inside it, ``n_substeps`` physics steps
-each run the whole low level as pure JAX (paper Fig. 3):
+each run the whole low level as pure JAX (paper Fig. 3), the same ``vkhex.robot`` stages
+that the robot runs in NumPy (``vkhex.deploy``):
 
     action [7] -> gait.action_to_command -> gait.step (phase clock, latching,
     offset slew) -> trajectory.foot_offsets -> kinematics.ik_body -> control
     (SMC or PD) -> torques -> mjx.step
+
+composed once in ``vkhex.robot.hierarchy`` (``command`` per tick, ``substep`` per step).
+
+The observation is ``vkhex.robot.observation.build`` of the measured parts, the geometric
+terminations are ``vkhex.robot.terminations`` on ``mjx.Data``.
 
 The class follows Brax's ``Env`` contract (``reset(rng) -> State``,
 ``step(state, action) -> State``, ``sys`` is the MJX model so Brax's
@@ -31,7 +37,16 @@ from flax import struct
 from mujoco import mjx
 
 from vkhex import constants, layout
-from vkhex.robot import control, gait, kinematics, trajectory
+from vkhex.robot import (
+    control,
+    gait,
+    hierarchy,
+    kinematics,
+    mjcf,
+    observation,
+    terminations,
+    trajectory,
+)
 from vkhex.sim import randomize, rewards
 
 _GRAVITY = 9.81
@@ -134,23 +149,6 @@ METRIC_KEYS: tuple[str, ...] = (
 )
 
 
-def _segment_distance(p1: jax.Array, q1: jax.Array, p2: jax.Array, q2: jax.Array) -> jax.Array:
-    """Closest distance between segments [p1, q1] and [p2, q2]; points [..., 3] m."""
-    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a = jp.sum(d1 * d1, -1)
-    e = jp.sum(d2 * d2, -1)
-    f = jp.sum(d2 * r, -1)
-    c = jp.sum(d1 * r, -1)
-    b = jp.sum(d1 * d2, -1)
-    denom = jp.maximum(a * e - b * b, 1e-12)
-    s = jp.clip((b * f - c * e) / denom, 0.0, 1.0)
-    t = (b * s + f) / jp.maximum(e, 1e-12)
-    t = jp.clip(t, 0.0, 1.0)
-    s = jp.clip((b * t - c) / jp.maximum(a, 1e-12), 0.0, 1.0)
-    diff = (p1 + d1 * s[..., None]) - (p2 + d2 * t[..., None])
-    return jp.linalg.norm(diff, axis=-1)
-
-
 class VkHexEnv(Env):
     """VkHex walking at a commanded velocity, the paper's 7-D gait action."""
 
@@ -165,53 +163,20 @@ class VkHexEnv(Env):
             raise ValueError(f"ctrl_dt {config.ctrl_dt} is not a multiple of {phys_dt}")
         self._phys_dt = phys_dt
 
-        def name2id(kind, names):
-            return jp.array([mujoco.mj_name2id(m, kind, n) for n in names], dtype=jp.int32)
+        ids = mjcf.joint_ids(m)
+        self._qadr = jp.asarray(ids.qadr, dtype=jp.int32)
+        self._vadr = jp.asarray(ids.vadr, dtype=jp.int32)
+        self._act_ids = jp.asarray(ids.act, dtype=jp.int32)
+        self._torso = ids.torso
+        self._root_qadr = ids.root_qadr
+        self._root_vadr = ids.root_vadr
+        self._term_ids = mjcf.termination_ids(m)
+        self._term_params = terminations.TerminationParams.from_config(config.termination)
 
-        joint_ids = [
-            mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in constants.JOINT_NAMES
-        ]
-        self._qadr = jp.array([m.jnt_qposadr[j] for j in joint_ids], dtype=jp.int32)
-        self._vadr = jp.array([m.jnt_dofadr[j] for j in joint_ids], dtype=jp.int32)
-        act_ids = [
-            mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in constants.ACTUATOR_NAMES
-        ]
-        self._act_ids = jp.array(act_ids, dtype=jp.int32)
-        self._torso = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, constants.ROOT_BODY)
-        self._torso_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, constants.BODY_GEOM)
-        self._link_geoms = name2id(mujoco.mjtObj.mjOBJ_GEOM, constants.LINK_GEOMS)
-        self._foot_sites = name2id(mujoco.mjtObj.mjOBJ_SITE, constants.FOOT_SITES)
-        self._femur_bodies = name2id(
-            mujoco.mjtObj.mjOBJ_BODY, tuple(f"{leg}_femur" for leg in constants.LEGS)
-        )
-        self._tibia_bodies = name2id(
-            mujoco.mjtObj.mjOBJ_BODY, tuple(f"{leg}_tibia" for leg in constants.LEGS)
-        )
-        leg_index = {leg: i for i, leg in enumerate(constants.LEGS)}
-        # Neighbouring legs whose links can meet (same side, and across the front
-        # and rear ends of the body).
-        pairs = (("RF", "RM"), ("RM", "RR"), ("LF", "LM"), ("LM", "LR"), ("RF", "LF"), ("RR", "LR"))
-        self._neighbours = jp.array(
-            [(leg_index[a], leg_index[b]) for a, b in pairs], dtype=jp.int32
-        )
-        root = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, constants.ROOT_JOINT)
-        self._root_qadr = int(m.jnt_qposadr[root])
-        self._root_vadr = int(m.jnt_dofadr[root])
-        self._femur_radius = float(
-            m.geom_size[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "RF_femur"), 0]
-        )
-        self._foot_radius = float(
-            m.geom_size[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, constants.FOOT_GEOMS[0]), 0]
-        )
-
-        self._gait_params = gait.GaitParams.from_config(config.gait)
-        self._traj_params = trajectory.TrajectoryParams.from_config(config.trajectory)
-        self._geom = kinematics.LegGeometry.from_model(m)
-        self._stance_q = kinematics.stance_joint_angles(config.kinematics)
-        self._footholds = kinematics.nominal_footholds(config.kinematics, self._geom)
-        self._stance_height = float(kinematics.stance_height(config.kinematics, self._geom))
-        self._smc_params = control.SMCParams.from_config(config.control.smc)
-        self._pd_params = control.PDParams.from_config(config.control.pd)
+        geometry = mjcf.leg_geometry(m)
+        self._hierarchy = hierarchy.Hierarchy.from_config(config, geometry, phys_dt, jp)
+        self._gait_params = self._hierarchy.gait
+        self._stance_height = kinematics.stance_height(config.kinematics, geometry, jp)
         self._randomization_fn = randomize.make_randomization_fn(m, config.randomization)
         self._balance_lambda = rewards.balance_lambda(config.reward)
         # fixed_gait: the duty and offsets entries that replace the policy's (static).
@@ -277,17 +242,6 @@ class VkHexEnv(Env):
             return start + (final - start) * frac
         raise ValueError(f"unknown command mode {c.mode!r}")
 
-    @staticmethod
-    def _heading(command: jax.Array) -> jax.Array:
-        v = command[:2]
-        n = jp.linalg.norm(v)
-        return jp.where(n > 1e-6, v / jp.maximum(n, 1e-6), jp.array([1.0, 0.0]))
-
-    @staticmethod
-    def _speed(command: jax.Array) -> jax.Array:
-        """[] commanded planar speed, m/s (input of gait.step_residual's feed-forward)."""
-        return jp.linalg.norm(command[:2])
-
     def initial_action(self) -> jax.Array:
         """The action the planner holds at reset: the configured rhythmic gait, no step."""
         cmd = gait.rhythmic_command(self._config.initial_gait, 0.0, jp.array([1.0, 0.0]))
@@ -298,12 +252,9 @@ class VkHexEnv(Env):
         final = self._sample_command(k_cmd)
         command = self._command_at(final, jp.zeros((), jp.int32))
         action0 = self.initial_action()
-        gcmd = gait.action_to_command(
-            action0, self._heading(command), self._gait_params, self._speed(command)
+        gstate, q_des = hierarchy.start(
+            self._hierarchy, hierarchy.command(self._hierarchy, action0, command)
         )
-        gstate = gait.init_state(gcmd, self._gait_params)
-        feet = self._footholds + trajectory.foot_offsets(gstate, self._traj_params)
-        q_des = kinematics.ik_body(feet, self._geom)
 
         qpos = jp.array(self._mj_model.qpos0)
         qpos = qpos.at[self._root_qadr + 2].set(self._stance_height)
@@ -314,7 +265,7 @@ class VkHexEnv(Env):
         sim = SimState(
             data=data,
             gait=gstate,
-            ctrl=control.smc_init(constants.NUM_JOINTS),
+            ctrl=control.smc_init(constants.NUM_JOINTS, jp),
             q_des=q_des,
             last_action=action0,
             command=command,
@@ -336,12 +287,11 @@ class VkHexEnv(Env):
         command = jp.asarray(command, jp.float32)
         now = self._command_at(command, sim.step)
         sim = sim.replace(command=now, command_final=command, command_locked=jp.ones((), bool))
-        obs_slice = layout.slices(layout.OBS_LAYOUT)["target_vel"]
         obs = state.obs
         if isinstance(obs, dict):
-            obs = {k: v.at[..., obs_slice].set(now) for k, v in obs.items()}
+            obs = {k: observation.with_part(v, "target_vel", now) for k, v in obs.items()}
         else:
-            obs = obs.at[..., obs_slice].set(now)
+            obs = observation.with_part(obs, "target_vel", now)
         return state.replace(pipeline_state=sim, obs=obs)
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -356,9 +306,7 @@ class VkHexEnv(Env):
         action = jp.clip(action, -1.0, 1.0)
         if self._fixed_action is not None:
             action = action.at[:-1].set(self._fixed_action)
-        gcmd = gait.action_to_command(
-            action, self._heading(command), self._gait_params, self._speed(command)
-        )
+        gcmd = hierarchy.command(self._hierarchy, action, command)
         push_force, push_left = self._update_push(sim, k_push)
 
         tau_max = self.sys.actuator_ctrlrange[self._act_ids, 1]
@@ -367,21 +315,13 @@ class VkHexEnv(Env):
 
         def substep(carry, key):
             data, gstate, cstate, q_des_prev = carry
-            gstate = gait.step(gstate, gcmd, self._gait_params, self._phys_dt)
-            feet = self._footholds + trajectory.foot_offsets(gstate, self._traj_params)
-            q_des = kinematics.ik_body(feet, self._geom)
-            qd_des = (q_des - q_des_prev) / self._phys_dt
             q = data.qpos[self._qadr]
             qd = data.qvel[self._vadr]
             q_meas, qd_meas = self._joint_noise(q, qd, key)
-            if cfg.controller == "smc":
-                tau, cstate = control.smc_torque(
-                    self._smc_params, cstate, q_des, qd_des, q_meas, qd_meas, tau_max, self._phys_dt
-                )
-            elif cfg.controller == "pd":
-                tau = control.pd_torque(self._pd_params, q_des, qd_des, q_meas, qd_meas, tau_max)
-            else:
-                raise ValueError(f"unknown controller {cfg.controller!r}")
+            out = hierarchy.substep(
+                self._hierarchy, gstate, cstate, q_des_prev, gcmd, q_meas, qd_meas, tau_max
+            )
+            tau, q_des, qd_des = out.tau, out.q_des, out.qd_des
             ctrl = jp.zeros(self.sys.nu).at[self._act_ids].set(tau)
             data = mjx.step(self.sys, data.replace(ctrl=ctrl, xfrc_applied=xfrc))
             qd_new = data.qvel[self._vadr]
@@ -392,7 +332,7 @@ class VkHexEnv(Env):
                     jp.sum(jp.square(qd_des - qd)),
                 ]
             )
-            return (data, gstate, cstate, q_des), per_step
+            return (data, out.gait, out.ctrl, q_des), per_step
 
         (data, gstate, cstate, q_des), per_step = jax.lax.scan(
             substep, (sim.data, sim.gait, sim.ctrl, sim.q_des), noise_keys
@@ -400,11 +340,7 @@ class VkHexEnv(Env):
         power, dq2, dqd2 = jp.mean(per_step, axis=0)
 
         # Exploded or NaN physics: end the episode and keep NaN out of everything.
-        qpos_ok = jp.all(jp.isfinite(data.qpos))
-        qvel_ok = jp.all(jp.isfinite(data.qvel)) & jp.all(
-            jp.abs(data.qvel) < cfg.termination.max_qvel
-        )
-        nan = ~(qpos_ok & qvel_ok)
+        nan = terminations.exploded(data.qpos, data.qvel, self._term_params)
         data = jax.tree.map(lambda new, old: jp.where(nan, old, new), data, sim.data)
         power, dq2, dqd2 = (jp.where(nan, 0.0, x) for x in (power, dq2, dqd2))
 
@@ -451,7 +387,7 @@ class VkHexEnv(Env):
         metrics.update({f"term/{k}": v.astype(jp.float32) for k, v in terms.items()})
         metrics["term/fell"] = fell.astype(jp.float32)
         metrics["term/nan"] = nan.astype(jp.float32)
-        metrics["speed"] = jp.where(nan, 0.0, jp.dot(v_body[:2], self._heading(command)))
+        metrics["speed"] = jp.where(nan, 0.0, jp.dot(v_body[:2], gait.heading(command)))
         metrics["speed_error"] = jp.where(nan, 0.0, jp.linalg.norm(command - v_body))
         metrics["cot"] = jp.where(nan, 0.0, cot)
         metrics["power"] = power
@@ -507,7 +443,7 @@ class VkHexEnv(Env):
     def _base_linvel(self, data: mjx.Data) -> jax.Array:
         """Body-frame linear velocity, m/s (free-joint qvel[0:3] is world frame)."""
         v_world = data.qvel[self._root_vadr : self._root_vadr + 3]
-        return self._torso_rot(data).T @ v_world
+        return observation.body_linvel(self._torso_rot(data), v_world)
 
     def _base_angvel(self, data: mjx.Data) -> jax.Array:
         """Body-frame angular velocity, rad/s (free-joint qvel[3:6] is body frame)."""
@@ -530,8 +466,9 @@ class VkHexEnv(Env):
             for key, name in zip(keys, true, strict=True):
                 sigma = n.scale * n[name]
                 noisy[name] = true[name] + sigma * jax.random.normal(key, true[name].shape)
-        parts = {**noisy, "last_action": sim.last_action, "target_vel": sim.command}
-        obs = jp.concatenate([parts[name] for name, _ in layout.OBS_LAYOUT])
+        obs = observation.build(
+            {**noisy, "last_action": sim.last_action, "target_vel": sim.command}
+        )
         if not self._config.privileged_critic:
             return obs
         priv = jp.concatenate(
@@ -567,42 +504,7 @@ class VkHexEnv(Env):
         )
 
     def _terminations(self, data: mjx.Data) -> dict[str, jax.Array]:
-        """Paper §3.5, each condition separately. Geometry is exact for a flat floor."""
-        t = self._config.termination
-        rot = self._torso_rot(data)
-        roll = jp.arctan2(rot[2, 1], rot[2, 2])
-        pitch = -jp.arcsin(jp.clip(rot[2, 0], -1.0, 1.0))
-        roll_pitch = (jp.abs(roll) > t.max_roll) | (jp.abs(pitch) > t.max_pitch)
-        height = self._base_height(data) < t.min_height
-
-        # Torso box: lowest corner. Leg capsules: lowest end minus radius.
-        half = self.sys.geom_size[self._torso_geom]
-        signs = jp.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-        corners = (
-            data.geom_xpos[self._torso_geom] + (signs * half) @ data.geom_xmat[self._torso_geom].T
-        )
-        torso_low = jp.min(corners[:, 2])
-        radius = self.sys.geom_size[self._link_geoms, 0]
-        half_len = self.sys.geom_size[self._link_geoms, 1]
-        axis_z = data.geom_xmat[self._link_geoms, 2, 2]
-        link_low = data.geom_xpos[self._link_geoms, 2] - jp.abs(axis_z) * half_len - radius
-        link_ground = (torso_low < t.ground_margin) | jp.any(link_low < t.ground_margin)
-
-        # Neighbouring legs: femur [knee, ankle] and shank [ankle, foot] segments.
-        knee = data.xpos[self._femur_bodies]
-        ankle = data.xpos[self._tibia_bodies]
-        foot = data.site_xpos[self._foot_sites]
-        segs = jp.stack([jp.stack([knee, ankle], 1), jp.stack([ankle, foot], 1)], 1)  # [6, 2, 2, 3]
-        radii = jp.array([self._femur_radius, self._foot_radius])
-        a, b = self._neighbours[:, 0], self._neighbours[:, 1]
-        sa = segs[a][:, :, None]  # [P, 2, 1, 2, 3]
-        sb = segs[b][:, None, :]  # [P, 1, 2, 2, 3]
-        dist = _segment_distance(sa[..., 0, :], sa[..., 1, :], sb[..., 0, :], sb[..., 1, :])
-        reach = radii[:, None] + radii[None, :] + t.self_collision_margin
-        self_collision = jp.any(dist < reach)
-        return {
-            "roll_pitch": roll_pitch,
-            "height": height,
-            "link_ground": link_ground,
-            "self_collision": self_collision,
-        }
+        """Paper §3.5, each condition separately (vkhex.robot.terminations)."""
+        ids = self._term_ids
+        pose = terminations.pose(data, ids)
+        return terminations.check(pose, terminations.sizes(self.sys, ids), self._term_params)

@@ -53,22 +53,10 @@ def eval_config(
 
 
 def rhythmic_action(env: VkHexEnv, name: str, speed: float) -> jax.Array:
-    """Fixed 7-D action of a rhythmic gait walking at ``speed`` m/s.
-
-    The planner's speed is v = s / T_st with T_st = (1 - P_swing) T (SPEC §2), so
-    the step length is s = v (1 - P_swing) T. With ``gait.step_residual`` the
-    action is the residual on that step, so the env's command must be ``speed``.
-    """
-    duty, _ = gait.RHYTHMIC_GAITS[name]
-    params = env._gait_params
-    step = gait.feedforward_step(speed, duty, params)
-    if step > params.step_length_max + 1e-9:
-        raise ValueError(
-            f"{name} at {speed} m/s needs a {step:.3f} m step, over step_length_max "
-            f"{params.step_length_max} m"
-        )
-    cmd = gait.rhythmic_command(name, step, jp.array([1.0, 0.0]))
-    return gait.command_to_action(cmd, params, speed)
+    """[7] fixed action of a rhythmic gait walking at ``speed`` m/s on ``env``'s planner
+    (``vkhex.robot.gait.rhythmic_action``; with ``gait.step_residual`` the env's command
+    must then be ``speed``)."""
+    return gait.rhythmic_action(name, speed, env._gait_params, jp)
 
 
 def make_rollout(
