@@ -6,7 +6,7 @@
         [--cpu-devices K] [--json PATH]
 
 For each device count D (those larger than the machine has are skipped) it builds
-the trainer of vkhex.agents.offpolicy on the first D of `jax.devices()` for the
+the trainer of vkhex.learn.agents.offpolicy on the first D of `jax.devices()` for the
 VkHex env as training uses it (domain randomization on unless --no-randomize),
 with `learning_starts = 0` so every iteration is a full training iteration (one
 vectorized env step of num_envs envs, insert, `grad_updates_per_step` gradient

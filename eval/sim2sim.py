@@ -13,13 +13,13 @@ by a fixed rhythmic action (the gait planner alone, walking at each speed).
 
 ``--randomize``: each episode draws paper Table 3 physics (the run's env config
 ``randomization`` section, applied to the MjModel fields with NumPy as
-``vkhex.randomize`` does for MJX) and adds Table 4 sensor noise (the config's ``noise``
+``vkhex.sim.randomize`` does for MJX) and adds Table 4 sensor noise (the config's ``noise``
 section) to what the controller reads. The controller keeps the nominal torque limit
 (a robot does not know its servos' spread); MuJoCo clips to the randomized one. No
 pushes. Episodes end on the env's terminations (``vkhex.robot.terminations``, the same
 code the MJX env runs, here on native MjData).
 
-Figures per speed, over the window after ``--warmup`` s, as vkhex.rollout.summarize:
+Figures per speed, over the window after ``--warmup`` s, as vkhex.sim.rollout.summarize:
 mean speed along the command (body frame), falls, and CoT = Σ|τ ω| dt / (m g d) with
 τ the torque MuJoCo applied, m the (randomized) total mass and d = mean speed x time.
 """
@@ -74,7 +74,7 @@ def randomize_model(
     m: mujoco.MjModel, ids: Ids, cfg: Mapping[str, Any], rng: np.random.Generator
 ) -> mujoco.MjModel:
     """Draws paper Table 3 physics into m, in place (same fields and ranges as
-    vkhex.randomize); cfg: the env config's ``randomization`` section. Returns m."""
+    vkhex.sim.randomize); cfg: the env config's ``randomization`` section. Returns m."""
     m.body_ipos[ids.joints.torso] += rng.uniform(-cfg["com_offset"], cfg["com_offset"], 3)
     off = cfg["link_mass_offset"]
     m.body_mass[ids.leg_bodies] += rng.uniform(-off, off, len(ids.leg_bodies))

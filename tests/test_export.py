@@ -1,7 +1,7 @@
-"""Exported policies (ONNX Runtime, NumPy bundle) against vkhex.policy.load_policy.
+"""Exported policies (ONNX Runtime, NumPy bundle) against vkhex.learn.policy.load_policy.
 
 Run directories hold randomly initialized actors and a random observation normalizer
-(vkhex.export.write_random_run), one per actor head: SAC tanh(mean), TD3 tanh(out),
+(vkhex.learn.export.write_random_run), one per actor head: SAC tanh(mean), TD3 tanh(out),
 PPO tanh(loc).
 """
 

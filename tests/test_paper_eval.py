@@ -2,7 +2,7 @@
 eval.gait_transition (Figs. 9-10) and the nearest-rhythmic-gait classifier.
 
 Two rollouts are compiled for the module: a short tripod CoT sweep and a 2 s
-speed ramp of a randomly initialized policy (vkhex.export.write_random_run);
+speed ramp of a randomly initialized policy (vkhex.learn.export.write_random_run);
 learning curves use synthetic metrics.jsonl files.
 """
 

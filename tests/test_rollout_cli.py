@@ -1,4 +1,4 @@
-"""eval.rollout CLI, vkhex.rollout summaries, phase plot and video rendering.
+"""eval.rollout CLI, vkhex.sim.rollout summaries, phase plot and video rendering.
 
 One short tripod rollout is compiled once for the module and shared.
 """

@@ -1,4 +1,16 @@
-"""vkhex: adaptive hexapod gaits with RL on a hierarchical controller, in JAX + MuJoCo MJX."""
+"""vkhex: adaptive hexapod gaits with RL on a hierarchical controller, in JAX + MuJoCo MJX.
+
+    constants.py, layout.py  names, sizes, the observation / action layouts, rhythmic gaits
+    robot/                   the stack below the policy, one source for NumPy and JAX
+    sim/                     the MJX env, rewards, randomization, rollouts
+    learn/                   agents, PPO, the experiment runner, checkpoints, export
+    deploy/                  the robot runtime: 100 Hz / 500 Hz clocking, NumPy / ONNX policy
+    viz/                     rendering and phase plots
+
+Imports point down this list's dependency order: robot needs only constants and layout;
+sim needs robot; learn needs sim; deploy needs robot only (no JAX); nothing imports learn
+but the entry points and evaluations (tests/test_layout.py checks it).
+"""
 
 import os
 import time

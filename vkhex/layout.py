@@ -1,7 +1,8 @@
 """The observation and action layouts and the rhythmic-gait table, declared once.
 
 Pure Python (no JAX, no NumPy) so that the env, the exporter and the NumPy deploy
-runtime share exactly these tuples. Paper §3.2-3.3.
+runtime share exactly these tuples (``vkhex.robot.observation`` builds the observation from
+them). Paper §3.2-3.3.
 """
 
 from __future__ import annotations
@@ -21,15 +22,15 @@ OBS_LAYOUT: tuple[tuple[str, int], ...] = (
 )
 
 # Paper §3.2: the 7-D action, each component in [-1, 1] and mapped by
-# vkhex.gait.action_to_command onto its physical range from config.
+# vkhex.robot.gait.action_to_command onto its physical range from config.
 ACTION_LAYOUT: tuple[tuple[str, int], ...] = (
     ("duty_factor", 1),
     ("phase_offsets", 5),
     ("step_length", 1),
 )
 
-# The rhythmic gaits as fixed parameters of the gait planner (vkhex.gait and
-# vkhex.deploy.gait both use this one table).
+# The rhythmic gaits as fixed parameters of the gait planner (vkhex.robot.gait, which the
+# env and the deploy runtime share).
 RHYTHMIC_GAITS: Mapping[str, tuple[float, tuple[float, ...]]] = {
     # name -> (P_swing, offsets Δφ of legs 2..6 = RM, RR, LR, LM, LF, cycles).
     # With eq. 2 (c_i = c_1 + Δφ_i) an offset puts a leg *ahead* of leg 1, so a

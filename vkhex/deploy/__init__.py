@@ -4,6 +4,9 @@
 written by ``python -m train.export``) at 100 Hz and the stages of ``vkhex.robot`` (gait
 planner, foot trajectories, IK, joint controller; the same code the MJX env trains with)
 at the physics rate. See docs/deploy.md.
+
+    controller.py  Controller: the 100 Hz / 500 Hz clocking, sensors in, joint commands out
+    policy.py      the deploy bundle (.npz), the NumPy MLP and the ONNX Runtime policy
 """
 
 from vkhex.deploy.controller import Controller, JointCommand, Sensors
