@@ -1,4 +1,4 @@
-"""The SAC / TD3 / DDPG backend of ``vkhex.experiment.run``: config, resume, checkpoints."""
+"""The SAC / TD3 / DDPG backend of ``vkhex.learn.experiment.run``: config, resume, checkpoints."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The PPO backend of ``vkhex.experiment.run``: Brax's PPO trainer.
+"""The PPO backend of ``vkhex.learn.experiment.run``: Brax's PPO trainer.
 
 Brax's trainer and loss are used as they are, with one optional addition:
 ``actor_prior_weight`` > 0 adds w * mean(a_mode^2) to Brax's PPO loss (``prior_loss``), a
@@ -91,7 +91,7 @@ class PPOConfig:
 
 
 # The cpu/fast presets' pull toward the gait prior (their env has one, see
-# ``vkhex.experiment.PRESET_ENV_OVERRIDES``). The only value tried; measured with it,
+# ``vkhex.learn.experiment.PRESET_ENV_OVERRIDES``). The only value tried; measured with it,
 # the cpu preset walks from 82k steps and every later checkpoint does (to 369k),
 # and the fast preset's 4096 envs on an H100 walk at the first checkpoint (655k).
 PRIOR_WEIGHT = 1.0

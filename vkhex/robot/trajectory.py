@@ -2,7 +2,7 @@
 
 Targets are offsets from each leg's nominal foothold, in the body frame (x
 forward, y left, z up), with the horizontal part along the heading latched by
-the gait planner (``vkhex.gait``):
+the gait planner (``vkhex.robot.gait``):
 
 * swing, τ ∈ [0, 1): ``xy = liftoff + (touchdown - liftoff) (τ - sin(2πτ)/(2π))``,
   ``z = h φ_z(τ)``, ``φ_z(τ) = sgn(1/2 - τ) (2 (τ - sin(4πτ)/(4π)) - 1) + 1``.

@@ -39,7 +39,7 @@ def eval_config(
     so that a rhythmic-gait rollout does not start with a slew from another gait.
     base: the config to start from (e.g. a trained run's env config, so that a
     policy is evaluated on the planner it was trained with); default
-    ``vkhex.env.default_config()``. Copied, never modified.
+    ``vkhex.sim.env.default_config()``. Copied, never modified.
     """
     cfg = env_lib.default_config() if base is None else ml_collections.ConfigDict(base.to_dict())
     cfg.noise.enabled = randomize

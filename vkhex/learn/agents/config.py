@@ -1,6 +1,6 @@
 """Off-policy hyperparameters: `OffPolicyConfig`, named presets, per-algorithm settings.
 
-Semantics of the loop counters (see vkhex.agents.offpolicy): one iteration = one
+Semantics of the loop counters (see vkhex.learn.agents.offpolicy): one iteration = one
 vectorized env step of `num_envs` envs followed by `grad_updates_per_step`
 gradient steps of `batch_size` samples each. Table 2's "update frequency 1,
 gradient steps 1" (SB3 `train_freq=1, gradient_steps=1`) is `num_envs=1,

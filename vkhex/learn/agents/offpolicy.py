@@ -21,13 +21,13 @@ transition is replayed on average. `env_steps` counts transitions (all envs,
 all action repeats), like Brax's `num_timesteps`.
 
 Devices: the loop runs data-parallel over a mesh of `devices` (default all of
-`jax.devices()`; see vkhex.agents.parallel): env states and the replay ring are
+`jax.devices()`; see vkhex.learn.agents.parallel): env states and the replay ring are
 split along the envs, parameters replicated, each gradient step is on the global
 `batch_size` minibatch split along the batch. `num_envs` and `batch_size` are
 global and must divide by the number of devices. One device is the mesh of one.
 
 Replay: a ring of `buffer_size // num_envs` rows of one vectorized step each
-(vkhex.agents.replay.EnvRingState); a sample is a uniform row and an env drawn
+(vkhex.learn.agents.replay.EnvRingState); a sample is a uniform row and an env drawn
 stratified over the batch (`replay.env_ring_indices`).
 
 Episode ends: a terminated transition has discount 0; a time-limit truncation

@@ -5,7 +5,7 @@ single-device trainer, the same code):
 
 - env states: split along the env axis; device k steps envs
   [k N/D, (k+1) N/D) for N = num_envs, D devices;
-- replay ring [rows, N, ...] (vkhex.agents.replay.EnvRingState): split along the
+- replay ring [rows, N, ...] (vkhex.learn.agents.replay.EnvRingState): split along the
   env axis the same way, so each device stores the transitions of its own envs;
 - parameters, optimizer states, normalizer, counters, RNG key: replicated.
 
@@ -173,7 +173,7 @@ def wrap_env_sharded(
     randomization_fn: RandomizationFn | None = None,
     key: jax.Array | None = None,
 ) -> Env:
-    """`vkhex.agents.wrappers.wrap_env` for one device's block of a sharded batch.
+    """`vkhex.learn.agents.wrappers.wrap_env` for one device's block of a sharded batch.
 
     Called inside a `shard_map` over AXIS, reset/step take that device's
     `num_envs // num_shards` envs. randomization_fn gets `num_envs` keys split

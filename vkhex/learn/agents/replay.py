@@ -64,7 +64,7 @@ class EnvRingState:
     """Replay ring laid out [rows, num_envs, ...]: row t holds one vectorized env step.
 
     Env-major columns let the buffer be split along the env axis across devices
-    exactly like the env states that fill it (vkhex.agents.parallel): every device
+    exactly like the env states that fill it (vkhex.learn.agents.parallel): every device
     writes and reads only its own columns.
     """
 
