@@ -37,9 +37,12 @@ alike: the namespace comes from the inputs (``vkhex.robot.xp``); vmap over envir
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Mapping
 from types import ModuleType
 from typing import TYPE_CHECKING, Any, NamedTuple
+
+import numpy as np
 
 from vkhex import layout
 from vkhex.constants import NUM_LEGS
@@ -402,12 +405,18 @@ def in_support(state: GaitState) -> Array:
     return ~in_swing(state)
 
 
+@functools.cache
+def _below_one(dtype: Any) -> float:
+    """The largest value under 1 of a float dtype (exact in that dtype)."""
+    return float(np.nextafter(np.ones((), dtype), np.zeros((), dtype)))
+
+
 def leg_tau(state: GaitState) -> Array:
     """[NUM_LEGS] progress τ ∈ [0, 1) within the current swing or support."""
     xp = namespace(state.clock)
     c, p = state.clock, state.duty
     tau = xp.where(c < p, c / p, (c - p) / (1.0 - p))
-    return clip(tau, 0.0, xp.nextafter(xp.ones((), tau.dtype), 0.0), xp)
+    return clip(tau, 0.0, _below_one(tau.dtype), xp)
 
 
 def leg_phase(state: GaitState) -> Array:

@@ -47,13 +47,18 @@ def set_at(x: Array, index: Any, value: Any) -> Array:
     """A copy of ``x`` with ``x[index] = value`` (``x`` itself is left unchanged)."""
     if namespace(x) is not np:
         return x.at[index].set(value)
-    out = np.array(x, copy=True)
+    out = x.copy()
     out[index] = value
     return out
 
 
 def clip(x: Array, lo: Any, hi: Any, xp: ModuleType) -> Array:
-    """``xp.clip(x, lo, hi)``, as ``minimum(maximum(x, lo), hi)`` (see module docstring)."""
+    """``xp.clip(x, lo, hi)``, as ``minimum(maximum(x, lo), hi)`` (see module docstring).
+
+    Python floats (NumPy's float64 scalars are floats) take Python's min / max, the same
+    IEEE result without a ufunc call."""
+    if isinstance(x, float) and isinstance(lo, float) and isinstance(hi, float):
+        return min(max(x, lo), hi)
     return xp.minimum(xp.maximum(x, lo), hi)
 
 
