@@ -176,7 +176,7 @@ def test_offset_prior_centres_the_action_on_a_rhythmic_gait():
     to_cmd = jax.vmap(gait.action_to_command, in_axes=(0, None, None))
     cmds = to_cmd(actions, heading, gp)
     # Offset i moves by a / 2 cycles around the tripod's, the long way never taken.
-    moved = np.asarray(gait._wrap_half(cmds.offsets - jp.asarray(tripod)))
+    moved = np.asarray(gait._wrap_half(cmds.offsets - jp.asarray(tripod), jp))
     np.testing.assert_allclose(moved, actions[:, 1 : gait.NUM_LEGS] / 2, atol=1e-6)
     back = jax.vmap(gait.command_to_action, in_axes=(0, None))(cmds, gp)
     np.testing.assert_allclose(np.asarray(back), actions, atol=1e-6)
@@ -184,7 +184,7 @@ def test_offset_prior_centres_the_action_on_a_rhythmic_gait():
     for name, (_, offsets) in gait.RHYTHMIC_GAITS.items():
         a = gait.command_to_action(gait.rhythmic_command(name, 0.1, heading), gp)
         again = gait.action_to_command(a, heading, gp)
-        err = np.asarray(gait._wrap_half(again.offsets - jp.asarray(offsets)))
+        err = np.asarray(gait._wrap_half(again.offsets - jp.asarray(offsets), jp))
         np.testing.assert_allclose(err, 0.0, atol=1e-6)
     with pytest.raises(ValueError, match="offset_prior"):
         cfg.offset_prior = "gallop"

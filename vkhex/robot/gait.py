@@ -265,21 +265,23 @@ RHYTHMIC_GAITS = layout.RHYTHMIC_GAITS
 
 def wrap01(x: Array) -> Array:
     """x mod 1 into [0, 1), guarding the float case where x - floor(x) rounds to 1."""
-    xp = namespace(x)
+    return _wrap01(x, namespace(x))
+
+
+def _wrap01(x: Array, xp: ModuleType) -> Array:
     r = x - xp.floor(x)
     return xp.where(r >= 1.0, r - 1.0, r)
 
 
-def _wrap_half(x: Array) -> Array:
+def _wrap_half(x: Array, xp: ModuleType) -> Array:
     """x mod 1 into [-1/2, 1/2): the signed shortest way round the circle, cycles."""
-    return x - namespace(x).floor(x + 0.5)
+    return x - xp.floor(x + 0.5)
 
 
-def _full_offsets(cmd: GaitCommand) -> Array:
+def _full_offsets(cmd: GaitCommand, xp: ModuleType) -> Array:
     """[NUM_LEGS] commanded offsets with leg 1's fixed 0, wrapped into [0, 1)."""
-    xp = namespace(cmd.offsets)
     offsets = xp.asarray(cmd.offsets)
-    return xp.concatenate([xp.zeros((1,), offsets.dtype), wrap01(offsets)])
+    return xp.concatenate([xp.zeros((1,), offsets.dtype), _wrap01(offsets, xp)])
 
 
 def _touchdown(cmd: GaitCommand, params: GaitParams, xp: ModuleType) -> Array:
@@ -307,7 +309,7 @@ def init_state(cmd: GaitCommand, params: GaitParams) -> GaitState:
     Args: cmd, one robot's command. Returns GaitState (shapes in its docstring).
     """
     xp = _command_namespace(cmd)
-    offsets = _full_offsets(cmd)
+    offsets = _full_offsets(cmd, xp)
     zeros = xp.zeros((NUM_LEGS, 2), offsets.dtype)
     return GaitState(
         clock=offsets,
@@ -341,11 +343,11 @@ def step(state: GaitState, cmd: GaitCommand, params: GaitParams, dt: float) -> G
     Args: state, cmd for one robot; dt in s. Returns the next GaitState.
     """
     xp = namespace(state.clock, *cmd)
-    ref = wrap01(state.clock[0] + dt / params.cycle_time)
+    ref = _wrap01(state.clock[0] + dt / params.cycle_time, xp)
     max_slew = params.offset_slew_rate * dt
-    slew = clip(_wrap_half(_full_offsets(cmd) - state.offsets), -max_slew, max_slew, xp)
-    offsets = set_at(wrap01(state.offsets + slew), 0, 0.0)
-    clock = wrap01(ref + offsets)
+    slew = clip(_wrap_half(_full_offsets(cmd, xp) - state.offsets, xp), -max_slew, max_slew, xp)
+    offsets = set_at(_wrap01(state.offsets + slew, xp), 0, 0.0)
+    clock = _wrap01(ref + offsets, xp)
     # Every clock moves forward by at least dt * (1/T - slew rate) > 0 and by less
     # than a cycle, so a decrease is exactly a wrap, i.e. this leg's lift-off.
     lift = clock < state.clock
