@@ -3,6 +3,8 @@
 import os
 import time
 
+from vkhex import quiet
+
 # Wall-clock origin of "wall/seconds" in training logs: compile time included.
 IMPORTED_AT = time.time()
 
@@ -13,5 +15,8 @@ IMPORTED_AT = time.time()
 # thread idle). A larger pool avoids it. Takes effect only if set before JAX
 # creates its CPU client; a user's own setting wins.
 os.environ.setdefault("PJRT_NPROC", str(max(16, os.cpu_count() or 1)))
+
+# MJX prints "Failed to import warp" on import without the optional Warp backend.
+quiet.install()
 
 __version__ = "0.1.0"
