@@ -85,3 +85,57 @@ def test_cli_writes_and_checks(tmp_path_factory):
     result = export_cli.main([str(run_dir), "--onnx", str(onnx_path), "--check", "256"])
     assert onnx_path.exists() and (run_dir / "export" / "policy.npz").exists()
     assert result["parity"]["numpy"] <= 1e-5 and result["parity"]["onnx"] <= 1e-5
+
+
+def _nan_run(tmp_path):
+    """A run whose only checkpoint holds a NaN actor, written by plain orbax as vkhex
+    before checkpoint checks did (vkhex's Checkpointer refuses to save it)."""
+    import shutil
+
+    import jax.numpy as jp
+    import orbax.checkpoint as ocp
+
+    run_dir = export.write_random_run(tmp_path / "run", "sac")
+    record, _, (normalizer, actor) = policy.load_policy_params(run_dir)
+    actor = jax.tree.map(lambda x: jp.full_like(x, jp.nan), actor)
+    ckpt_dir = run_dir / "checkpoints"
+    for p in ckpt_dir.iterdir():
+        shutil.rmtree(p)
+    m = ocp.CheckpointManager(ckpt_dir, item_names=("state", "policy"))
+    m.save(
+        5,
+        args=ocp.args.Composite(
+            state=ocp.args.StandardSave({"note": jp.zeros(())}),
+            policy=ocp.args.StandardSave((normalizer, actor)),
+        ),
+    )
+    m.wait_until_finished()
+    m.close()
+    return run_dir
+
+
+def test_nan_policy_is_refused_by_load_policy_and_export(tmp_path, capsys):
+    from vkhex import checkpoint as ckpt
+
+    run_dir = _nan_run(tmp_path)
+    with pytest.raises(ckpt.CheckpointError, match="step 5: non-finite policy values") as e:
+        policy.load_policy(run_dir)
+    assert "\n" not in str(e.value)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_:
+        export_cli.main([str(run_dir), "--check", "16"])
+    assert exit_.value.code == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("python -m train.export: error: no usable checkpoint")
+    assert not (run_dir / "export").exists()
+
+
+def test_export_without_onnx_says_what_to_install(tmp_path, monkeypatch, capsys):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "onnx", None)
+    with pytest.raises(SystemExit) as e:
+        export_cli.main([str(tmp_path / "anything")])
+    assert e.value.code == 1
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert "pip install -e '.[export]'" in line and "--no-onnx" in line

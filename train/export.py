@@ -5,6 +5,10 @@
 Defaults: RUN_DIR/export/policy.onnx and RUN_DIR/export/policy.npz. After writing,
 both are checked against ``vkhex.policy.load_policy`` on N random observations
 (--check 0 skips it). See docs/deploy.md.
+
+A checkpoint with a bad digest or non-finite params is never exported (vkhex.checkpoint);
+when no step passes, or ONNX is asked for without the ``export`` extra installed, it
+exits 1 with one line on stderr and writes nothing.
 """
 
 from __future__ import annotations
@@ -12,13 +16,34 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+import sys
 from collections.abc import Sequence
 
 from vkhex import export
 
+_PROG = "python -m train.export"
+INSTALL_HINT = "pip install -e '.[export]'"
+
+
+def _fail(message: str) -> None:
+    print(f"{_PROG}: error: {message}", file=sys.stderr, flush=True)
+    raise SystemExit(1)
+
+
+def _check_onnx() -> None:
+    """Exits with the install hint unless onnx and onnxruntime import."""
+    for name in ("onnx", "onnxruntime"):
+        try:
+            __import__(name)
+        except ImportError:
+            _fail(
+                f"ONNX export needs the {name} package: {INSTALL_HINT} "
+                "(or --no-onnx for the NumPy bundle only)"
+            )
+
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    p = argparse.ArgumentParser(prog="python -m train.export", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog=_PROG, description=__doc__.splitlines()[0])
     p.add_argument("run_dir", type=pathlib.Path)
     p.add_argument("--onnx", type=pathlib.Path, help="default RUN_DIR/export/policy.onnx")
     p.add_argument("--npz", type=pathlib.Path, help="default RUN_DIR/export/policy.npz")
@@ -26,8 +51,17 @@ def main(argv: Sequence[str] | None = None) -> dict:
     p.add_argument("--step", type=int, help="checkpoint step (default newest readable)")
     p.add_argument("--check", type=int, default=4096, help="parity observations (0: skip)")
     args = p.parse_args(argv)
+    if not args.no_onnx:
+        _check_onnx()
+    if not (args.run_dir / "config.json").exists():
+        _fail(f"{args.run_dir}: no config.json, not a vkhex run directory")
 
-    bundle = export.make_bundle(args.run_dir, args.step)
+    from vkhex import checkpoint as ckpt
+
+    try:
+        bundle = export.make_bundle(args.run_dir, args.step)
+    except ckpt.CheckpointError as e:
+        _fail(str(e))
     npz = export.write_npz(bundle, args.npz or args.run_dir / "export" / "policy.npz")
     onnx_path = None
     if not args.no_onnx:

@@ -7,26 +7,67 @@ needs (params, target params, optimizer states, normalizer, replay buffer unless
 dropped, env state, RNG, counters).
 
 Orbax writes each step to a temporary directory and renames it when complete, so
-a killed process leaves the previous checkpoints intact. A checkpoint that is
-truncated or corrupted afterwards fails to restore; ``restore`` then says which
-step failed and why, and falls back to the newest older step that restores.
+a killed process leaves the previous checkpoints intact. Damage afterwards is caught
+on restore: every step carries, in orbax's per-step ``custom_metadata``, the SHA-256
+of each item's arrays (``tree_digest``) and the run's accumulated wall seconds; a
+restored item whose digest differs, or a policy with a non-finite value, is refused.
+``restore`` names each refused step and falls back to the newest older step that
+passes; a trainer resuming (``quarantine=True``) also moves refused steps to
+``RUN_DIR/corrupt_checkpoints/`` so that none stays the newest or blocks a later save
+at its step. ``save`` refuses a non-finite policy (``NonFiniteError``). Steps written
+before the digests existed are checked for finite policy params only.
 """
 
 from __future__ import annotations
 
-import logging
+import hashlib
+import json
 import pathlib
+import shutil
+import sys
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import orbax.checkpoint as ocp
-
-log = logging.getLogger(__name__)
 
 
 class CheckpointError(RuntimeError):
-    """No checkpoint of the run could be restored."""
+    """No checkpoint of the run could be restored (the message is one line)."""
+
+
+class NonFiniteError(ValueError):
+    """A tree to be saved holds NaN or inf; nothing was written."""
+
+
+def tree_digest(tree: Any) -> str:
+    """SHA-256 (hex) of a pytree's array leaves: dtype, shape and bytes, in leaf order.
+
+    ``None`` leaves (zero-size arrays, see ``_drop_empty``) are skipped.
+    """
+    h = hashlib.sha256()
+    for leaf in jax.tree.leaves(tree):
+        a = np.ascontiguousarray(np.asarray(leaf))
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.data if a.size else b"")
+    return h.hexdigest()
+
+
+def nonfinite_paths(tree: Any) -> list[str]:
+    """Key paths (``jax.tree_util.keystr``) of the floating leaves holding NaN or inf."""
+    bad = []
+    for path, leaf in jax.tree_util.tree_leaves_with_path(tree):
+        a = np.asarray(leaf)
+        if np.issubdtype(a.dtype, np.inexact) and not np.all(np.isfinite(a)):
+            bad.append(jax.tree_util.keystr(path))
+    return bad
+
+
+def _one_line(e: BaseException, limit: int = 200) -> str:
+    text = str(e).strip().splitlines()
+    first = text[0] if text else ""
+    return f"{type(e).__name__}: {first[:limit]}"
 
 
 def _abstract(tree: Any) -> Any:
@@ -55,6 +96,7 @@ class Checkpointer:
 
     def __init__(self, run_dir: str | pathlib.Path, max_to_keep: int = 3):
         self.directory = pathlib.Path(run_dir).resolve() / "checkpoints"
+        self.quarantine_dir = self.directory.parent / "corrupt_checkpoints"
         options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True)
         self._manager = ocp.CheckpointManager(
             self.directory, options=options, item_names=("state", "policy")
@@ -63,42 +105,127 @@ class Checkpointer:
     def steps(self) -> list[int]:
         return sorted(self._manager.all_steps())
 
-    def save(self, step: int, state: Any, policy: Any) -> None:
-        """Writes both items at ``step`` (env transitions) and waits until on disk."""
+    def save(
+        self,
+        step: int,
+        state: Any,
+        policy: Any,
+        wall_seconds: float | None = None,
+        must_be_finite: Any = None,
+    ) -> None:
+        """Writes both items at ``step`` (env transitions) and waits until on disk.
+
+        wall_seconds: the run's accumulated wall time at this step, s (read back by
+        ``wall_seconds``). Raises NonFiniteError, writing nothing, when ``policy`` or
+        ``must_be_finite`` (e.g. the trainer's params) holds NaN or inf.
+        """
+        bad = nonfinite_paths({"policy": policy, "state": must_be_finite})
+        if bad:
+            shown = ", ".join(bad[:3]) + (f" and {len(bad) - 3} more" if len(bad) > 3 else "")
+            raise NonFiniteError(f"step {step} not saved: non-finite values in {shown}")
+        state, policy = _drop_empty(state), _drop_empty(policy)
+        meta = {
+            "sha256": {"state": tree_digest(state), "policy": tree_digest(policy)},
+            "wall_seconds": wall_seconds,
+        }
         self._manager.save(
             step,
             args=ocp.args.Composite(
-                state=ocp.args.StandardSave(_drop_empty(state)),
-                policy=ocp.args.StandardSave(_drop_empty(policy)),
+                state=ocp.args.StandardSave(state),
+                policy=ocp.args.StandardSave(policy),
             ),
+            custom_metadata=meta,
             force=True,
         )
         self._manager.wait_until_finished()
 
+    def metadata(self, step: int) -> dict[str, Any]:
+        """The step's custom metadata ({} for steps saved before it existed).
+
+        Read from orbax's ``<step>/_CHECKPOINT_METADATA`` JSON (orbax-checkpoint 0.12.13's
+        ``manager.metadata(step)`` reads the same but logs a warning per item).
+        """
+        path = self.directory / str(step) / "_CHECKPOINT_METADATA"
+        try:
+            record = json.loads(path.read_text())
+        except (OSError, ValueError) as e:
+            raise CheckpointError(f"unreadable step metadata ({_one_line(e)})") from e
+        return dict(record.get("custom_metadata") or {})
+
+    def wall_seconds(self, step: int) -> float | None:
+        """The run's accumulated wall seconds when ``step`` was saved (None if unknown)."""
+        try:
+            value = self.metadata(step).get("wall_seconds")
+        except Exception:  # a damaged step: the caller falls back to the metrics
+            return None
+        return None if value is None else float(value)
+
+    def _check(self, step: int, item: str, raw: Any, meta: dict[str, Any]) -> None:
+        """Raises CheckpointError when ``raw`` (item as restored) is not what was saved."""
+        want = meta.get("sha256", {}).get(item)
+        if want is not None and tree_digest(raw) != want:
+            raise CheckpointError(f"checksum mismatch in {item!r}")
+        if item == "policy":
+            bad = nonfinite_paths(raw)
+            if bad:
+                raise CheckpointError(f"non-finite policy values in {bad[0]}")
+
     def _restore_item(self, step: int, item: str, like: Any) -> Any:
+        meta = self.metadata(step)
         target = _abstract(_drop_empty(like))
         args = ocp.args.Composite(**{item: ocp.args.StandardRestore(target)})
-        return _refill_empty(like, self._manager.restore(step, args=args)[item])
+        raw = self._manager.restore(step, args=args)[item]
+        self._check(step, item, raw, meta)
+        if item != "policy":
+            # A state is only as good as its policy: a NaN actor must not be resumed.
+            args = ocp.args.Composite(policy=ocp.args.StandardRestore())
+            self._check(step, "policy", self._manager.restore(step, args=args)["policy"], meta)
+        return _refill_empty(like, raw)
 
-    def restore(self, item: str, like: Any, step: int | None = None) -> tuple[int, Any]:
-        """Restores ``item`` shaped like ``like``: at ``step``, or the newest that works.
+    def _quarantine(self, step: int) -> pathlib.Path:
+        """Moves a refused step out of orbax's sight (kept for inspection)."""
+        self.quarantine_dir.mkdir(parents=True, exist_ok=True)
+        dest = self.quarantine_dir / str(step)
+        n = 1
+        while dest.exists():
+            dest, n = self.quarantine_dir / f"{step}.{n}", n + 1
+        shutil.move(str(self.directory / str(step)), str(dest))
+        self._manager.reload()
+        return dest
 
-        Raises CheckpointError naming every step tried and its error.
+    def restore(
+        self, item: str, like: Any, step: int | None = None, quarantine: bool = False
+    ) -> tuple[int, Any]:
+        """Restores ``item`` shaped like ``like``: at ``step``, or the newest that passes.
+
+        Each refused step is named on stderr; with ``quarantine``, once an older step
+        passes, the refused newer ones are moved to ``corrupt_checkpoints/`` (only a
+        trainer that owns the run does that).
+        Raises CheckpointError (one line) naming every step tried and why it failed.
         """
         candidates = [step] if step is not None else list(reversed(self.steps()))
         if not candidates:
             raise CheckpointError(f"no checkpoint under {self.directory}")
-        errors = []
+        errors, refused = [], []
         for s in candidates:
             try:
-                return s, self._restore_item(s, item, like)
+                restored = self._restore_item(s, item, like)
             except Exception as e:  # orbax raises many types for a damaged file
-                why = f"{type(e).__name__}: {e}"
-                msg = f"checkpoint step {s} in {self.directory} is unreadable: {why}"
-                log.warning(msg)
-                print(f"warning: {msg}", flush=True)
-                errors.append(msg)
-        raise CheckpointError("no checkpoint could be restored:\n  " + "\n  ".join(errors))
+                why = str(e) if isinstance(e, CheckpointError) else _one_line(e)
+                print(
+                    f"warning: checkpoint step {s} in {self.directory} is unusable ({why})",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                errors.append(f"step {s}: {why}")
+                refused.append(s)
+                continue
+            # Only once an older step passes: when every step fails, the cause is more
+            # likely the caller's structure than damage, and nothing is moved.
+            for bad in refused if quarantine else ():
+                print(f"warning: moved step {bad} to {self._quarantine(bad)}", file=sys.stderr)
+            return s, restored
+        raise CheckpointError(f"no usable checkpoint in {self.directory} ({'; '.join(errors)})")
 
     def close(self) -> None:
         self._manager.close()

@@ -71,10 +71,11 @@ def make_bundle(run_dir: str | os.PathLike, step: int | None = None) -> dict[str
     """The deploy bundle's arrays (see vkhex.deploy.policy) of a run's checkpoint."""
     import mujoco
 
-    from vkhex import checkpoint as ckpt
-    from vkhex import policy
+    from vkhex import experiment, policy
 
-    record, _, (normalizer, actor_params) = policy.load_policy_params(run_dir, step)
+    record = experiment.read_config(run_dir)
+    _, like = policy.policy_networks(record)
+    step, (normalizer, actor_params) = policy.restore_policy_step(run_dir, like, step)
     algorithm = record["algorithm"]
     agent = record["agent"]
     if algorithm == "ppo":
@@ -87,11 +88,6 @@ def make_bundle(run_dir: str | os.PathLike, step: int | None = None) -> dict[str
     m = mujoco.MjModel.from_xml_path(str(constants.SCENE_XML))
     act = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in constants.ACTUATOR_NAMES]
     layers = _dense_layers(actor_params)
-    checkpointer = ckpt.Checkpointer(run_dir)
-    try:
-        steps = checkpointer.steps()
-    finally:
-        checkpointer.close()
     out: dict[str, np.ndarray] = {
         "num_layers": np.asarray(len(layers)),
         "hidden_activation": np.asarray(activation),
@@ -106,9 +102,7 @@ def make_bundle(run_dir: str | os.PathLike, step: int | None = None) -> dict[str
         "physics_dt": np.asarray(float(m.opt.timestep)),
         "algorithm": np.asarray(algorithm),
         "source": np.asarray(
-            json.dumps(
-                {"run_dir": str(pathlib.Path(run_dir).resolve()), "step": step or max(steps)}
-            )
+            json.dumps({"run_dir": str(pathlib.Path(run_dir).resolve()), "step": step})
         ),
     }
     for i, (w, b) in enumerate(layers):

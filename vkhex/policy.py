@@ -27,13 +27,22 @@ def policy_networks(record: dict) -> tuple[Any, Any]:
     return nets, offpolicy_runner.policy_like(cfg, layout.OBS_SIZE, layout.ACTION_SIZE)
 
 
-def restore_policy_params(run_dir: str | pathlib.Path, like: Any, step: int | None = None):
-    """The policy item at ``step`` (or the newest readable one), shaped like ``like``."""
+def restore_policy_step(
+    run_dir: str | pathlib.Path, like: Any, step: int | None = None
+) -> tuple[int, Any]:
+    """(step, policy item) at ``step``, or at the newest step that passes the checks of
+    ``vkhex.checkpoint`` (digest, finite params); a refused step is named on stderr, and
+    CheckpointError (one line) says why when none passes."""
     checkpointer = ckpt.Checkpointer(run_dir)
     try:
-        return checkpointer.restore("policy", like, step)[1]
+        return checkpointer.restore("policy", like, step)
     finally:
         checkpointer.close()
+
+
+def restore_policy_params(run_dir: str | pathlib.Path, like: Any, step: int | None = None):
+    """The policy item at ``step`` (or the newest good one), shaped like ``like``."""
+    return restore_policy_step(run_dir, like, step)[1]
 
 
 def load_policy_params(run_dir: str | pathlib.Path, step: int | None = None):

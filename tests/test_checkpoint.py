@@ -1,0 +1,151 @@
+"""Checkpoint integrity: digests, non-finite refusal, corrupt steps named, skipped and moved.
+
+Pure orbax on small pytrees (no env, no compile): each test takes well under a second.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from vkhex import checkpoint as ckpt
+
+
+def _tree(seed: float = 0.0) -> dict:
+    rng = np.random.default_rng(int(seed))
+    return {
+        "w": jnp.asarray(rng.normal(size=(256, 256)).astype(np.float32)),
+        "b": jnp.full((7,), seed, jnp.float32),
+        "count": jnp.asarray(3, jnp.int32),
+    }
+
+
+def _save(run: pathlib.Path, steps: tuple[int, ...]) -> None:
+    c = ckpt.Checkpointer(run, max_to_keep=10)
+    try:
+        for s in steps:
+            c.save(s, _tree(s), _tree(s), wall_seconds=10.0 * s)
+    finally:
+        c.close()
+
+
+def _largest_file(step_dir: pathlib.Path, item: str) -> pathlib.Path:
+    files = [p for p in (step_dir / item).rglob("*") if p.is_file()]
+    return max(files, key=lambda p: p.stat().st_size)
+
+
+def _scribble(path: pathlib.Path, nbytes: int = 4096) -> None:
+    """Overwrites ``nbytes`` random bytes in the middle of ``path``."""
+    with open(path, "r+b") as f:
+        f.seek(path.stat().st_size // 2)
+        f.write(np.random.default_rng(1).bytes(nbytes))
+
+
+def test_digest_is_of_content_and_shape():
+    a = _tree(1)
+    assert ckpt.tree_digest(a) == ckpt.tree_digest(_tree(1))
+    assert ckpt.tree_digest(a) != ckpt.tree_digest(_tree(2))
+    b = dict(a, b=a["b"].reshape(1, 7))
+    assert ckpt.tree_digest(a) != ckpt.tree_digest(b)
+
+
+def test_random_bytes_in_the_newest_step_are_refused_and_the_older_step_restored(tmp_path):
+    """Without the digest, orbax restores the scribbled array silently (values ~1e38)."""
+    _save(tmp_path, (1, 2))
+    _scribble(_largest_file(tmp_path / "checkpoints" / "2", "state"))
+    c = ckpt.Checkpointer(tmp_path)
+    try:
+        step, tree = c.restore("state", _tree())
+        assert step == 1
+        np.testing.assert_array_equal(np.asarray(tree["w"]), np.asarray(_tree(1)["w"]))
+        with pytest.raises(ckpt.CheckpointError, match="step 2: checksum mismatch in 'state'"):
+            c.restore("state", _tree(), step=2)
+    finally:
+        c.close()
+
+
+def test_quarantine_moves_the_bad_step_so_the_next_save_at_it_works(tmp_path, capsys):
+    """A truncated newest step used to be skipped once and then block every save at its
+    step (StepAlreadyExistsError); now it is moved to corrupt_checkpoints/."""
+    _save(tmp_path, (1, 2))
+    big = _largest_file(tmp_path / "checkpoints" / "2", "state")
+    os.truncate(big, big.stat().st_size // 3)
+    c = ckpt.Checkpointer(tmp_path)
+    try:
+        step, _ = c.restore("state", _tree(), quarantine=True)
+        assert step == 1 and c.steps() == [1]
+        assert (tmp_path / "corrupt_checkpoints" / "2").is_dir()
+        err = capsys.readouterr().err
+        assert "checkpoint step 2" in err and "corrupt_checkpoints" in err
+        c.save(2, _tree(2), _tree(2))
+        assert c.steps() == [1, 2] and c.restore("state", _tree())[0] == 2
+    finally:
+        c.close()
+
+
+def test_all_steps_bad_moves_nothing(tmp_path):
+    """If no step restores (e.g. a config that does not match), none is quarantined."""
+    _save(tmp_path, (1,))
+    c = ckpt.Checkpointer(tmp_path)
+    try:
+        wrong = {"w": jnp.zeros((3, 3)), "b": jnp.zeros(7), "count": jnp.zeros((), jnp.int32)}
+        with pytest.raises(ckpt.CheckpointError) as e:
+            c.restore("state", wrong, quarantine=True)
+        assert "\n" not in str(e.value)
+        assert c.steps() == [1] and not (tmp_path / "corrupt_checkpoints").exists()
+    finally:
+        c.close()
+
+
+def test_non_finite_policy_is_never_saved(tmp_path):
+    c = ckpt.Checkpointer(tmp_path)
+    try:
+        bad = dict(_tree(), b=jnp.full((7,), jnp.nan))
+        with pytest.raises(ckpt.NonFiniteError, match=r"\['b'\]"):
+            c.save(1, _tree(), bad)
+        with pytest.raises(ckpt.NonFiniteError):
+            c.save(1, _tree(), _tree(), must_be_finite={"critic": jnp.array([jnp.inf])})
+        assert c.steps() == []
+    finally:
+        c.close()
+
+
+def test_a_nan_policy_saved_before_the_check_is_refused_on_restore(tmp_path):
+    """Steps written without digests (older vkhex) are still checked for finite params."""
+    import orbax.checkpoint as ocp
+
+    bad = dict(_tree(), b=jnp.full((7,), jnp.nan))
+    m = ocp.CheckpointManager(
+        tmp_path / "checkpoints",
+        options=ocp.CheckpointManagerOptions(create=True),
+        item_names=("state", "policy"),
+    )
+    m.save(
+        1,
+        args=ocp.args.Composite(
+            state=ocp.args.StandardSave(_tree()), policy=ocp.args.StandardSave(bad)
+        ),
+    )
+    m.wait_until_finished()
+    m.close()
+    c = ckpt.Checkpointer(tmp_path)
+    try:
+        with pytest.raises(ckpt.CheckpointError, match="non-finite policy values in"):
+            c.restore("policy", _tree())
+        with pytest.raises(ckpt.CheckpointError, match="non-finite"):
+            c.restore("state", _tree())
+    finally:
+        c.close()
+
+
+def test_wall_seconds_are_stored_per_step(tmp_path):
+    _save(tmp_path, (1, 2))
+    c = ckpt.Checkpointer(tmp_path)
+    try:
+        assert c.wall_seconds(2) == 20.0 and c.wall_seconds(1) == 10.0
+    finally:
+        c.close()
