@@ -149,3 +149,19 @@ def test_wall_seconds_are_stored_per_step(tmp_path):
         assert c.wall_seconds(2) == 20.0 and c.wall_seconds(1) == 10.0
     finally:
         c.close()
+
+
+def test_digest_matches_a_restore_without_target(tmp_path):
+    """The policy item is checked from orbax's target-free restore (dicts and lists where
+    the saved tree had a flax struct and a tuple): the digest must not change with that."""
+    from brax.training.acme import running_statistics
+
+    policy = (running_statistics.init_state(jnp.ones((17,))), {"params": _tree(3)})
+    c = ckpt.Checkpointer(tmp_path)
+    try:
+        c.save(1, _tree(), policy)
+        step, state = c.restore("state", _tree())
+        assert step == 1
+        assert c.restore("policy", policy)[0] == 1
+    finally:
+        c.close()

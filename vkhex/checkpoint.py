@@ -41,15 +41,31 @@ class NonFiniteError(ValueError):
     """A tree to be saved holds NaN or inf; nothing was written."""
 
 
+def _path_name(path: tuple) -> str:
+    """A key path as ``a/b/0``, the same for a dataclass field, a dict key or a list index
+    (orbax restores containers without a target as dicts and lists)."""
+    parts = []
+    for k in path:
+        for attr in ("name", "key", "idx"):
+            if hasattr(k, attr):
+                parts.append(str(getattr(k, attr)))
+                break
+        else:
+            parts.append(str(k))
+    return "/".join(parts)
+
+
 def tree_digest(tree: Any) -> str:
-    """SHA-256 (hex) of a pytree's array leaves: dtype, shape and bytes, in leaf order.
+    """SHA-256 (hex) of a pytree's array leaves: path name, dtype, shape and bytes, in
+    path-name order, so that it does not depend on the container types.
 
     ``None`` leaves (zero-size arrays, see ``_drop_empty``) are skipped.
     """
+    leaves = jax.tree_util.tree_leaves_with_path(tree)
     h = hashlib.sha256()
-    for leaf in jax.tree.leaves(tree):
+    for name, leaf in sorted(((_path_name(p), x) for p, x in leaves), key=lambda t: t[0]):
         a = np.ascontiguousarray(np.asarray(leaf))
-        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(f"{name}:{a.dtype.str}{a.shape}".encode())
         h.update(a.data if a.size else b"")
     return h.hexdigest()
 
