@@ -4,6 +4,8 @@
         --json out.json --video out.mp4 --phase-plot out.png
     python -m eval.rollout --policy runs/sac_0 --speed 0.4 --randomize --num-rollouts 3
 
+With ``--policy`` the env is the run's own (its config.json: planner, gait prior, reward,
+controller), as in ``eval.track``; without, ``vkhex.env.default_config()``.
 Without ``--randomize`` the model is nominal and sensor noise and pushes are off;
 with it, Table 3 randomization (one model per rollout), Table 4 noise and pushes
 are on. The command is along body +x. ``--video`` needs an OpenGL backend (see
@@ -18,9 +20,10 @@ import pathlib
 from typing import Any
 
 import jax.numpy as jp
+import ml_collections
 import numpy as np
 
-from vkhex import rollout
+from vkhex import experiment, rollout
 from vkhex.env import VkHexEnv
 
 
@@ -63,9 +66,17 @@ def _load_policy(run_dir: str) -> rollout.Policy:
     return load_policy(run_dir)
 
 
+def env_config(args: argparse.Namespace) -> ml_collections.ConfigDict:
+    """The rollout's env config: a policy's run's own (``--policy``), else the defaults."""
+    base = None
+    if args.policy is not None:
+        base = ml_collections.ConfigDict(experiment.read_config(args.policy)["env"])
+    return rollout.eval_config(args.randomize, initial_gait=args.gait, base=base)
+
+
 def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, np.ndarray], VkHexEnv]:
     """Builds the env, runs the rollouts; returns (report, traj [T, B, ...], env)."""
-    env = VkHexEnv(rollout.eval_config(args.randomize, initial_gait=args.gait))
+    env = VkHexEnv(env_config(args))
     num_steps = max(1, int(round(args.seconds / env.dt)))
     command = (args.speed, 0.0, 0.0)
     if args.policy is not None:

@@ -1,4 +1,5 @@
-"""Static joint torques of the nominal stance on the floor, against the servo limit (SPEC §1).
+"""Static joint torques of the nominal stance on the floor, against the servo limit
+(paper Table 1: 2.7 N·m servos).
 
 Cases: all six legs in stance, and a tripod stance (RF, RR, LM on the ground; RM, LR, LF
 lifted by raising their knees until the foot is `--lift` m up), each at the nominal torque

@@ -3,7 +3,7 @@
     python -m eval.track RUN_DIR [--speeds 0.1,0.2,0.3,0.4] [--seconds 8] [--randomize]
                                  [--seeds 0,1] [--all-steps] [--zero-action] [--json PATH]
 
-"Walks" (issue 4's criterion) = at every commanded speed, no rollout fell and the mean
+"Walks" = at every commanded speed, no rollout fell and the mean
 speed along the command is within --tolerance (default 15 %) of it.
 
 --all-steps evaluates every checkpoint the run kept (train with --keep_checkpoints N),

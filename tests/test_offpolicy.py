@@ -611,3 +611,29 @@ def test_config_is_hashable_and_frozen():
     hash(cfg)
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.num_envs = 3  # type: ignore[misc]
+
+
+def test_on_step_reports_inside_each_chunk_without_changing_training():
+    """The live-progress callback fires about on_steps_per_chunk times a chunk from inside
+    the jitted chunk (steps between the chunk ends), and leaves the results bit-identical."""
+    chunk_steps = 16 * 40
+    cfg = _toy_config(
+        "sac",
+        num_timesteps=2 * chunk_steps,
+        eval_every=chunk_steps,
+        actor_hidden_sizes=(16,),
+        critic_hidden_sizes=(16,),
+        num_eval_envs=0,
+        learning_starts=64,
+    )
+    ticks = []
+    _, with_ticks, _ = train(
+        PointMass(), cfg, on_step=lambda s: ticks.append(int(s)), on_steps_per_chunk=10
+    )
+    _, without, _ = train(PointMass(), cfg)
+    jax.effects_barrier()
+    inside = sorted(t for t in ticks if t % chunk_steps)
+    assert inside and inside[0] < chunk_steps, ticks
+    assert sorted(ticks) == list(range(4 * 16, 2 * chunk_steps + 1, 4 * 16))
+    for x, y in zip(jax.tree.leaves(with_ticks), jax.tree.leaves(without), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

@@ -76,7 +76,7 @@ def test_env_overrides_parse_and_reject_typos():
     cfg = experiment.apply_overrides(vkenv.default_config(), args.env_overrides)
     assert cfg.reward.vel_k == 4.0 and isinstance(cfg.reward.vel_k, float)
     assert cfg.push.enabled is False
-    with pytest.raises(KeyError):
+    with pytest.raises(experiment.UsageError, match="did you mean 'vel_k'"):
         experiment.apply_overrides(vkenv.default_config(), (("reward.vel_kk", 1.0),))
 
 

@@ -11,6 +11,14 @@ Run directory::
     RUN_DIR/tb/             TensorBoard scalars: eval/..., reward/<term>, losses/..., charts/sps
     RUN_DIR/checkpoints/    orbax: <env_step>/{state, policy} (see vkhex.checkpoint)
     RUN_DIR/metrics.jsonl   the same scalars as JSON lines (one per report)
+    RUN_DIR/.lock           held by the one trainer that owns the run (vkhex.rundir)
+
+Order of ``run`` (what fails where): parse and check every flag and config key
+(``vkhex.validate``; a bad one exits 2 with one line, before JAX is imported where it
+can be, and always before any compile or write); check the run directory (fresh,
+``--resume`` or ``--overwrite``; resume differences, ``vkhex.rundir``); lock it; write
+config.json; build, restore, train. Ctrl-C: ``vkhex.interrupt`` (exit 130). JAX, Brax
+and MJX are imported only after the flags parse, so ``--help`` needs none of them.
 """
 
 from __future__ import annotations
@@ -25,17 +33,23 @@ import pathlib
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
-from typing import Any
-
-import jax
-import ml_collections
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import vkhex
-from vkhex import checkpoint as ckpt
-from vkhex import env as vkenv
+from vkhex import interrupt, rundir, validate
+from vkhex.progress import Progress
+from vkhex.validate import UsageError
+
+if TYPE_CHECKING:
+    import ml_collections
+
+    from vkhex import checkpoint as ckpt
 
 ALGORITHMS = ("sac", "td3", "ddpg", "ppo")
+# The trainers' preset names (vkhex.agents.PRESETS and vkhex.ppo.PRESETS, tested equal),
+# here so that --help needs no JAX import.
+PRESET_NAMES = ("paper", "fast", "cpu")
 
 
 # --------------------------------------------------------------------- command line
@@ -47,9 +61,11 @@ class RunArgs:
     preset: str = "auto"
     num_envs: int | None = None
     num_timesteps: int | None = None
-    seed: int = 0
+    seed: int | None = None  # None: 0 for a new run, the run's own on resume
     out: str | None = None
     resume: str | None = None
+    overwrite: bool = False
+    print_config: bool = False
     eval_every: int | None = None
     checkpoint_buffer: bool = True
     keep_checkpoints: int = 3
@@ -65,8 +81,32 @@ def _literal(text: str) -> Any:
         return text
 
 
-def parse_args(algorithm: str, argv: Sequence[str] | None, presets: Sequence[str]) -> RunArgs:
-    p = argparse.ArgumentParser(
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (no usage block), exit status 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _int_at_least(low: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low} (got {value})")
+        return value
+
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
+def parse_args(
+    algorithm: str, argv: Sequence[str] | None, presets: Sequence[str] = PRESET_NAMES
+) -> RunArgs:
+    """The flags; a bad one exits 2 with one line on stderr (argparse's ``error``)."""
+    p = _Parser(
         prog=f"python -m train.{algorithm}",
         description=f"Train the VkHex gait policy with {algorithm.upper()}.",
         epilog=(
@@ -82,12 +122,33 @@ def parse_args(algorithm: str, argv: Sequence[str] | None, presets: Sequence[str
         choices=("auto", *presets),
         help="named hyperparameters; auto = 'cpu' without a GPU, else 'fast'",
     )
-    p.add_argument("--num_envs", "--num-envs", type=int, help="parallel environments")
-    p.add_argument("--num_timesteps", "--num-timesteps", type=int, help="env transitions")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", help="run directory (default runs/<algo>-<time>)")
-    p.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its checkpoint")
-    p.add_argument("--eval_every", "--eval-every", type=int, help="env transitions")
+    positive, non_negative = _int_at_least(1), _int_at_least(0)
+    p.add_argument("--num_envs", "--num-envs", type=positive, help="parallel environments")
+    p.add_argument("--num_timesteps", "--num-timesteps", type=positive, help="env transitions")
+    p.add_argument("--seed", type=non_negative, help="default 0 (on resume: the run's)")
+    p.add_argument(
+        "--out",
+        help="run directory (default runs/<algo>-<time>); refused if it holds anything, "
+        "unless --overwrite",
+    )
+    p.add_argument(
+        "--resume",
+        metavar="RUN_DIR",
+        help="continue a run from its newest good checkpoint (afresh if it has none)",
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="with --out: delete the run already there (config, metrics, checkpoints) first",
+    )
+    p.add_argument(
+        "--print-config",
+        "--print_config",
+        dest="print_config",
+        action="store_true",
+        help="print the resolved config (every key: algorithm, agent, env) as JSON and exit",
+    )
+    p.add_argument("--eval_every", "--eval-every", type=positive, help="env transitions")
     p.add_argument(
         "--no-checkpoint-buffer",
         dest="checkpoint_buffer",
@@ -97,7 +158,7 @@ def parse_args(algorithm: str, argv: Sequence[str] | None, presets: Sequence[str
     p.add_argument(
         "--keep_checkpoints",
         "--keep-checkpoints",
-        type=int,
+        type=positive,
         default=3,
         help="newest checkpoints kept (default 3); more keeps the policy of every evaluation, "
         "for time-to-gait studies",
@@ -123,8 +184,14 @@ def parse_args(algorithm: str, argv: Sequence[str] | None, presets: Sequence[str
         else:
             p.error(f"{flag} needs a value")
         group, _, path = key.partition(".")
+        if not path:
+            p.error(f"{flag}: a key is missing (e.g. --{group}.KEY=VALUE)")
         (env_ov if group == "env" else agent_ov).append((path, _literal(value)))
         i += 1
+    if args.resume and args.out and pathlib.Path(args.out) != pathlib.Path(args.resume):
+        p.error("--out and --resume name different directories (a resume writes to its run)")
+    if args.resume and args.overwrite:
+        p.error("--overwrite and --resume contradict each other")
     return RunArgs(
         algorithm=algorithm,
         preset=args.preset,
@@ -133,6 +200,8 @@ def parse_args(algorithm: str, argv: Sequence[str] | None, presets: Sequence[str
         seed=args.seed,
         out=args.out,
         resume=args.resume,
+        overwrite=args.overwrite,
+        print_config=args.print_config,
         eval_every=args.eval_every,
         checkpoint_buffer=args.checkpoint_buffer,
         keep_checkpoints=args.keep_checkpoints,
@@ -145,27 +214,41 @@ def parse_args(algorithm: str, argv: Sequence[str] | None, presets: Sequence[str
 def resolve_preset(preset: str) -> str:
     if preset != "auto":
         return preset
+    import jax
+
     return "cpu" if jax.default_backend() == "cpu" else "fast"
 
 
 def apply_overrides(
     cfg: ml_collections.ConfigDict, overrides: Sequence[tuple[str, Any]]
 ) -> ml_collections.ConfigDict:
-    """Sets dotted keys; unknown keys are an error (a typo must not pass silently)."""
+    """Sets dotted keys. An unknown key (with a did-you-mean), a section set as a value or
+    a value of the wrong type raises UsageError: a typo must not pass silently."""
+    import ml_collections
+
     cfg = ml_collections.ConfigDict(cfg.to_dict())
     for path, value in overrides:
+        flag = f"--env.{path}"
         node = cfg
         *parents, leaf = path.split(".")
-        for name in parents:
-            node = node[name]
-        if leaf not in node:
-            raise KeyError(f"--env.{path}: no such config key")
+        for depth, name in enumerate([*parents, leaf]):
+            if not isinstance(node, ml_collections.ConfigDict):
+                section = ".".join(parents[:depth])
+                raise UsageError(f"{flag}: {section} is a value, not a section")
+            if name not in node:
+                where = ".".join(parents[:depth]) or "the env config"
+                hint = validate.did_you_mean(name, node.keys())
+                raise UsageError(f"{flag}: no key {name!r} in {where}{hint}")
+            if depth < len(parents):
+                node = node[name]
         old = node[leaf]
-        if isinstance(old, tuple) and isinstance(value, list):
-            value = tuple(value)
-        if isinstance(old, float) and isinstance(value, int):
-            value = float(value)
-        node[leaf] = value
+        if isinstance(old, ml_collections.ConfigDict):
+            raise UsageError(f"{flag}: is a section, not a value (set one of its keys)")
+        value = validate.coerce_like(value, old, flag)
+        try:
+            node[leaf] = value
+        except (TypeError, ValueError) as e:
+            raise UsageError(f"{flag}: {e}") from None
     return cfg
 
 
@@ -187,6 +270,7 @@ def _git_commit() -> str | None:
 def _versions() -> dict[str, str]:
     import brax
     import flax
+    import jax
     import mujoco
     import optax
 
@@ -207,9 +291,10 @@ def default_run_dir(algorithm: str) -> pathlib.Path:
 
 
 def write_config(run_dir: pathlib.Path, record: dict[str, Any]) -> None:
+    """RUN_DIR/config.json (written atomically) with the library versions and git commit."""
     run_dir.mkdir(parents=True, exist_ok=True)
     record = {**record, "versions": _versions(), "git_commit": _git_commit()}
-    (run_dir / "config.json").write_text(json.dumps(record, indent=2, default=str))
+    rundir.write_json_atomic(run_dir / "config.json", record)
 
 
 def read_config(run_dir: str | pathlib.Path) -> dict[str, Any]:
@@ -234,18 +319,30 @@ def read_metrics(run_dir: str | pathlib.Path) -> list[dict[str, Any]]:
 
 
 class Logger:
-    """TensorBoard + metrics.jsonl; scalars only."""
+    """TensorBoard + metrics.jsonl; scalars only.
 
-    def __init__(self, run_dir: pathlib.Path):
+    wall_offset: the run's wall seconds before this process (0 for a new run; on resume,
+    those at the restored checkpoint). purge_step: TensorBoard drops the earlier events
+    from this step on (a resume's rows replace those past its checkpoint).
+    """
+
+    def __init__(
+        self, run_dir: pathlib.Path, wall_offset: float = 0.0, purge_step: int | None = None
+    ):
         from tensorboardX import SummaryWriter
 
-        self._tb = SummaryWriter(str(run_dir / "tb"))
+        self.wall_offset = wall_offset
+        self._tb = SummaryWriter(str(run_dir / "tb"), purge_step=purge_step)
         self._jsonl = open(run_dir / "metrics.jsonl", "a")  # noqa: SIM115
 
+    def wall_seconds(self) -> float:
+        """The run's wall seconds: those of earlier processes plus this one's since it
+        imported vkhex (compile, evaluation and checkpointing included, so "time to a
+        walking policy" reads off it)."""
+        return self.wall_offset + time.time() - vkhex.IMPORTED_AT
+
     def log(self, step: int, metrics: dict[str, float]) -> None:
-        # Seconds since the trainer process imported vkhex: compile, evaluation
-        # and checkpointing included, so "time to a walking policy" reads off it.
-        metrics = {**metrics, "wall/seconds": time.time() - vkhex.IMPORTED_AT}
+        metrics = {**metrics, "wall/seconds": self.wall_seconds()}
         for k, v in metrics.items():
             if isinstance(v, int | float) and math.isfinite(v):
                 self._tb.add_scalar(k, v, step)
@@ -258,66 +355,60 @@ class Logger:
         self._jsonl.close()
 
 
-class Progress:
-    """One live line: steps, %, steps/s, ETA, recent return. Plain lines when not a TTY."""
-
-    def __init__(self, total: int, label: str, start: int = 0, stream=sys.stdout):
-        self.total, self.label, self.start = total, label, start
-        self.t0 = time.perf_counter()
-        self.stream = stream
-        self.tty = stream.isatty()
-
-    def update(self, step: int, metrics: dict[str, float]) -> None:
-        elapsed = time.perf_counter() - self.t0
-        done = max(step - self.start, 0)
-        sps = done / elapsed if elapsed > 0 else 0.0
-        eta = max(self.total - step, 0) / sps if sps > 0 else float("inf")
-        ret = metrics.get("eval/episode_reward", metrics.get("charts/episode_reward"))
-        ep_len = metrics.get("eval/episode_length", metrics.get("charts/episode_length"))
-        frac = min(step / max(self.total, 1), 1.0)
-        bar = "#" * int(20 * frac) + "-" * (20 - int(20 * frac))
-        parts = [
-            f"[{self.label}] [{bar}] {step:,}/{self.total:,} ({100 * frac:.0f}%)",
-            f"{sps:,.0f} steps/s",
-            f"ETA {_fmt_seconds(eta)}",
-        ]
-        if ret is not None:
-            parts.append(f"return {ret:.1f}")
-        if ep_len is not None:
-            parts.append(f"ep_len {ep_len:.0f}")
-        line = "  ".join(parts)
-        if self.tty:
-            self.stream.write("\r" + line.ljust(120))
-        else:
-            self.stream.write(line + "\n")
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.tty:
-            self.stream.write("\n")
-        self.stream.flush()
-
-
-def _fmt_seconds(s: float) -> str:
-    if not math.isfinite(s):
-        return "?"
-    s = int(s)
-    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
-
-
 # --------------------------------------------------------------------- running
 @dataclasses.dataclass
 class RunContext:
-    """What a trainer backend gets from ``run``."""
+    """What a trainer backend gets from ``run``: the checked config (``record`` is what
+    config.json holds, ``agent_config`` the backend's dataclass) and the run's services.
+    The backend restores, then calls ``begin`` before its first report."""
 
     args: RunArgs
     preset: str
     run_dir: pathlib.Path
     env_config: ml_collections.ConfigDict
-    logger: Logger
-    progress_factory: Callable[[int, int], Progress]
     checkpointer: ckpt.Checkpointer
     resume_dir: pathlib.Path | None
+    record: dict[str, Any]
+    agent_config: Any
+    interrupt: interrupt.Interrupt
+    lock: rundir.RunLock | None = None
+    logger: Logger | None = None
+    progress: Progress | None = None
+
+    def begin(self, total: int, start: int | None) -> None:
+        """Opens the logs at the restored env step ``start`` (None: a fresh start): drops
+        metrics rows past it, continues ``wall/seconds`` from the run's time at it, and
+        starts the live progress display (stage "compiling ...")."""
+        wall = 0.0
+        if start is not None:
+            wall = self.checkpointer.wall_seconds(start)
+            if wall is None:
+                wall = rundir.logged_wall_seconds(self.run_dir, start) or 0.0
+        dropped = rundir.truncate_metrics(self.run_dir, start)
+        if dropped:
+            print(f"metrics.jsonl: dropped {dropped} rows past env step {start or 0:,}")
+        purge = (start or 0) + 1 if (self.run_dir / "tb").exists() else None
+        self.logger = Logger(self.run_dir, wall_offset=wall, purge_step=purge)
+        self.progress = Progress(total, self.args.algorithm, start or 0)
+        self.progress.stage("compiling ...")
+
+    def tick(self, step: Any) -> None:
+        """In-chunk progress (from a jax.debug.callback): training has moved on."""
+        self.interrupt.lossless = False
+        if self.progress is not None:
+            self.progress.tick(step)
+
+    def report(self, step: int, metrics: dict[str, float]) -> None:
+        self.logger.log(step, metrics)
+        self.progress.update(step, metrics)
+
+    def save(self, step: int, state: Any, policy: Any, must_be_finite: Any = None) -> None:
+        """A checkpoint (refused if non-finite, see vkhex.checkpoint) with the run's wall
+        time; then stops the run if Ctrl-C asked for it (``interrupt.Stopped``)."""
+        self.checkpointer.save(
+            step, state, policy, self.logger.wall_seconds(), must_be_finite=must_be_finite
+        )
+        self.interrupt.lossless = False
 
 
 # Env-config changes that a training preset makes on top of vkhex.env.default_config()
@@ -353,49 +444,181 @@ PRESET_ENV_OVERRIDES: dict[str, tuple[tuple[str, Any], ...]] = {
 def env_config_for(
     args: RunArgs, resume_cfg: dict[str, Any] | None, preset: str
 ) -> ml_collections.ConfigDict:
+    import ml_collections
+
+    from vkhex import env as vkenv
+
     if resume_cfg is not None:
         return apply_overrides(ml_collections.ConfigDict(resume_cfg["env"]), args.env_overrides)
     base = apply_overrides(vkenv.default_config(), PRESET_ENV_OVERRIDES.get(preset, ()))
     return apply_overrides(base, args.env_overrides)
 
 
-def run(algorithm: str, argv: Sequence[str] | None = None) -> pathlib.Path:
-    """Parse, set up the run directory, train, save. Returns the run directory."""
-    if algorithm == "ppo":
-        from vkhex import ppo as backend
-    else:
-        from vkhex import offpolicy_runner as backend
+def checkpoint_steps(run_dir: pathlib.Path) -> list[int]:
+    """Step directories under RUN_DIR/checkpoints (a plain listing: safe in a signal
+    handler, unlike orbax's manager)."""
+    d = run_dir / "checkpoints"
+    return sorted(int(p.name) for p in d.iterdir() if p.name.isdigit()) if d.is_dir() else []
 
-    args = parse_args(algorithm, argv, backend.preset_names())
+
+@dataclasses.dataclass
+class _Status:
+    """What the run directory holds so far (for the Ctrl-C and error messages)."""
+
+    algorithm: str
+    run_dir: pathlib.Path | None = None
+    written: bool = False
+
+    def kept(self) -> str:
+        if self.run_dir is None or not self.written:
+            return "nothing was written"
+        steps = checkpoint_steps(self.run_dir)
+        again = f"python -m train.{self.algorithm} --resume {self.run_dir}"
+        if not steps:
+            return f"{self.run_dir}: config.json, no checkpoint yet ({again} starts it afresh)"
+        return f"{self.run_dir}: checkpoints up to env step {steps[-1]:,} ({again} continues)"
+
+
+def _check_resume_target(algorithm: str, resume: str) -> dict[str, Any]:
+    path = pathlib.Path(resume)
+    if not path.is_dir():
+        raise UsageError(f"--resume {resume}: no such directory")
+    if not (path / "config.json").exists():
+        raise UsageError(f"--resume {resume}: no config.json, not a vkhex run directory")
+    try:
+        saved = read_config(path)
+    except ValueError as e:
+        raise UsageError(f"--resume {resume}: config.json is unreadable ({e})") from None
+    if saved.get("algorithm") != algorithm:
+        raise UsageError(
+            f"--resume {resume}: the run was trained with {saved.get('algorithm')}, not "
+            f"{algorithm} (python -m train.{saved.get('algorithm')} --resume {resume})"
+        )
+    return saved
+
+
+def _prepare(
+    algorithm: str, argv: Sequence[str] | None, status: _Status, guard: interrupt.Interrupt
+) -> RunContext | None:
+    """Everything up to the first write: returns the context, or None for --print-config."""
+    args = parse_args(algorithm, argv)
+    saved = _check_resume_target(algorithm, args.resume) if args.resume else None
+    run_dir = pathlib.Path(args.resume or args.out or default_run_dir(algorithm))
+    if saved is None and not args.print_config:
+        rundir.check_fresh(run_dir, args.overwrite)
+    if saved is not None and args.preset not in ("auto", saved["preset"]):
+        raise UsageError(f"--preset {args.preset}: the run was trained with {saved['preset']!r}")
+
+    backend = _backend(algorithm)
     if args.distributed:  # before anything asks JAX for its backend
         from vkhex.agents import parallel
 
         parallel.initialize_distributed()
-    resume_cfg = read_config(args.resume) if args.resume else None
-    preset = resume_cfg["preset"] if resume_cfg else resolve_preset(args.preset)
-    run_dir = pathlib.Path(args.resume or args.out or default_run_dir(algorithm))
-    env_cfg = env_config_for(args, resume_cfg, preset)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    logger = Logger(run_dir)
+    preset = saved["preset"] if saved else resolve_preset(args.preset)
+    env_cfg = env_config_for(args, saved, preset)
+    record, agent_cfg = backend.make_record(args, preset, env_cfg, saved)
+    if args.print_config:
+        print(json.dumps(record, indent=2, default=str))
+        return None
+    if saved is not None:
+        changes = rundir.resume_changes(saved, record, backend.FIXED_ON_RESUME)
+        for key, old, new in changes:
+            print(f"resume changes {key}: {old!r} -> {new!r}")
+
+    # The run directory: from here on this process owns it.
+    lock = rundir.RunLock(run_dir)
+    status.run_dir = run_dir
+    if saved is None:
+        rundir.check_fresh(run_dir, args.overwrite)  # again, now that it is ours
+        rundir.clear_run(run_dir)
+    write_config(run_dir, record)
+    status.written = True
+    from vkhex import checkpoint as ckpt
+
     ctx = RunContext(
         args=args,
         preset=preset,
         run_dir=run_dir,
         env_config=env_cfg,
-        logger=logger,
-        progress_factory=lambda total, start: Progress(total, algorithm, start),
         checkpointer=ckpt.Checkpointer(run_dir, max_to_keep=args.keep_checkpoints),
-        resume_dir=pathlib.Path(args.resume) if args.resume else None,
+        resume_dir=run_dir if saved is not None else None,
+        record=record,
+        agent_config=agent_cfg,
+        interrupt=guard,
+        lock=lock,
     )
-    print(
-        f"vkhex {algorithm}: preset {preset!r} on {jax.devices()[0].device_kind}, "
-        f"run dir {run_dir}",
-        flush=True,
-    )
+    return ctx
+
+
+def _fail(algorithm: str, message: str, code: int) -> None:
+    sys.stdout.flush()
+    print(f"python -m train.{algorithm}: error: {message}", file=sys.stderr, flush=True)
+    raise SystemExit(code)
+
+
+def run(algorithm: str, argv: Sequence[str] | None = None) -> pathlib.Path | None:
+    """The trainer CLI: check, set up the run directory, train, save. Returns the run
+    directory (None after --print-config). Exits 2 on a bad flag, config key or run
+    directory (one line on stderr, nothing written), 1 when training diverged or no
+    checkpoint restores, 130 after Ctrl-C (saying what the run directory kept)."""
+    status = _Status(algorithm)
+    guard = interrupt.Interrupt(status.kept).install()
+    ctx = None
     try:
-        backend.train(ctx)
+        try:
+            ctx = _prepare(algorithm, argv, status, guard)
+        except UsageError as e:
+            _fail(algorithm, str(e), 2)
+        if ctx is None:
+            return None
+        import jax
+
+        from vkhex import checkpoint as ckpt
+
+        print(
+            f"vkhex {algorithm}: preset {ctx.preset!r} on {jax.devices()[0].device_kind}, "
+            f"run dir {ctx.run_dir}",
+            flush=True,
+        )
+        backend = _backend(algorithm)
+        try:
+            backend.train(ctx)
+        except interrupt.Stopped:
+            _close(ctx)
+            print(f"interrupted: {status.kept()}", file=sys.stderr, flush=True)
+            raise SystemExit(interrupt.EXIT_CODE) from None
+        except ckpt.NonFiniteError as e:
+            _close(ctx)
+            _fail(algorithm, f"training diverged: {e}; kept {status.kept()}", 1)
+        except ckpt.CheckpointError as e:
+            _close(ctx)
+            _fail(algorithm, str(e), 1)
+        _close(ctx)
+        print(f"done: {ctx.run_dir}", flush=True)
+        return ctx.run_dir
     finally:
-        logger.close()
+        if ctx is not None:
+            _close(ctx)
+            ctx.lock.release()
+        guard.uninstall()
+
+
+def _backend(algorithm: str):
+    if algorithm == "ppo":
+        from vkhex import ppo as backend
+    else:
+        from vkhex import offpolicy_runner as backend
+    return backend
+
+
+def _close(ctx: RunContext) -> None:
+    """Closes the progress display, logs and checkpointer (idempotent)."""
+    if ctx.progress is not None:
+        ctx.progress.close()
+        ctx.progress = None
+    if ctx.logger is not None:
+        ctx.logger.close()
+        ctx.logger = None
+    if ctx.checkpointer is not None:
         ctx.checkpointer.close()
-    print(f"done: {run_dir}", flush=True)
-    return run_dir
+        ctx.checkpointer = None

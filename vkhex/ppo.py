@@ -34,7 +34,7 @@ from brax.training.agents.ppo import train as brax_ppo
 from flax import linen
 
 from vkhex import env as vkenv
-from vkhex import experiment
+from vkhex import experiment, validate
 
 
 def _device_put_replicated(x: Any, devices: Any) -> Any:
@@ -154,6 +154,59 @@ def preset_names() -> tuple[str, ...]:
     return tuple(PRESETS)
 
 
+# config.json keys a resume may not change (see vkhex.rundir.resume_changes): the
+# algorithm and the shapes of the saved (normalizer, policy, value) params.
+FIXED_ON_RESUME = (
+    "algorithm",
+    "agent.policy_hidden_sizes",
+    "agent.value_hidden_sizes",
+    "agent.seed",
+    "env.privileged_critic",
+)
+_FLAGS = {"num_envs": "--num_envs", "num_timesteps": "--num_timesteps"}
+
+
+def make_record(
+    args: experiment.RunArgs, preset: str, env_config: Any, resume: dict | None
+) -> tuple[dict[str, Any], PPOConfig]:
+    """(what config.json holds, the PPO config), checked against Brax's requirements
+    (UsageError otherwise); nothing is built or written."""
+    overrides = validate.agent_overrides(PPOConfig, args.agent_overrides)
+    if resume is not None:
+        cfg = _config_from_json(resume["agent"])
+    else:
+        cfg = PRESETS[preset]
+        overrides = {"episode_length": int(env_config.episode_length), "seed": 0, **overrides}
+    for name in (*_FLAGS, "seed"):
+        value = getattr(args, name)
+        if value is not None:
+            overrides[name] = value
+    if args.eval_every is not None:
+        raise validate.UsageError("--eval_every: PPO evaluates --agent.num_evals times a run")
+    cfg = dataclasses.replace(cfg, **overrides)
+    validate.check_agent_config(cfg, _FLAGS)
+    n = jax.device_count()
+    if (cfg.batch_size * cfg.num_minibatches) % cfg.num_envs:
+        raise validate.UsageError(
+            f"batch_size x num_minibatches ({cfg.batch_size} x {cfg.num_minibatches}) must be "
+            f"a multiple of num_envs ({cfg.num_envs}) (Brax PPO)"
+        )
+    if cfg.num_envs % n:
+        raise validate.UsageError(f"num_envs {cfg.num_envs} must divide by the {n} devices")
+    if cfg.num_evals < 2 or cfg.num_eval_envs < 1:
+        raise validate.UsageError(
+            "--agent.num_evals must be >= 2 and --agent.num_eval_envs >= 1 (checkpoints and "
+            "progress come with evaluations)"
+        )
+    record = {
+        "algorithm": "ppo",
+        "preset": preset,
+        "agent": dataclasses.asdict(cfg),
+        "env": env_config.to_dict(),
+    }
+    return record, cfg
+
+
 def _config_from_json(record: dict[str, Any]) -> PPOConfig:
     names = {f.name for f in dataclasses.fields(PPOConfig)}
     return PPOConfig(
@@ -215,30 +268,11 @@ def deterministic_policy(nets, params):
 
 
 def train(ctx: experiment.RunContext) -> None:
-    a = ctx.args
-    resume = experiment.read_config(ctx.resume_dir) if ctx.resume_dir else None
-    cfg = _config_from_json(resume["agent"]) if resume else PRESETS[ctx.preset]
-    overrides: dict[str, Any] = dict(a.agent_overrides)
-    if resume is None:
-        overrides.setdefault("episode_length", int(ctx.env_config.episode_length))
-        overrides.setdefault("seed", a.seed)
-    for name, value in (("num_envs", a.num_envs), ("num_timesteps", a.num_timesteps)):
-        if value is not None:
-            overrides[name] = value
-    cfg = dataclasses.replace(cfg, **overrides)
+    cfg = ctx.agent_config
     env = vkenv.VkHexEnv(ctx.env_config)
-    experiment.write_config(
-        ctx.run_dir,
-        {
-            "algorithm": "ppo",
-            "preset": ctx.preset,
-            "agent": dataclasses.asdict(cfg),
-            "env": ctx.env_config.to_dict(),
-        },
-    )
 
-    restore, start = None, 0
-    if resume is not None:
+    restore, start = None, None
+    if ctx.resume_dir is not None and ctx.checkpointer.steps():
         nets = make_networks(cfg, env.observation_size, env.action_size)
         normalizer = running_statistics.init_state(
             jax.tree.map(
@@ -249,56 +283,58 @@ def train(ctx: experiment.RunContext) -> None:
         )
         k = jax.random.PRNGKey(0)
         like = (normalizer, nets.policy_network.init(k), nets.value_network.init(k))
-        start, restore = ctx.checkpointer.restore("state", like)
+        start, restore = ctx.checkpointer.restore("state", like, quarantine=True)
         print(f"resumed from env step {start:,} (optimizer moments restart)", flush=True)
+    elif ctx.resume_dir is not None:
+        print(f"{ctx.resume_dir} has no checkpoint yet: starting it afresh", flush=True)
 
-    total = start + cfg.num_timesteps
-    progress = ctx.progress_factory(total, start)
+    offset = start or 0
+    ctx.begin(offset + cfg.num_timesteps, start)
 
     def progress_fn(step: int, metrics: dict[str, Any]) -> None:
         m = {k: float(v) for k, v in metrics.items() if jp.ndim(v) == 0}
         if "training/sps" in m:
             m["charts/sps"] = m["training/sps"]
-        ctx.logger.log(start + step, m)
-        progress.update(start + step, m)
+        if step == 0 and start is not None:
+            # The resumed run's row at this step is already in metrics.jsonl.
+            ctx.progress.update(offset, m)
+            return
+        ctx.report(offset + step, m)
+        if step > 0:
+            # Brax calls this after the evaluation that follows each save.
+            ctx.interrupt.check()
 
     def policy_params_fn(step: int, make_policy, params) -> None:
-        if step == 0 and start == 0:
+        if step == 0:
             return
-        ctx.checkpointer.save(start + step, params, _policy_item(params))
+        ctx.save(offset + step, params, _policy_item(params), must_be_finite=params)
 
     network_factory = functools.partial(make_networks, cfg)
-    try:
-        with _loss_with_prior(cfg.actor_prior_weight):
-            brax_ppo.train(
-                environment=env,
-                num_timesteps=cfg.num_timesteps,
-                num_envs=cfg.num_envs,
-                episode_length=cfg.episode_length,
-                randomization_fn=env.randomization_fn,
-                learning_rate=cfg.learning_rate,
-                entropy_cost=cfg.entropy_cost,
-                discounting=cfg.discounting,
-                unroll_length=cfg.unroll_length,
-                batch_size=cfg.batch_size,
-                num_minibatches=cfg.num_minibatches,
-                num_updates_per_batch=cfg.num_updates_per_batch,
-                gae_lambda=cfg.gae_lambda,
-                clipping_epsilon=cfg.clipping_epsilon,
-                reward_scaling=cfg.reward_scaling,
-                max_grad_norm=cfg.max_grad_norm,
-                normalize_observations=cfg.normalize_observations,
-                network_factory=network_factory,
-                num_evals=cfg.num_evals,
-                num_eval_envs=cfg.num_eval_envs,
-                deterministic_eval=cfg.deterministic_eval,
-                seed=cfg.seed,
-                progress_fn=progress_fn,
-                policy_params_fn=policy_params_fn,
-                restore_params=restore,
-            )
-    except KeyboardInterrupt:
-        steps = ctx.checkpointer.steps()
-        print(f"\ninterrupted: last checkpoint at env step {steps[-1] if steps else 0:,}")
-    finally:
-        progress.close()
+    with _loss_with_prior(cfg.actor_prior_weight):
+        brax_ppo.train(
+            environment=env,
+            num_timesteps=cfg.num_timesteps,
+            num_envs=cfg.num_envs,
+            episode_length=cfg.episode_length,
+            randomization_fn=env.randomization_fn,
+            learning_rate=cfg.learning_rate,
+            entropy_cost=cfg.entropy_cost,
+            discounting=cfg.discounting,
+            unroll_length=cfg.unroll_length,
+            batch_size=cfg.batch_size,
+            num_minibatches=cfg.num_minibatches,
+            num_updates_per_batch=cfg.num_updates_per_batch,
+            gae_lambda=cfg.gae_lambda,
+            clipping_epsilon=cfg.clipping_epsilon,
+            reward_scaling=cfg.reward_scaling,
+            max_grad_norm=cfg.max_grad_norm,
+            normalize_observations=cfg.normalize_observations,
+            network_factory=network_factory,
+            num_evals=cfg.num_evals,
+            num_eval_envs=cfg.num_eval_envs,
+            deterministic_eval=cfg.deterministic_eval,
+            seed=cfg.seed,
+            progress_fn=progress_fn,
+            policy_params_fn=policy_params_fn,
+            restore_params=restore,
+        )

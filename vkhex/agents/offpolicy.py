@@ -162,9 +162,14 @@ def make_trainer(
     config: OffPolicyConfig,
     randomization_fn: RandomizationFn | None = None,
     devices: Sequence[jax.Device] | None = None,
+    on_step: Callable[[jax.Array], None] | None = None,
+    on_step_every: int = 1,
 ) -> Trainer:
     """`make_train`'s functions with their mesh and state shardings.
 
+    on_step: called from inside the jitted chunk with `env_steps` (int32 []) every
+    `on_step_every` iterations, through an unordered `jax.debug.callback` (live progress;
+    cost measured by benchmarks/progress_overhead.py).
     Raises ValueError when num_envs or batch_size does not divide by len(devices).
     """
     cfg = config
@@ -386,6 +391,13 @@ def make_trainer(
             rng=rng,
             env_steps=ts.env_steps + cfg.steps_per_iteration,
         )
+        if on_step is not None:
+            jax.lax.cond(
+                (ts.env_steps // cfg.steps_per_iteration) % on_step_every == 0,
+                lambda n: jax.debug.callback(on_step, n, ordered=False),
+                lambda n: None,
+                ts.env_steps,
+            )
         ts, update_metrics = jax.lax.cond(
             ts.env_steps >= cfg.learning_starts,
             updates,
@@ -504,6 +516,8 @@ def train(
     init_state: TrainState | None = None,
     randomization_fn: RandomizationFn | None = None,
     devices: Sequence[jax.Device] | None = None,
+    on_step: Callable[[jax.Array], None] | None = None,
+    on_steps_per_chunk: int = 100,
 ) -> tuple[Callable[..., Any], PolicyParams, Metrics]:
     """Trains for config.num_timesteps env transitions; returns (make_policy, params, metrics).
 
@@ -513,8 +527,13 @@ def train(
     `init_state` (e.g. a state given to checkpoint_fn) resumes from its env_steps.
     `params` is `(normalizer, actor_params)` for `make_policy(params, deterministic)`.
     devices: the mesh, default `jax.devices()` (see make_trainer).
+    on_step: in-chunk progress, `on_step(env_steps)` about `on_steps_per_chunk` times a
+    chunk (see make_trainer).
     """
-    trainer = make_trainer(env, config, randomization_fn, devices)
+    spi = config.steps_per_iteration
+    chunk = max(1, config.eval_every // spi)
+    every = max(1, chunk // max(1, on_steps_per_chunk))
+    trainer = make_trainer(env, config, randomization_fn, devices, on_step, every)
     init_fn, train_chunk = trainer.init_fn, trainer.train_chunk
     obs_size, actor_obs_size = observation_sizes(env)
     nets = networks_from_config(config, obs_size, env.action_size, actor_obs_size)
@@ -527,8 +546,6 @@ def train(
     else:
         state = init_fn(jax.random.PRNGKey(config.seed))
 
-    spi = config.steps_per_iteration
-    chunk = max(1, config.eval_every // spi)
     total_iterations = math.ceil(math.ceil(config.num_timesteps / spi) / chunk) * chunk
     iteration = int(state.env_steps) // spi
 
