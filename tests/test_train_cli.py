@@ -104,15 +104,56 @@ def test_tiny_run_checkpoints_and_reloads(algo, tmp_path):
 
 @pytest.mark.slow
 def test_sac_resume_continues_from_saved_step(tmp_path):
+    """Resume after a kill that left a metrics row past the last checkpoint (as kill -9
+    between a report and its save does): no step is logged twice and wall/seconds goes
+    on from the run's time at the checkpoint instead of restarting at 0."""
     run = tmp_path / "sac"
     _train("sac", run)
-    steps_before = [json.loads(line)["step"] for line in (run / "metrics.jsonl").open()]
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").open()]
+    with (run / "metrics.jsonl").open("a") as f:
+        f.write(json.dumps({"step": 300, "wall/seconds": 1.0}) + "\n")
     res = _train("sac", run, "--resume", str(run), "--num_timesteps", "400")
     assert "resumed from env step 200" in res.stdout
+    assert "dropped 1 rows past env step 200" in res.stdout
+    after = [json.loads(line) for line in (run / "metrics.jsonl").open()]
+    steps = [r["step"] for r in after]
+    assert steps == sorted(set(steps)) and steps[-1] == 400, steps
+    assert after[: len(rows)] == rows
+    walls = [r["wall/seconds"] for r in after]
+    assert walls == sorted(walls) and walls[len(rows)] > walls[len(rows) - 1], walls
+    refused = subprocess.run(
+        [sys.executable, "-m", "train.sac", *TINY["sac"], "--out", str(run)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert refused.returncode == 2 and "already holds a run" in refused.stderr
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_the_first_compile_exits_130_and_the_run_resumes(tmp_path):
+    """SIGINT while XLA compiles used to crash the process (exit 139) and leave a run that
+    could not be resumed; now it exits 130 at once, keeping config.json, and a resume
+    starts the run afresh."""
+    import signal
+    import time
+
+    run = tmp_path / "sac"
+    cmd = [sys.executable, "-m", "train.sac", *TINY["sac"], *TINY_ENV, "--out", str(run)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for line in proc.stdout:
+        if "compiling" in line:
+            break
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-2000:]
+    assert "interrupted:" in err and "no checkpoint yet" in err and "--resume" in err
+    assert "done" not in out
+    res = _train("sac", run, "--resume", str(run))
+    assert "no checkpoint yet: starting it afresh" in res.stdout
     steps = [json.loads(line)["step"] for line in (run / "metrics.jsonl").open()]
-    after = steps[len(steps_before) :]
-    assert after and min(after) > max(steps_before), (steps_before, after)
-    assert max(after) == 400
+    assert steps == [0, 100, 200], steps
 
 
 def test_ppo_privileged_policy_item_runs_on_the_plain_observation():
