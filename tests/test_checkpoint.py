@@ -165,3 +165,19 @@ def test_digest_matches_a_restore_without_target(tmp_path):
         assert c.restore("policy", policy)[0] == 1
     finally:
         c.close()
+
+
+def test_digest_survives_a_cast_to_the_templates_dtype(tmp_path):
+    """load_policy's template has the normalizer's std_eps as a Python float (float64 in
+    orbax's target) where the trainer saved float32: the same values must pass."""
+    from brax.training.acme import running_statistics
+
+    saved = running_statistics.init_state(jnp.ones((17,)))
+    saved = saved.replace(std_eps=jnp.float32(saved.std_eps))
+    c = ckpt.Checkpointer(tmp_path)
+    try:
+        c.save(1, _tree(), (saved, {"params": _tree(3)}))
+        like = (running_statistics.init_state(jnp.ones((17,))), {"params": _tree(3)})
+        assert c.restore("policy", like)[0] == 1
+    finally:
+        c.close()

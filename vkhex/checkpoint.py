@@ -55,16 +55,27 @@ def _path_name(path: tuple) -> str:
     return "/".join(parts)
 
 
+def _canonical(a: np.ndarray) -> np.ndarray:
+    """``a`` widened to one dtype per kind (float64, int64, uint64), so that a digest does
+    not change when orbax casts a leaf to the restore target's dtype (e.g. a Python float
+    field, float64 in a template, saved as float32 by a jitted trainer)."""
+    for kind, wide in (("f", np.float64), ("i", np.int64), ("u", np.uint64)):
+        if a.dtype.kind == kind:
+            return a.astype(wide)
+    return a
+
+
 def tree_digest(tree: Any) -> str:
-    """SHA-256 (hex) of a pytree's array leaves: path name, dtype, shape and bytes, in
-    path-name order, so that it does not depend on the container types.
+    """SHA-256 (hex) of a pytree's array leaves: path name, dtype kind, shape and values
+    (widened, ``_canonical``), in path-name order, so that it depends on neither the
+    container types nor casts that keep the values.
 
     ``None`` leaves (zero-size arrays, see ``_drop_empty``) are skipped.
     """
     leaves = jax.tree_util.tree_leaves_with_path(tree)
     h = hashlib.sha256()
     for name, leaf in sorted(((_path_name(p), x) for p, x in leaves), key=lambda t: t[0]):
-        a = np.ascontiguousarray(np.asarray(leaf))
+        a = np.ascontiguousarray(_canonical(np.asarray(leaf)))
         h.update(f"{name}:{a.dtype.str}{a.shape}".encode())
         h.update(a.data if a.size else b"")
     return h.hexdigest()
