@@ -7,13 +7,13 @@ Each gait (and the policy, if given) runs every commanded speed (+x) ``--repeats
 times (seeds ``--seed`` .. ``--seed + repeats - 1``) in one jitted batched call.
 A rollout is ``--warmup`` s followed by ``--periods`` gait cycles (``cycle_time``
 of the env config); CoT is measured over the cycles only, as in
-``vkhex.rollout.summarize``: sum |tau w| dt / (m g distance) over the whole
+``vkhex.sim.rollout.summarize``: sum |tau w| dt / (m g distance) over the whole
 window. The paper "added up the transportation cost of all periods"; a sum of
 per-period CoTs is the per-period mean times the number of periods, so the ratio
 over the whole window is reported (the same for every gait, no period count in it).
 
 With ``--policy`` all gaits run on the run's env config (planner, controller,
-cycle time), else on ``vkhex.env.default_config()``. Without ``--randomize`` the
+cycle time), else on ``vkhex.sim.env.default_config()``. Without ``--randomize`` the
 model is nominal and noise and pushes are off; with it each rollout gets its own
 Table 3 model (the same one for every gait at a given speed and seed), Table 4
 noise and pushes. The nominal simulation is deterministic, so there the repeats
@@ -60,7 +60,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
         prog="python -m eval.cot_compare", description=__doc__.split("\n")[0]
     )
-    p.add_argument("--policy", metavar="RUN_DIR", help="trained run, see vkhex.policy")
+    p.add_argument("--policy", metavar="RUN_DIR", help="trained run, see vkhex.learn.policy")
     p.add_argument("--gaits", nargs="*", default=list(gait.RHYTHMIC_GAITS))
     p.add_argument("--speeds", default=DEFAULT_SPEEDS, help="comma list or lo:hi:step, m/s")
     p.add_argument("--periods", type=int, default=10, help="gait cycles measured")
@@ -108,7 +108,7 @@ def window_steps(env: VkHexEnv, periods: int, warmup_seconds: float) -> tuple[in
     per = int(round(env.config.gait.cycle_time / env.dt))
     warmup = int(round(warmup_seconds / env.dt))
     if warmup > periods * per:
-        # vkhex.rollout clips the warm-up to half the rollout; keep the window exact.
+        # vkhex.sim.rollout clips the warm-up to half the rollout; keep the window exact.
         raise ValueError(
             f"--warmup {warmup_seconds} s is longer than the {periods} measured cycles"
         )

@@ -10,11 +10,11 @@ off; with it, a Table 3 model, Table 4 noise and pushes.
 
 Each whole gait cycle (leg 1 lifts off at its start, every ``cycle_time`` s) is
 labelled by its nearest rhythmic gait (wave-, quadruped- or tripod-like) under
-``vkhex.rollout.gait_distance``: a weighted RMS, in cycles, of the difference in
+``vkhex.sim.rollout.gait_distance``: a weighted RMS, in cycles, of the difference in
 duty factor P_swing (weight 1/2) and in the five phase offsets taken on the
 circle (weight 1/2 on their mean square). Between the rhythmic gaits themselves
 this distance is 0.18 to 0.32; a cycle is "close" to its nearest gait within
-half the smallest of these (``vkhex.rollout.gait_match_radius``, 0.091), and
+half the smallest of these (``vkhex.sim.rollout.gait_match_radius``, 0.091), and
 farther out it is a gait of its own that merely lies nearest to one. The JSON
 lists per cycle: time, commanded and measured speed, duty, offsets, per-leg
 swing fraction, nearest gait, the distances and "close", and whether the robot

@@ -4,10 +4,12 @@
         --json out.json --video out.mp4 --phase-plot out.png
     python -m eval.rollout --policy runs/sac_0 --speed 0.4 --randomize --num-rollouts 3
 
+With ``--policy`` the env is the run's own (its config.json: planner, gait prior, reward,
+controller), as in ``eval.track``; without, ``vkhex.sim.env.default_config()``.
 Without ``--randomize`` the model is nominal and sensor noise and pushes are off;
 with it, Table 3 randomization (one model per rollout), Table 4 noise and pushes
 are on. The command is along body +x. ``--video`` needs an OpenGL backend (see
-``vkhex.render``) and ffmpeg.
+``vkhex.viz.render``) and ffmpeg.
 """
 
 from __future__ import annotations
@@ -18,8 +20,10 @@ import pathlib
 from typing import Any
 
 import jax.numpy as jp
+import ml_collections
 import numpy as np
 
+from vkhex.learn import experiment
 from vkhex.sim import rollout
 from vkhex.sim.env import VkHexEnv
 
@@ -28,7 +32,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m eval.rollout", description=__doc__.split("\n")[0])
     who = p.add_mutually_exclusive_group()
     who.add_argument("--gait", choices=("tripod", "quadruped", "wave"), help="default tripod")
-    who.add_argument("--policy", metavar="RUN_DIR", help="trained run, see vkhex.policy")
+    who.add_argument("--policy", metavar="RUN_DIR", help="trained run, see vkhex.learn.policy")
     p.add_argument("--speed", type=float, default=0.3, help="commanded speed along +x, m/s")
     p.add_argument("--seconds", type=float, default=4.0, help="rollout length, s")
     p.add_argument("--warmup", type=float, default=2.0, help="s left out of the figures")
@@ -54,7 +58,7 @@ def _load_policy(run_dir: str) -> rollout.Policy:
     try:
         from vkhex.learn.policy import load_policy
     except ModuleNotFoundError as e:
-        if e.name != "vkhex.policy":
+        if e.name != "vkhex.learn.policy":
             raise
         raise SystemExit(
             "--policy needs vkhex/policy.py (load_policy(run_dir) -> obs[...,17] -> "
@@ -63,9 +67,17 @@ def _load_policy(run_dir: str) -> rollout.Policy:
     return load_policy(run_dir)
 
 
+def env_config(args: argparse.Namespace) -> ml_collections.ConfigDict:
+    """The rollout's env config: a policy's run's own (``--policy``), else the defaults."""
+    base = None
+    if args.policy is not None:
+        base = ml_collections.ConfigDict(experiment.read_config(args.policy)["env"])
+    return rollout.eval_config(args.randomize, initial_gait=args.gait, base=base)
+
+
 def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, np.ndarray], VkHexEnv]:
     """Builds the env, runs the rollouts; returns (report, traj [T, B, ...], env)."""
-    env = VkHexEnv(rollout.eval_config(args.randomize, initial_gait=args.gait))
+    env = VkHexEnv(env_config(args))
     num_steps = max(1, int(round(args.seconds / env.dt)))
     command = (args.speed, 0.0, 0.0)
     if args.policy is not None:

@@ -1,10 +1,11 @@
-"""The trainers' entry point: ``run(algorithm, argv)`` picks the backend and calls
-``vkhex.learn.experiment.run``.
+"""The trainers' entry point: ``run(algorithm, argv)`` calls ``vkhex.learn.experiment.run``
+with ``backend``, the function that picks the algorithm's trainer module.
 
 ``experiment`` holds what every trainer shares (flags, run directory, logging, resume) and
 imports no backend; the backends (``ppo`` for PPO, ``offpolicy_runner`` for SAC / TD3 /
 DDPG) import ``experiment``. The choice lives here, one level above both, so no import runs
-in a circle.
+in a circle; ``experiment`` calls ``backend`` only after the flags parse, so ``--help``
+imports no JAX.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ def backend(algorithm: str) -> types.ModuleType:
     return offpolicy_runner
 
 
-def run(algorithm: str, argv: Sequence[str] | None = None) -> pathlib.Path:
-    """``python -m train.<algorithm>``: parse, train, save. Returns the run directory."""
-    return experiment.run(algorithm, argv, backend(algorithm))
+def run(algorithm: str, argv: Sequence[str] | None = None) -> pathlib.Path | None:
+    """``python -m train.<algorithm>``: parse, train, save. Returns the run directory
+    (None after ``--print-config``)."""
+    return experiment.run(algorithm, argv, backend)
