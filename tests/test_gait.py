@@ -11,6 +11,7 @@ import pytest
 
 from vkhex.constants import LEGS, NUM_LEGS
 from vkhex.robot import gait
+from vkhex.robot import trajectory as tr
 
 DT = 0.002  # physics substep, s
 SUBSTEPS = 5  # 100 Hz policy over 500 Hz physics
@@ -31,7 +32,11 @@ IDX = {name: i for i, name in enumerate(LEGS)}
 
 @pytest.fixture(scope="module")
 def gp() -> gait.GaitParams:
-    return gait.GaitParams.from_config(gait.default_config())
+    # The planner as it walks: legs take the command from the first substep. The standing
+    # start (the default) has tests of its own (test_standing_start_*).
+    cfg = gait.default_config()
+    cfg.standing_start = False
+    return gait.GaitParams.from_config(cfg)
 
 
 @pytest.fixture(scope="module")
@@ -429,3 +434,40 @@ def test_numpy_backend_matches_numpy_reference(gp, variant):
     np.testing.assert_allclose(
         gait.leg_phase(state), _np_phase(state.clock, state.duty), atol=1e-12
     )
+
+
+def test_standing_start_holds_every_foot_until_its_first_liftoff():
+    """With standing_start each leg keeps its foot on the foothold (offset 0, in support)
+    until its clock first wraps, then walks the command; rephase moves a standing state
+    to other offsets without moving any foot, and does nothing once a leg has started."""
+    gps = gait.GaitParams.from_config(gait.default_config())
+    assert gps.standing_start
+    tp = tr.TrajectoryParams.from_config(tr.default_config())
+    offsets = np.array([0.9, 0.1, 0.3, 0.5, 0.7])
+    wave = gait.rhythmic_command("wave", 0.1, np.array([1.0, 0.0]))
+    state = gait.init_state(wave, gps)
+    moved = gait.rephase(state, offsets)
+    # The command asks for the offsets the start now has, so no clock slews.
+    cmd = wave._replace(offsets=offsets)
+    np.testing.assert_allclose(moved.offsets[1:], [0.9, 0.1, 0.3, 0.5, 0.7])
+    np.testing.assert_allclose(tr.foot_offsets(moved, tp), 0.0)
+    state = moved
+    first_lift = np.full(NUM_LEGS, -1)
+    n = int(round(gps.cycle_time / DT)) + 5
+    for k in range(n):
+        before = np.asarray(state.started)
+        state = gait.step(state, cmd, gps, DT)
+        feet = np.asarray(tr.foot_offsets(state, tp))
+        new = np.asarray(state.started) & ~before
+        first_lift[new] = k
+        still = ~np.asarray(state.started)
+        np.testing.assert_array_equal(feet[still], 0.0)
+        assert not np.any(np.asarray(gait.in_swing(state))[still])
+    assert np.all(first_lift >= 0), "every leg lifts off within one cycle"
+    # Each leg's first lift-off comes when its clock first wraps: (1 - offset) T.
+    expected = (1.0 - np.asarray(moved.offsets)) % 1.0 * gps.cycle_time / DT
+    expected[0] = gps.cycle_time / DT
+    np.testing.assert_allclose(first_lift + 1, np.round(expected), atol=1)
+    # Once a leg walks, rephase leaves the state alone.
+    again = gait.rephase(state, np.zeros(5))
+    np.testing.assert_array_equal(again.clock, state.clock)

@@ -23,7 +23,11 @@ BATCH = 64
 
 @pytest.fixture(scope="module")
 def gp() -> gait.GaitParams:
-    return gait.GaitParams.from_config(gait.default_config())
+    # The planner as it walks: legs take the command from the first substep. The standing
+    # start (the default) has tests of its own (test_standing_start_*).
+    cfg = gait.default_config()
+    cfg.standing_start = False
+    return gait.GaitParams.from_config(cfg)
 
 
 @pytest.fixture(scope="module")

@@ -21,6 +21,21 @@ OBS_LAYOUT: tuple[tuple[str, int], ...] = (
     ("target_vel", 3),
 )
 
+# What the planner holds and the paper's observation hides (vkhex addition, config
+# ``obs.planner_state``): each leg's clock (sin, cos of 2 pi c_i; [sin x6, cos x6]), its
+# latched duty factor P_swing, its latched touchdown xy offset from the foothold (body
+# frame, m; the step it is walking, [x, y] per leg) and whether it has left the standing
+# start (1) or not (0), in vkhex.constants.LEGS order. The robot computes all of it on
+# board, so the policy may read it. Why (issue 12): duty and step latch at each leg's
+# lift-off, so the reward of a decision depends on what earlier decisions latched; without
+# this the policy's state is not Markov.
+PLANNER_LAYOUT: tuple[tuple[str, int], ...] = (
+    ("gait_clock", 12),
+    ("gait_duty", 6),
+    ("gait_touchdown", 12),
+    ("gait_started", 6),
+)
+
 # Paper §3.2: the 7-D action, each component in [-1, 1] and mapped by
 # vkhex.robot.gait.action_to_command onto its physical range from config.
 ACTION_LAYOUT: tuple[tuple[str, int], ...] = (
@@ -66,3 +81,21 @@ def slices(layout: tuple[tuple[str, int], ...]) -> dict[str, slice]:
         out[name] = slice(start, start + size)
         start += size
     return out
+
+
+def obs_layout(planner_state: bool) -> tuple[tuple[str, int], ...]:
+    """The policy's observation layout: the paper's 17-D ``OBS_LAYOUT``, followed by
+    ``PLANNER_LAYOUT`` when ``planner_state``."""
+    return OBS_LAYOUT + (PLANNER_LAYOUT if planner_state else ())
+
+
+def obs_layout_for(env_config: Mapping) -> tuple[tuple[str, int], ...]:
+    """The observation layout of an env config (a ConfigDict or a run's JSON dict; runs
+    made before ``obs.planner_state`` existed observe the 17-D layout)."""
+    obs = env_config.get("obs") or {}
+    return obs_layout(bool(obs.get("planner_state", False)))
+
+
+def size(layout: tuple[tuple[str, int], ...]) -> int:
+    """Total length of a layout's flat vector."""
+    return sum(n for _, n in layout)

@@ -66,8 +66,13 @@ def default_config() -> ml_collections.ConfigDict:
     # Gait cycle T_sw + T_st, s. Not in the paper's action (SPEC §2); the body
     # speed then follows from v = s / T_st. Measured (nominal model, SMC): at
     # T = 0.6 s the wave gait's 0.1 s swings are too fast to track (joint RMSE
-    # 0.12 rad) and it walks 16 % slow at 0.1 m/s; at 0.8 s it is within 1 %.
-    cfg.cycle_time = 0.8
+    # 0.12 rad) and it walks 16 % slow at 0.1 m/s; at 0.8 s it is within 1 %. But
+    # 0.6 m/s (the paper's top speed) needs s = v (1 - P) T below the ~0.236 m at which
+    # neighbouring legs touch (self-collision): at T = 0.8 only P >= 0.51 gives that, and
+    # the tripod there walked 0.527 m/s at best and self-collided at 0.59-0.6 (issue 12's
+    # fixed-gait grid, nominal, 6 s). At T = 0.7 it walks 0.581 m/s at 0.6 without a fall,
+    # and every duty down to 0.15 still walks at 0.05-0.1 m/s.
+    cfg.cycle_time = 0.7
     # Max rate at which realized phase offsets follow the command, cycles/s. Must
     # stay below 1/cycle_time so clocks never run backwards; 0.5 lets a leg move
     # half a cycle (tripod <-> wave neighbour) in one second while the fastest
@@ -129,6 +134,13 @@ def default_config() -> ml_collections.ConfigDict:
     # the budgets measured in issue 4 (only lift-off ticks move the step, see
     # live_support_speed), so the time-to-gait presets use it; the paper preset does not.
     cfg.step_residual = None
+    # Standing start (vkhex; the paper does not say how a gait starts): every leg stands on
+    # its foothold, foot down, until its own first lift-off, where it takes the command and
+    # joins the gait. The start is then the same pose whatever the initial phase offsets,
+    # so an episode can begin in any gait (env ``initial_gait``) without a jump in any foot
+    # target. False: the first mapping, where legs whose clock starts inside the swing
+    # begin the episode in the air.
+    cfg.standing_start = True
     return cfg
 
 
@@ -160,6 +172,7 @@ class GaitParams:
     latch_mean: bool = False
     step_residual: float | None = None
     offset_prior: str | None = None
+    standing_start: bool = False
 
     @property
     def offset_center(self) -> tuple[float, ...]:
@@ -182,6 +195,7 @@ class GaitParams:
             latch_mean=_latch_mean(cfg.get("latch", "instant")),
             step_residual=_optional_float(cfg.get("step_residual", None)),
             offset_prior=cfg.get("offset_prior", None),
+            standing_start=bool(cfg.get("standing_start", False)),
         )
         if params.offset_prior not in (None, *RHYTHMIC_GAITS):
             raise ValueError(
@@ -244,6 +258,8 @@ class GaitState(NamedTuple):
         the latched one (then the support runs from +touchdown to -touchdown).
     command_sum: [NUM_LEGS, 4] (duty, touchdown xy, count) summed over the physics
         steps since the leg's last lift-off (``latch = "mean"``).
+    started: [NUM_LEGS] bool, False while the leg still holds the standing start (its
+        foot at the foothold, in support) before its first lift-off.
     """
 
     clock: Array
@@ -254,6 +270,7 @@ class GaitState(NamedTuple):
     support: Array
     support_velocity: Array
     command_sum: Array
+    started: Array
 
     def replace(self, **fields: Array) -> GaitState:
         return self._replace(**fields)
@@ -305,7 +322,9 @@ def _command_namespace(cmd: GaitCommand) -> ModuleType:
 def init_state(cmd: GaitCommand, params: GaitParams) -> GaitState:
     """The robot standing: clocks at the command's offsets, all latched steps zero.
 
-    Every leg steps in place until its first lift-off, where it takes the command.
+    With ``params.standing_start`` every leg holds its foothold until its first lift-off;
+    otherwise legs whose clock starts in the swing swing in place. Either way each leg
+    takes the command at its first lift-off.
     Args: cmd, one robot's command. Returns GaitState (shapes in its docstring).
     """
     xp = _command_namespace(cmd)
@@ -320,6 +339,22 @@ def init_state(cmd: GaitCommand, params: GaitParams) -> GaitState:
         support=zeros,
         support_velocity=zeros,
         command_sum=xp.zeros((NUM_LEGS, 4)),
+        started=xp.full((NUM_LEGS,), not params.standing_start),
+    )
+
+
+def rephase(state: GaitState, offsets: Array) -> GaitState:
+    """A standing start moved to other phase offsets [NUM_LEGS - 1] (cycles, legs 2..6):
+    clocks and realized offsets jump there, leg 1's clock stays. Only for a state in
+    which no leg has started (``started`` all False), where no foot target depends on the
+    clocks, so the jump moves no foot; other states are returned unchanged."""
+    xp = namespace(state.clock, offsets)
+    full = xp.concatenate([xp.zeros((1,), state.offsets.dtype), _wrap01(xp.asarray(offsets), xp)])
+    full = xp.asarray(full, state.offsets.dtype)
+    standing = ~xp.any(state.started)
+    return state.replace(
+        clock=xp.where(standing, _wrap01(state.clock[0] + full, xp), state.clock),
+        offsets=xp.where(standing, full, state.offsets),
     )
 
 
@@ -389,6 +424,7 @@ def step(state: GaitState, cmd: GaitCommand, params: GaitParams, dt: float) -> G
         support=support,
         support_velocity=support_velocity,
         command_sum=xp.where(lift[:, None], 0.0, summed),
+        started=state.started | lift,
     )
 
 
@@ -398,8 +434,8 @@ def duty_factor(state: GaitState) -> Array:
 
 
 def in_swing(state: GaitState) -> Array:
-    """[NUM_LEGS] bool, True where the leg is in swing (c < P)."""
-    return state.clock < state.duty
+    """[NUM_LEGS] bool, True where the leg is in swing (c < P, once started)."""
+    return (state.clock < state.duty) & state.started
 
 
 def in_support(state: GaitState) -> Array:
@@ -414,10 +450,12 @@ def _below_one(dtype: Any) -> float:
 
 
 def leg_tau(state: GaitState) -> Array:
-    """[NUM_LEGS] progress τ ∈ [0, 1) within the current swing or support."""
+    """[NUM_LEGS] progress τ ∈ [0, 1) within the current swing or support. A leg that still
+    holds the standing start is in support for its whole first cycle, τ = c."""
     xp = namespace(state.clock)
     c, p = state.clock, state.duty
     tau = xp.where(c < p, c / p, (c - p) / (1.0 - p))
+    tau = xp.where(state.started, tau, c)
     return clip(tau, 0.0, _below_one(tau.dtype), xp)
 
 

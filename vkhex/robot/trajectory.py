@@ -155,15 +155,20 @@ def foot_velocity(
 
 
 def foot_offsets(state: gait.GaitState, params: TrajectoryParams) -> Array:
-    """[NUM_LEGS, 3] body-frame target offsets from the nominal footholds, m."""
-    return foot_offset(gait.leg_phase(state), state.liftoff, state.touchdown, state.support, params)
+    """[NUM_LEGS, 3] body-frame target offsets from the nominal footholds, m; zero for a
+    leg that still holds the standing start (``state.started`` False)."""
+    offset = foot_offset(
+        gait.leg_phase(state), state.liftoff, state.touchdown, state.support, params
+    )
+    return namespace(offset).where(state.started[:, None], offset, 0.0)
 
 
 def foot_velocities(
     state: gait.GaitState, gait_params: gait.GaitParams, params: TrajectoryParams
 ) -> Array:
-    """[NUM_LEGS, 3] body-frame target velocities, m/s, at the nominal clock rate."""
-    return foot_velocity(
+    """[NUM_LEGS, 3] body-frame target velocities, m/s, at the nominal clock rate; zero for
+    a leg that still holds the standing start."""
+    velocity = foot_velocity(
         gait.leg_phase(state),
         gait.leg_phase_rate(state, gait_params),
         state.liftoff,
@@ -171,3 +176,4 @@ def foot_velocities(
         state.support_velocity,
         params,
     )
+    return namespace(velocity).where(state.started[:, None], velocity, 0.0)

@@ -1,8 +1,12 @@
 """The VkHex MJX environment: paper §3's MDP with the whole hierarchy in the step.
 
-One env step is one 100 Hz policy tick. Inside it, ``n_substeps`` physics steps
-each run the whole low level as pure JAX (paper Fig. 3), the same ``vkhex.robot`` stages
-that the robot runs in NumPy (``vkhex.deploy``):
+One env step is one policy decision: ``ticks_per_step`` 100 Hz ticks with the action held
+(config ``decision``; one tick, the paper's MDP, with ``decision.cycles = None``). The
+reward is evaluated once per decision on the window's means (``vkhex.sim.rewards``), the
+measured observation parts are the window's mean readings, and ``step_trace`` also returns
+what every tick did. Inside each tick, ``n_substeps`` physics steps each run the whole low
+level as pure JAX (paper Fig. 3), the same ``vkhex.robot`` stages that the robot runs in
+NumPy (``vkhex.deploy``):
 
     action [7] -> gait.action_to_command -> gait.step (phase clock, latching,
     offset slew) -> trajectory.foot_offsets -> kinematics.ik_body -> control
@@ -27,6 +31,8 @@ fresh commands, noise and pushes.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jp
@@ -53,16 +59,43 @@ _GRAVITY = 9.81
 
 
 def default_config() -> ml_collections.ConfigDict:
-    """Everything that defines the task. Paper numbers are the defaults."""
+    """Everything that defines the task: paper numbers where the paper gives them; every
+    other value is vkhex's, and every deviation from the printed MDP is a named key whose
+    comment says why (``vkhex.learn.experiment.PAPER_ENV_OVERRIDES`` restores the paper's).
+    """
     cfg = ml_collections.ConfigDict()
-    cfg.ctrl_dt = 0.01  # s: the policy runs at 100 Hz (paper §4.5)
-    cfg.episode_length = 1000  # policy steps (10 s)
+    cfg.ctrl_dt = 0.01  # s: the policy ticks at 100 Hz (paper §4.5)
+    cfg.episode_seconds = 10.0  # s of robot time per episode
     cfg.controller = "smc"  # "smc" (paper eqs. 7-9) or "pd" (baseline)
-    cfg.initial_gait = "tripod"  # gait the planner holds until the first action
+    # How an episode starts. Every leg stands on its foothold until its first lift-off
+    # (gait.standing_start), so the start pose is the same whatever the phase offsets:
+    # "random": offsets drawn uniformly on the circle, a new draw every episode (the policy
+    # meets every gait it may have to leave; no gait is favoured); "action": the offsets of
+    # the first action (a robot starts in the gait its policy asks for); a rhythmic gait's
+    # name: that gait (the rhythmic-gait rollouts and the paper preset use "tripod").
+    cfg.initial_gait = "random"
     # Baseline / diagnostic: a rhythmic gait name fixes duty and phase offsets to that
     # gait, so the policy chooses only the step length (the rest of its action is
     # ignored). None: the paper's task, the policy chooses all seven.
     cfg.fixed_gait = None
+
+    # When the policy decides (issue 12). The paper's policy acts on every 100 Hz tick, but
+    # duty and step latch only at a leg's lift-off (2 of 70 tripod ticks) and phase offsets
+    # slew over a second, so a tick's action almost never changes what the robot does, and
+    # a tick's reward (instantaneous velocity) mostly measures the wobble inside a gait
+    # cycle. cycles: decide every this many gait cycles (the action is held in between,
+    # the reward and the measured observation are means over the window); None: every
+    # tick (the paper). 0.5: every half cycle, 35 ticks at T = 0.7 s, so every decision is
+    # latched by the legs that lift off in its window.
+    cfg.decision = ml_collections.ConfigDict()
+    cfg.decision.cycles = 0.5
+    cfg.obs = ml_collections.ConfigDict()
+    # Measured parts (velocities, height) as the mean of the window's noisy readings
+    # (the robot averages its own sensors between decisions) instead of the last one:
+    # at Table 4's 0.1 m/s velocity noise a single reading is as large as a low command.
+    cfg.obs.window_mean = True
+    # The planner's state (vkhex.layout.PLANNER_LAYOUT) after the paper's 17 entries.
+    cfg.obs.planner_state = True
 
     cfg.gait = gait.default_config()
     cfg.trajectory = trajectory.default_config()
@@ -80,6 +113,9 @@ def default_config() -> ml_collections.ConfigDict:
     # draw over ramp_seconds (paper §4.3's speed ramp).
     cfg.command.mode = "constant"
     cfg.command.ramp_seconds = 6.0
+    # A fresh draw every this many seconds within an episode (None: one per episode), so
+    # that training meets changes of command, as a speed ramp brings them.
+    cfg.command.resample_seconds = 5.0
 
     cfg.termination = ml_collections.ConfigDict()
     cfg.termination.max_roll = 0.6  # rad (paper §3.5 gives no number)
@@ -97,7 +133,7 @@ def default_config() -> ml_collections.ConfigDict:
     # Paper Table 4, Gaussian sigma.
     cfg.noise.joint_pos = 0.003  # rad, on the controller's joint measurement
     cfg.noise.joint_vel = 0.03  # rad/s, on the controller's joint measurement
-    # N.m. Neither the 17-D observation nor the controller reads a torque sensor,
+    # N.m. Neither the observation nor the controller reads a torque sensor,
     # so this is kept for the privileged critic observation only.
     cfg.noise.joint_torque = 0.5
     cfg.noise.base_height = 0.01  # m
@@ -111,9 +147,37 @@ def default_config() -> ml_collections.ConfigDict:
     cfg.push.max_force = 5.0  # N, magnitude U(0, 5] (paper §4.1)
 
     # Asymmetric actor-critic: the critic additionally sees true (noise-free)
-    # state. The actor always sees exactly the 17-D layout.
+    # state. The actor always sees exactly the policy's layout.
     cfg.privileged_critic = False
     return cfg
+
+
+def decision_ticks(cfg) -> int:
+    """100 Hz ticks per policy decision of an env config (1 = every tick, the paper).
+
+    Raises ValueError unless ``decision.cycles`` gait cycles are a whole number of ticks.
+    """
+    decision = cfg.get("decision") or {}
+    cycles = decision.get("cycles")
+    if cycles is None:
+        return 1
+    seconds = float(cycles) * float(cfg["gait"]["cycle_time"])
+    ticks = round(seconds / float(cfg["ctrl_dt"]))
+    if ticks < 1 or abs(ticks * float(cfg["ctrl_dt"]) - seconds) > 1e-9:
+        raise ValueError(
+            f"decision.cycles {cycles} x cycle_time {cfg['gait']['cycle_time']} s is not a "
+            f"whole number of {cfg['ctrl_dt']} s ticks"
+        )
+    return ticks
+
+
+def episode_steps(cfg) -> int:
+    """Env steps (decisions) per episode of an env config (runs made before
+    ``episode_seconds`` existed give ``episode_length`` ticks)."""
+    if "episode_seconds" not in cfg:
+        return int(cfg["episode_length"])
+    step_seconds = decision_ticks(cfg) * float(cfg["ctrl_dt"])
+    return max(1, round(float(cfg["episode_seconds"]) / step_seconds))
 
 
 @struct.dataclass
@@ -128,9 +192,9 @@ class SimState:
     command: jax.Array  # [3] body-frame target velocity, m/s
     command_final: jax.Array  # [3] end point of a ramp, m/s
     command_locked: jax.Array  # [] bool: set by set_command, no per-episode draw
-    step: jax.Array  # [] policy steps since reset (int32)
+    step: jax.Array  # [] 100 Hz ticks since reset (int32)
     push_force: jax.Array  # [3] world-frame force on the torso, N
-    push_left: jax.Array  # [] policy steps the current push still lasts (int32)
+    push_left: jax.Array  # [] ticks the current push still lasts (int32)
 
 
 METRIC_KEYS: tuple[str, ...] = (
@@ -148,9 +212,37 @@ METRIC_KEYS: tuple[str, ...] = (
     "joint_rmse",
 )
 
+_TERMINATIONS = ("roll_pitch", "height", "link_ground", "self_collision")
+
+
+class Tick(NamedTuple):
+    """What one 100 Hz tick measured (true values unless named ``noisy_*``).
+
+    v_body [3] m/s and omega [3] rad/s body frame; height [] m; noisy: the measured
+    observation parts with Table 4 noise (``observation.MEASURED``); power [] W (mean
+    |tau qd| over the substeps); dq2 [] rad^2 and dqd2 [] (rad/s)^2, summed squared joint
+    tracking errors (substep means); terms: the four termination conditions; nan: exploded
+    physics (the tick was undone); fell: any of them.
+    """
+
+    v_body: jax.Array
+    omega: jax.Array
+    height: jax.Array
+    noisy: dict[str, jax.Array]
+    power: jax.Array
+    dq2: jax.Array
+    dqd2: jax.Array
+    terms: dict[str, jax.Array]
+    nan: jax.Array
+    fell: jax.Array
+
 
 class VkHexEnv(Env):
-    """VkHex walking at a commanded velocity, the paper's 7-D gait action."""
+    """VkHex walking at a commanded velocity, the paper's 7-D gait action.
+
+    One ``step`` is one policy decision: ``ticks_per_step`` 100 Hz ticks with the action
+    held (one tick, the paper's MDP, when ``decision.cycles`` is None).
+    """
 
     def __init__(self, config: ml_collections.ConfigDict | None = None):
         self._config = config = config if config is not None else default_config()
@@ -162,6 +254,16 @@ class VkHexEnv(Env):
         if abs(self._n_substeps * phys_dt - config.ctrl_dt) > 1e-9:
             raise ValueError(f"ctrl_dt {config.ctrl_dt} is not a multiple of {phys_dt}")
         self._phys_dt = phys_dt
+        self._ticks = decision_ticks(config)
+        self._episode_steps = episode_steps(config)
+        self._obs_layout = layout.obs_layout_for(config)
+        obs_cfg = config.get("obs") or {}
+        self._window_mean = bool(obs_cfg.get("window_mean", False))
+        rewards.validate(config.reward)
+        if config.initial_gait not in ("random", "action", *gait.RHYTHMIC_GAITS):
+            raise ValueError(
+                f"initial_gait {config.initial_gait!r} is not random, action or a gait"
+            )
 
         ids = mjcf.joint_ids(m)
         self._qadr = jp.asarray(ids.qadr, dtype=jp.int32)
@@ -189,9 +291,15 @@ class VkHexEnv(Env):
     # ---------------------------------------------------------------- Brax API
     @property
     def observation_size(self):
+        size = layout.size(self._obs_layout)
         if self._config.privileged_critic:
-            return {"state": (layout.OBS_SIZE,), "privileged_state": (self._privileged_size,)}
-        return layout.OBS_SIZE
+            return {"state": (size,), "privileged_state": (size + self._privileged_extra,)}
+        return size
+
+    @property
+    def obs_layout(self) -> tuple[tuple[str, int], ...]:
+        """The policy's observation layout (``vkhex.layout.obs_layout_for`` of the config)."""
+        return self._obs_layout
 
     @property
     def action_size(self) -> int:
@@ -211,7 +319,23 @@ class VkHexEnv(Env):
 
     @property
     def dt(self) -> float:
+        """Seconds of robot time per env step (one decision)."""
+        return self._ticks * self._config.ctrl_dt
+
+    @property
+    def tick_dt(self) -> float:
+        """Seconds per 100 Hz tick (the resolution of ``step_trace``)."""
         return self._config.ctrl_dt
+
+    @property
+    def ticks_per_step(self) -> int:
+        """100 Hz ticks per env step (``decision_ticks``)."""
+        return self._ticks
+
+    @property
+    def episode_steps(self) -> int:
+        """Env steps per training episode (``episode_steps`` of the config)."""
+        return self._episode_steps
 
     @property
     def randomization_fn(self):
@@ -219,10 +343,10 @@ class VkHexEnv(Env):
         return self._randomization_fn if self._config.randomization.enabled else None
 
     @property
-    def _privileged_size(self) -> int:
-        # obs (17) + true linvel, angvel, height (7) + joint pos/vel (36) + torso quat (4)
+    def _privileged_extra(self) -> int:
+        # true linvel, angvel, height (7) + joint pos/vel (36) + torso quat (4)
         # + planner state (40, see _planner_features)
-        return layout.OBS_SIZE + 7 + 2 * constants.NUM_JOINTS + 4 + 40
+        return 7 + 2 * constants.NUM_JOINTS + 4 + 40
 
     # ------------------------------------------------------------ the MDP
     def _sample_command(self, rng: jax.Array) -> jax.Array:
@@ -242,9 +366,20 @@ class VkHexEnv(Env):
             return start + (final - start) * frac
         raise ValueError(f"unknown command mode {c.mode!r}")
 
+    def _draws_command(self, tick: jax.Array) -> jax.Array:
+        """[] bool: a fresh command is drawn at this tick (episode start, resample)."""
+        every = self._config.command.get("resample_seconds")
+        if every is None or self._config.command.mode != "constant":
+            return tick == 0
+        period = max(1, round(float(every) / self._config.ctrl_dt))
+        return tick % period == 0
+
     def initial_action(self) -> jax.Array:
-        """The action the planner holds at reset: the configured rhythmic gait, no step."""
-        cmd = gait.rhythmic_command(self._config.initial_gait, 0.0, jp.array([1.0, 0.0]))
+        """The action the planner holds at reset: the configured rhythmic gait (the tripod
+        for "random" and "action", which take their offsets at the first step), no step."""
+        name = self._config.initial_gait
+        name = name if name in gait.RHYTHMIC_GAITS else "tripod"
+        cmd = gait.rhythmic_command(name, 0.0, jp.array([1.0, 0.0]))
         return gait.command_to_action(cmd, self._gait_params)
 
     def reset(self, rng: jax.Array) -> State:
@@ -276,7 +411,8 @@ class VkHexEnv(Env):
             push_left=jp.zeros((), jp.int32),
         )
         rng, k_obs = jax.random.split(rng)
-        obs = self._observation(sim, k_obs)
+        reading = self._noisy(self._measure(data), k_obs)
+        obs = self._observation(sim, reading)
         metrics = {k: jp.zeros(()) for k in METRIC_KEYS}
         info = {"rng": rng}
         return State(sim, obs, jp.zeros(()), jp.zeros(()), metrics, info)
@@ -295,21 +431,150 @@ class VkHexEnv(Env):
         return state.replace(pipeline_state=sim, obs=obs)
 
     def step(self, state: State, action: jax.Array) -> State:
+        """One decision: ``ticks_per_step`` ticks with ``action`` held."""
+        return self.step_trace(state, action)[0]
+
+    def step_trace(self, state: State, action: jax.Array) -> tuple[State, dict[str, jax.Array]]:
+        """``step``, and what each of its ticks did: a dict of [ticks_per_step, ...] arrays
+        (speed along the command m/s, power W, swing [6], duty [6], offsets [6], qpos,
+        command [3], done: fell at or before that tick). Evaluation reads it; training
+        calls ``step``, whose jit drops it."""
         cfg = self._config
         sim: SimState = state.pipeline_state
-        rng, k_cmd, k_push, k_noise, k_obs = jax.random.split(state.info["rng"], 5)
+        rng, k_cmd, k_start, k_ticks = jax.random.split(state.info["rng"], 4)
 
-        # A fresh command at the start of every episode (see module docstring).
-        draw = (sim.step == 0) & ~sim.command_locked
+        # Commands: drawn at the start of every episode (see module docstring) and every
+        # command.resample_seconds, unless set_command locked them.
+        draw = self._draws_command(sim.step) & ~sim.command_locked
         final = jp.where(draw, self._sample_command(k_cmd), sim.command_final)
-        command = self._command_at(final, sim.step)
         action = jp.clip(action, -1.0, 1.0)
         if self._fixed_action is not None:
             action = action.at[:-1].set(self._fixed_action)
+        first = sim.step == 0
+        if cfg.initial_gait == "random":
+            drawn = jax.random.uniform(k_start, (constants.NUM_LEGS - 1,))
+            sim = sim.replace(
+                gait=gait.rephase(sim.gait, jp.where(first, drawn, sim.gait.offsets[1:]))
+            )
+        elif cfg.initial_gait == "action":
+            cmd0 = hierarchy.command(self._hierarchy, action, sim.command)
+            sim = sim.replace(
+                gait=gait.rephase(sim.gait, jp.where(first, cmd0.offsets, sim.gait.offsets[1:]))
+            )
+        previous = sim.last_action
+        tau_max = self.sys.actuator_ctrlrange[self._act_ids, 1]
+
+        def one_tick(carry, key):
+            sim, window, fell_before = carry
+            command = self._command_at(final, sim.step)
+            sim, tick = self._tick(sim, action, command, tau_max, key)
+            alive = ~fell_before
+            window = observation.window_add(window, tick.noisy, alive.astype(jp.float32))
+            fell = fell_before | tick.fell
+            trace = {
+                "tick": tick,
+                "alive": alive,
+                "done": fell,
+                "command": command,
+                "swing": gait.in_swing(sim.gait),
+                "duty": sim.gait.duty,
+                "offsets": sim.gait.offsets,
+                "qpos": sim.data.qpos,
+            }
+            return (sim, window, fell), trace
+
+        keys = jax.random.split(k_ticks, self._ticks)
+        carry = (sim, observation.window_start(jp), jp.zeros((), bool))
+        (sim, window, fell), trace = jax.lax.scan(one_tick, carry, keys)
+        sim = sim.replace(last_action=action, command_final=final)
+        ticks: Tick = trace["tick"]
+        w = trace["alive"].astype(jp.float32)
+        n = jp.maximum(jp.sum(w), 1.0)
+
+        def mean(x: jax.Array) -> jax.Array:
+            """Mean over the ticks up to and including the fall: [ticks, ...] -> [...]."""
+            return jp.tensordot(w, x, axes=1) / n
+
+        command = sim.command
+        v_mean = mean(ticks.v_body)
+        power = mean(ticks.power)
+        terms = {k: jp.any(ticks.terms[k] & trace["alive"]) for k in _TERMINATIONS}
+        nan = jp.any(ticks.nan & trace["alive"])
+        mass = jp.sum(self.sys.body_mass)
+        rc = cfg.reward
+        speed = jp.linalg.norm(v_mean[:2])
+        raw = {
+            "balance": rewards.balance(fell, self._balance_lambda, rc.fall_alpha),
+            "vel": rewards.velocity(command, v_mean, rc),
+            "energy": rewards.energy(power, mass, speed, jp.linalg.norm(command[:2]), _GRAVITY, rc),
+            "joint": mean(
+                jax.vmap(rewards.joint_tracking, in_axes=(0, 0, None, None))(
+                    jp.sqrt(ticks.dq2), jp.sqrt(ticks.dqd2), rc.joint_p, rc.joint_q
+                )
+            ),
+            "rp": mean(jax.vmap(rewards.roll_pitch, in_axes=(0, None))(ticks.omega, rc.rp_beta)),
+            "action_rate": rewards.action_rate(action, previous),
+        }
+        raw = {k: v if k == "balance" else jp.where(nan, 0.0, v) for k, v in raw.items()}
+        reward = rewards.total(raw, rc.scales)
+
+        last = jax.tree.map(lambda x: x[-1], ticks.noisy)
+        reading = observation.window_mean(window) if self._window_mean else last
+        obs = self._observation(sim, reading)
+        obs = jax.tree.map(lambda x: jp.where(jp.isfinite(x), x, 0.0), obs)
+
+        metrics = {f"reward/{k}": rc.scales[k] * raw[k] for k in rewards.TERMS}
+        metrics.update({f"term/{k}": v.astype(jp.float32) for k, v in terms.items()})
+        metrics["term/fell"] = fell.astype(jp.float32)
+        metrics["term/nan"] = nan.astype(jp.float32)
+        metrics["speed"] = jp.dot(v_mean[:2], gait.heading(command))
+        metrics["speed_error"] = jp.linalg.norm(command - v_mean)
+        metrics["cot"] = rewards.cost_of_transport(power, mass, speed, _GRAVITY, rc.cot_speed_guard)
+        metrics["power"] = power
+        metrics["joint_rmse"] = mean(jp.sqrt(ticks.dq2 / constants.NUM_JOINTS))
+
+        # Same dtypes as reset's state, or every second call would retrace.
+        # Keys a wrapper added (Brax's eval wrapper adds "reward") pass through.
+        metrics = {**state.metrics, **metrics}
+        metrics = {k: jp.asarray(v).astype(jp.float32) for k, v in metrics.items()}
+        reward = jp.asarray(reward).astype(jp.float32)
+        info = dict(state.info)
+        info["rng"] = rng
+        out = state.replace(
+            pipeline_state=sim,
+            obs=obs,
+            reward=reward,
+            done=fell.astype(jp.float32),
+            metrics=metrics,
+            info=info,
+        )
+        per_tick = {
+            "speed": jax.vmap(jp.dot)(
+                ticks.v_body[:, :2], jax.vmap(gait.heading)(trace["command"])
+            ),
+            "power": ticks.power,
+            "swing": trace["swing"],
+            "duty": trace["duty"],
+            "offsets": trace["offsets"],
+            "qpos": trace["qpos"],
+            "command": trace["command"],
+            "done": trace["done"].astype(jp.float32),
+            **{f"term/{k}": ticks.terms[k].astype(jp.float32) for k in _TERMINATIONS},
+        }
+        return out, per_tick
+
+    def _tick(
+        self,
+        sim: SimState,
+        action: jax.Array,
+        command: jax.Array,
+        tau_max: jax.Array,
+        key: jax.Array,
+    ) -> tuple[SimState, Tick]:
+        """One 100 Hz tick: the stack's substeps under ``action`` toward ``command``."""
+        k_push, k_noise, k_obs = jax.random.split(key, 3)
         gcmd = hierarchy.command(self._hierarchy, action, command)
         push_force, push_left = self._update_push(sim, k_push)
-
-        tau_max = self.sys.actuator_ctrlrange[self._act_ids, 1]
         xfrc = jp.zeros((self.sys.nbody, 6)).at[self._torso, :3].set(push_force)
         noise_keys = jax.random.split(k_noise, self._n_substeps)
 
@@ -343,71 +608,34 @@ class VkHexEnv(Env):
         nan = terminations.exploded(data.qpos, data.qvel, self._term_params)
         data = jax.tree.map(lambda new, old: jp.where(nan, old, new), data, sim.data)
         power, dq2, dqd2 = (jp.where(nan, 0.0, x) for x in (power, dq2, dqd2))
-
-        sim = SimState(
+        sim = sim.replace(
             data=data,
             gait=gstate,
             ctrl=cstate,
             q_des=jp.where(nan, sim.q_des, q_des),
-            last_action=action,
             command=command,
-            command_final=final,
-            command_locked=sim.command_locked,
             step=sim.step + 1,
             push_force=push_force,
             push_left=push_left,
         )
-
         terms = self._terminations(data)
         fell = (
             terms["roll_pitch"] | terms["height"] | terms["link_ground"] | terms["self_collision"]
         )
-        fell = fell | nan
-
-        v_body = self._base_linvel(data)
-        omega = self._base_angvel(data)
-        speed = jp.linalg.norm(v_body[:2])
-        mass = jp.sum(self.sys.body_mass)
-        rc = cfg.reward
-        cot = rewards.cost_of_transport(power, mass, speed, _GRAVITY, rc.cot_speed_guard)
-        raw = {
-            "balance": rewards.balance(fell, self._balance_lambda, rc.fall_alpha),
-            "vel": rewards.velocity(command, v_body, rc.vel_k),
-            "energy": jp.minimum(cot, rc.cot_clip),
-            "joint": rewards.joint_tracking(jp.sqrt(dq2), jp.sqrt(dqd2), rc.joint_p, rc.joint_q),
-            "rp": rewards.roll_pitch(omega, rc.rp_beta),
-        }
-        raw = {k: v if k == "balance" else jp.where(nan, 0.0, v) for k, v in raw.items()}
-        reward = rewards.total(raw, rc.scales)
-
-        obs = self._observation(sim, k_obs)
-        obs = jax.tree.map(lambda x: jp.where(jp.isfinite(x), x, 0.0), obs)
-
-        metrics = {f"reward/{k}": rc.scales[k] * raw[k] for k in rewards.TERMS}
-        metrics.update({f"term/{k}": v.astype(jp.float32) for k, v in terms.items()})
-        metrics["term/fell"] = fell.astype(jp.float32)
-        metrics["term/nan"] = nan.astype(jp.float32)
-        metrics["speed"] = jp.where(nan, 0.0, jp.dot(v_body[:2], gait.heading(command)))
-        metrics["speed_error"] = jp.where(nan, 0.0, jp.linalg.norm(command - v_body))
-        metrics["cot"] = jp.where(nan, 0.0, cot)
-        metrics["power"] = power
-        metrics["joint_rmse"] = jp.sqrt(dq2 / constants.NUM_JOINTS)
-
-        # Same dtypes as reset's state, or every second call would retrace.
-        # Keys a wrapper added (Brax's eval wrapper adds "reward") pass through.
-        metrics = {**state.metrics, **metrics}
-        metrics = {k: jp.asarray(v).astype(jp.float32) for k, v in metrics.items()}
-        reward = jp.asarray(reward).astype(jp.float32)
-        info = dict(state.info)
-        info["rng"] = rng
-        return state.replace(
-            pipeline_state=sim,
-            obs=obs,
-            reward=reward,
-            done=fell.astype(jp.float32),
-            metrics=metrics,
-            info=info,
+        true = self._measure(data)
+        tick = Tick(
+            v_body=jp.where(nan, 0.0, true["base_linvel"]),
+            omega=jp.where(nan, 0.0, true["base_angvel"]),
+            height=true["base_height"][0],
+            noisy=self._noisy(true, k_obs),
+            power=power,
+            dq2=dq2,
+            dqd2=dqd2,
+            terms=terms,
+            nan=nan,
+            fell=fell | nan,
         )
+        return sim, tick
 
     # ------------------------------------------------------------ pieces
     def _update_push(self, sim: SimState, rng: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -452,25 +680,36 @@ class VkHexEnv(Env):
     def _base_height(self, data: mjx.Data) -> jax.Array:
         return data.qpos[self._root_qadr + 2]
 
-    def _observation(self, sim: SimState, rng: jax.Array):
-        data = sim.data
-        true = {
+    def _measure(self, data: mjx.Data) -> dict[str, jax.Array]:
+        """The true values of the measured observation parts (``observation.MEASURED``)."""
+        return {
             "base_linvel": self._base_linvel(data),
             "base_angvel": self._base_angvel(data),
             "base_height": self._base_height(data)[None],
         }
+
+    def _noisy(self, true: dict[str, jax.Array], rng: jax.Array) -> dict[str, jax.Array]:
+        """One reading of the measured parts with Table 4 noise (if enabled)."""
         n = self._config.noise
-        noisy = dict(true)
-        if n.enabled:
-            keys = jax.random.split(rng, len(true))
-            for key, name in zip(keys, true, strict=True):
-                sigma = n.scale * n[name]
-                noisy[name] = true[name] + sigma * jax.random.normal(key, true[name].shape)
-        obs = observation.build(
-            {**noisy, "last_action": sim.last_action, "target_vel": sim.command}
-        )
+        if not n.enabled:
+            return dict(true)
+        keys = jax.random.split(rng, len(true))
+        return {
+            name: true[name] + n.scale * n[name] * jax.random.normal(key, true[name].shape)
+            for key, name in zip(keys, true, strict=True)
+        }
+
+    def _observation(self, sim: SimState, reading: dict[str, jax.Array]):
+        """The policy's observation from a reading of the measured parts (the last one, or
+        the decision window's mean) and the planner's state."""
+        data = sim.data
+        parts = {**reading, "last_action": sim.last_action, "target_vel": sim.command}
+        if self._obs_layout != layout.OBS_LAYOUT:
+            parts.update(observation.planner_parts(sim.gait))
+        obs = observation.build(parts, self._obs_layout)
         if not self._config.privileged_critic:
             return obs
+        true = self._measure(data)
         priv = jp.concatenate(
             [
                 true["base_linvel"],

@@ -1,28 +1,54 @@
-"""Reward terms of paper eq. 15, as pure functions.
+"""Reward terms of paper eq. 15, as pure functions, evaluated once per policy decision.
 
-    r = r_balance + w1 r_vel + w2 r_energy + w3 r_joint + w4 r_rp
+    r = r_balance + w1 r_vel + w2 r_energy + w3 r_joint + w4 r_rp (+ w5 r_action_rate)
 
 Sign convention (SPEC §3): the printed eqs. 11, 13 and 14 are exponentials that
 are largest at ZERO error, yet carry negative weights w1..w4, so as printed they
 would punish good behaviour. vkhex keeps the paper's weights and makes every
 penalty term zero at perfect behaviour and growing with the error:
 
-    r_vel    = 1 - exp(-k_vel ||v_cmd - v||^2)                      (eq. 11)
-    r_energy = sum_i |tau_i omega_i| / (m g max(|v|, v_guard))      (eq. 12, CoT)
+    r_vel    = 1 - exp(-k ||v_cmd - v||^2)    (eq. 11, vel_kernel "gauss", the paper's)
+             = 1 - exp(-||v_cmd - v|| / s)    (vel_kernel "laplace", vkhex's default)
+    r_energy = sum_i |tau_i omega_i| / (m g max(v_ref, v_guard))    (eq. 12, CoT)
     r_joint  = 2 - exp(-p ||dq||^2) - exp(-q ||dqd||^2)             (eq. 13)
     r_rp     = 1 - exp(-beta ||omega_base||^2)                      (eq. 14)
-    r_balance = lambda while alive, -alpha lambda on the step that falls (eq. 10)
+    r_action_rate = mean_j (a_j - a_prev,j)^2                       (vkhex, not in eq. 15)
+    r_balance = lambda while alive, -alpha lambda on the decision that falls (eq. 10)
+
+The env evaluates them once per decision window (env ``decision``; a window of one
+100 Hz tick is the paper's MDP): v is the window's mean body velocity, the power its mean
+mechanical power, and r_joint, r_rp the window means of their per-tick values
+(``vkhex.sim.env``). Deviations of the defaults from eq. 15, each measured in issue 12
+(figures in docs/hierarchy.md's deviations table; ``--preset paper`` restores eq. 15):
+
+* ``vel_kernel = "laplace"``, ``vel_sigma = 0.1`` m/s, ``scales.vel = -2`` (paper: gauss,
+  k = 1, w1 = -0.1). On the window mean the velocity is clean (per-decision S.D. 3-10 mm/s
+  for a fixed gait), so the kernel can be sharp; a Laplace kernel has slope 1/s at zero
+  error (precise tracking: the energy term cannot buy a slower walk) and still has a
+  slope at large errors (a standing robot commanded 0.6 m/s learns to walk off).
+  With the paper's k = 1 a 15 % error at 0.3 m/s costs 2e-4 per step.
+* ``energy_speed = "command"`` (paper: the actual speed). Divided by the actual speed,
+  walking faster than commanded lowers the CoT term (measured on the tripod: -0.3 CoT
+  from -1.44 at 0.1 m/s to -0.39 at 0.5), so the paper's optimum overshoots every command;
+  divided by the commanded speed, the term ranks gaits by power at that command.
+* ``scales.action_rate = -0.25``: a gait is a persistent choice; without it SAC's learned
+  policies changed every entry by +-0.6 between decisions (measured), so the realized
+  offsets never settled into any gait.
+* ``fall_alpha = 1``: lambda (auto) now includes the new terms' bounds, and a fall already
+  loses every later reward; with alpha = 10 the fall penalty (-55 per fall) dwarfed every
+  gait difference (0.1-0.5 per decision) and SAC learned to take short, safe steps at every
+  command (measured: 0.06-0.1 m/s at commands up to 0.6 after 18k decisions).
 
 Why lambda matters (eq. 10 leaves it open): a fall ends the episode, after which
 the return is 0. If a step alive can be worth less than 0, an agent that falls
 early out-scores one that walks. Measured with vkhex's first lambda = 1 and the
-cpu preset's tracking weights, a rhythmic tripod that tracks its command earned
--0.91 per step and one stepping in place -1.85, so at gamma = 0.99 living on was
+first time-to-gait preset's tracking weights, a rhythmic tripod that tracks its command
+earned -0.91 per step and one stepping in place -1.85, so at gamma = 0.99 living on was
 worth about -90 and falling -10; neither PPO nor SAC learned to walk. With the
 paper's weights the stepping robot is also below 0 (-0.25 per step: the CoT
 term alone is -1.14). ``balance_lambda = None`` (the default, "auto") therefore
-sets lambda to the largest penalty one step can carry (``penalty_bound``), so
-that every step alive earns >= 0 whatever the scales; a number overrides it.
+sets lambda to the largest penalty one decision can carry (``penalty_bound``), so
+that every decision alive earns >= 0 whatever the scales; a number overrides it.
 
 Each term is returned separately so the env can log ``reward/<name>``; the
 weights are the config's ``reward.scales`` and the keys of ``TERMS`` must equal
@@ -31,55 +57,90 @@ them (a test asserts this).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import jax
 import jax.numpy as jp
 import ml_collections
 
-TERMS: tuple[str, ...] = ("balance", "vel", "energy", "joint", "rp")
+TERMS: tuple[str, ...] = ("balance", "vel", "energy", "joint", "rp", "action_rate")
+PENALTY_TERMS: tuple[str, ...] = ("vel", "energy", "joint", "rp", "action_rate")
+VEL_KERNELS: tuple[str, ...] = ("gauss", "laplace")
+ENERGY_SPEEDS: tuple[str, ...] = ("command", "actual")
 
 
 def default_config() -> ml_collections.ConfigDict:
-    """Paper Table 2 weights and coefficients; lambda/alpha/guards are vkhex's."""
+    """The task's reward: paper Table 2's w2, w3, w4, p, q, beta; every other default is a
+    deviation named in the module docstring (``paper_overrides`` restores eq. 15)."""
     cfg = ml_collections.ConfigDict()
     cfg.scales = ml_collections.ConfigDict(
-        dict(balance=1.0, vel=-0.1, energy=-0.3, joint=-0.1, rp=-0.35)
+        dict(balance=1.0, vel=-2.0, energy=-0.3, joint=-0.1, rp=-0.35, action_rate=-0.25)
     )
     # Eq. 10: lambda, alpha are unspecified in the paper. None ("auto"): lambda =
-    # penalty_bound(cfg), so a step alive never earns less than 0 (module docstring);
+    # penalty_bound(cfg), so a decision alive never earns less than 0 (module docstring);
     # a number (--env.reward.balance_lambda=1.0) fixes it.
     cfg.balance_lambda = None
-    cfg.fall_alpha = 10.0
-    # Eq. 11 has no coefficient (k = 1); kept as the paper's default.
+    cfg.fall_alpha = 1.0
+    # Eq. 11's shape (module docstring): "gauss" 1 - exp(-k e^2) with k = vel_k (the
+    # paper's k = 1), or "laplace" 1 - exp(-e / vel_sigma), e = ||v_cmd - v|| (m/s).
+    cfg.vel_kernel = "laplace"
     cfg.vel_k = 1.0
+    cfg.vel_sigma = 0.1
     # Eq. 13 p = q = 1.5 (printed "m, n"), eq. 14 beta = 2 (printed "omega").
     cfg.joint_p = 1.5
     cfg.joint_q = 1.5
     cfg.rp_beta = 2.0
-    # CoT divides by |v|; below this speed the denominator is held (m/s) so a
+    # Eq. 12's speed: "command" |v_cmd| or "actual" |v| (the paper's), see docstring.
+    cfg.energy_speed = "command"
+    # CoT divides by a speed; below this one the denominator is held (m/s) so a
     # standing robot is not punished without bound (SPEC §3).
     cfg.cot_speed_guard = 0.1
-    # Per-step cap on the CoT term so one violent step cannot dominate a batch.
+    # Per-decision cap on the CoT term so one violent step cannot dominate a batch.
     cfg.cot_clip = 10.0
     return cfg
 
 
-PENALTY_TERMS: tuple[str, ...] = ("vel", "energy", "joint", "rp")
+# Eq. 15 as printed (with SPEC §3's sign reading), on top of default_config().
+PAPER_OVERRIDES: tuple[tuple[str, object], ...] = (
+    ("scales.vel", -0.1),
+    ("scales.action_rate", 0.0),
+    ("vel_kernel", "gauss"),
+    ("vel_k", 1.0),
+    ("energy_speed", "actual"),
+    ("fall_alpha", 10.0),
+)
 
 
-def penalty_bound(cfg: ml_collections.ConfigDict) -> float:
-    """Largest total penalty one step can carry: sum_k |w_k| max(r_k).
+def validate(cfg: Mapping) -> None:
+    """Raises ValueError on an unknown kernel or energy speed, or scales that are not TERMS."""
+    if cfg["vel_kernel"] not in VEL_KERNELS:
+        raise ValueError(
+            f"reward.vel_kernel must be one of {VEL_KERNELS}, got {cfg['vel_kernel']!r}"
+        )
+    if cfg["energy_speed"] not in ENERGY_SPEEDS:
+        raise ValueError(
+            f"reward.energy_speed must be one of {ENERGY_SPEEDS}, got {cfg['energy_speed']!r}"
+        )
+    if set(cfg["scales"]) != set(TERMS):
+        raise ValueError(f"reward.scales {sorted(cfg['scales'])} != terms {sorted(TERMS)}")
 
-    r_vel, r_rp <= 1, r_joint <= 2, r_energy <= cot_clip (as the env applies it).
+
+def penalty_bound(cfg: Mapping) -> float:
+    """Largest total penalty one decision can carry: sum_k |w_k| max(r_k).
+
+    r_vel, r_rp <= 1, r_joint <= 2, r_energy <= cot_clip (as the env applies it),
+    r_action_rate <= 4 (actions in [-1, 1]).
     """
-    upper = {"vel": 1.0, "energy": float(cfg.cot_clip), "joint": 2.0, "rp": 1.0}
-    return float(sum(abs(cfg.scales[k]) * upper[k] for k in PENALTY_TERMS))
+    upper = {"vel": 1.0, "energy": float(cfg["cot_clip"]), "joint": 2.0, "rp": 1.0}
+    upper["action_rate"] = 4.0
+    return float(sum(abs(cfg["scales"][k]) * upper[k] for k in PENALTY_TERMS))
 
 
-def balance_lambda(cfg: ml_collections.ConfigDict) -> float:
+def balance_lambda(cfg: Mapping) -> float:
     """Eq. 10's lambda: the configured number, or ``penalty_bound`` when None (auto)."""
-    if cfg.balance_lambda is None:
+    if cfg["balance_lambda"] is None:
         return penalty_bound(cfg)
-    return float(cfg.balance_lambda)
+    return float(cfg["balance_lambda"])
 
 
 def balance(fell: jax.Array, lam: float, alpha: float) -> jax.Array:
@@ -87,9 +148,12 @@ def balance(fell: jax.Array, lam: float, alpha: float) -> jax.Array:
     return jp.where(fell, -alpha * lam, lam)
 
 
-def velocity(v_cmd: jax.Array, v: jax.Array, k: float) -> jax.Array:
-    """Eq. 11 as a penalty. v_cmd, v: [3] body frame, m/s."""
-    return 1.0 - jp.exp(-k * jp.sum(jp.square(v_cmd - v)))
+def velocity(v_cmd: jax.Array, v: jax.Array, cfg: Mapping) -> jax.Array:
+    """Eq. 11 as a penalty in [0, 1). v_cmd, v: [3] body frame, m/s; kernel from cfg."""
+    if cfg["vel_kernel"] == "gauss":
+        return 1.0 - jp.exp(-cfg["vel_k"] * jp.sum(jp.square(v_cmd - v)))
+    err = jp.sqrt(jp.sum(jp.square(v_cmd - v)) + 1e-12)
+    return 1.0 - jp.exp(-err / cfg["vel_sigma"])
 
 
 def cost_of_transport(
@@ -97,6 +161,21 @@ def cost_of_transport(
 ) -> jax.Array:
     """Eq. 12. mech_power: [] sum_i |tau_i omega_i| in W; speed: [] m/s."""
     return mech_power / (mass * gravity * jp.maximum(speed, guard))
+
+
+def energy(
+    mech_power: jax.Array,
+    mass: jax.Array,
+    speed: jax.Array,
+    command_speed: jax.Array,
+    gravity: float,
+    cfg: Mapping,
+) -> jax.Array:
+    """Eq. 12's term: the CoT at the commanded or the actual speed (``energy_speed``),
+    clipped at ``cot_clip``. speed, command_speed: [] planar, m/s."""
+    ref = command_speed if cfg["energy_speed"] == "command" else speed
+    cot = cost_of_transport(mech_power, mass, ref, gravity, cfg["cot_speed_guard"])
+    return jp.minimum(cot, cfg["cot_clip"])
 
 
 def joint_tracking(dq: jax.Array, dqd: jax.Array, p: float, q: float) -> jax.Array:
@@ -109,6 +188,11 @@ def roll_pitch(omega_base: jax.Array, beta: float) -> jax.Array:
     return 1.0 - jp.exp(-beta * jp.sum(jp.square(omega_base)))
 
 
-def total(terms: dict[str, jax.Array], scales: ml_collections.ConfigDict) -> jax.Array:
+def action_rate(action: jax.Array, previous: jax.Array) -> jax.Array:
+    """Mean squared change of the [7] action since the previous decision, in [0, 4]."""
+    return jp.mean(jp.square(action - previous))
+
+
+def total(terms: dict[str, jax.Array], scales: Mapping) -> jax.Array:
     """Eq. 15: the weighted sum of the terms."""
     return sum(scales[name] * terms[name] for name in TERMS)
