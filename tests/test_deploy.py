@@ -30,7 +30,7 @@ import vkhex
 from vkhex import constants, layout
 from vkhex import deploy as dp
 from vkhex.learn import export
-from vkhex.robot import control, gait, hierarchy, mjcf
+from vkhex.robot import control, gait, hierarchy, mjcf, observation
 from vkhex.sim import env as vkenv
 
 TICKS = 1000  # 5000 substeps (10 s, 12.5 gait cycles: ~70 lift-offs)
@@ -47,6 +47,7 @@ ROBOT_PATH = [p for p in ROBOT_PATH if p.name != "mjcf.py"]
 
 def _variant_config(variant: str):
     cfg = vkenv.default_config()
+    cfg.initial_gait = "tripod"  # both runs start from the same rhythmic standing start
     if variant == "pd":
         cfg.controller = "pd"
     elif variant == "live_mean":
@@ -238,23 +239,34 @@ def test_parity_float64_jax_vs_numpy(mj_model, inputs):
     assert err["q_des"] < 1e-9 and err["tau"] < 1e-7
 
 
-def test_observation_follows_layout(mj_model):
-    rng = np.random.default_rng(1)
-    ctrl = dp.Controller(
-        vkenv.default_config().to_dict(),
+def _controller(mj_model, cfg, policy=None):
+    return dp.Controller(
+        cfg.to_dict(),
         mjcf.leg_geometry(mj_model),
-        None,
+        policy,
         mj_model.actuator_ctrlrange[:, 1],
         float(mj_model.opt.timestep),
     )
-    s = dp.Sensors(
+
+
+def _sensors(rng, target=(0.2, 0.1, 0.0)):
+    return dp.Sensors(
         base_linvel=rng.standard_normal(3),
         base_angvel=rng.standard_normal(3),
-        base_height=0.3,
+        base_height=0.3 + 0.01 * rng.standard_normal(),
         q=np.zeros(constants.NUM_JOINTS),
         qd=np.zeros(constants.NUM_JOINTS),
-        target_vel=np.array([0.2, 0.1, 0.0]),
+        target_vel=np.asarray(target, float),
     )
+
+
+@pytest.mark.parametrize("planner_state", [False, True])
+def test_observation_follows_layout(mj_model, planner_state):
+    rng = np.random.default_rng(1)
+    cfg = vkenv.default_config()
+    cfg.obs.planner_state = planner_state
+    ctrl = _controller(mj_model, cfg)
+    s = _sensors(rng)
     ctrl.reset(s.target_vel)
     ctrl.set_action(np.linspace(-0.9, 0.9, layout.ACTION_SIZE), s.target_vel)
     parts = {
@@ -264,8 +276,74 @@ def test_observation_follows_layout(mj_model):
         "last_action": np.linspace(-0.9, 0.9, layout.ACTION_SIZE),
         "target_vel": s.target_vel,
     }
-    want = np.concatenate([parts[name] for name, _ in layout.OBS_LAYOUT])
+    if planner_state:
+        parts.update(observation.planner_parts(ctrl.gait_state))
+    want = np.concatenate([parts[name] for name, _ in layout.obs_layout(planner_state)])
+    assert want.shape == (53 if planner_state else 17,)
     np.testing.assert_array_equal(ctrl.observation(s), want)
+
+
+def test_decision_clock_window_means_and_first_gait(mj_model):
+    """The runtime decides as the env steps (vkhex.sim.env.VkHexEnv.step_trace): on the
+    first tick after reset, then every decision_ticks ticks, the action held in between;
+    the measured parts are the means of the readings since the last decision; the first
+    decision's offsets become the standing legs' (initial gait "action")."""
+    cfg = vkenv.default_config()
+    cfg.initial_gait = "action"
+    seen = []
+    first = np.array([0.1, -0.5, 0.3, 0.9, -0.2, 0.6, 0.4])
+
+    def policy(obs):
+        seen.append(obs.copy())
+        return first if len(seen) == 1 else np.tanh(obs[:7])
+
+    ctrl = _controller(mj_model, cfg, policy)
+    n = ctrl.decision_ticks
+    assert n == vkenv.decision_ticks(cfg) == 35
+    rng = np.random.default_rng(2)
+    ctrl.reset(np.array([0.2, 0.1, 0.0]))
+    readings, actions = [], []
+    for _ in range(2 * n + 1):
+        s = _sensors(rng)
+        readings.append(s)
+        actions.append(ctrl.tick(s) and ctrl.last_action.copy())
+    assert len(seen) == 3  # ticks 0, n, 2n
+    # Held between decisions.
+    np.testing.assert_array_equal(actions[0], first)
+    np.testing.assert_array_equal(actions[n - 1], first)
+    assert not np.array_equal(actions[n], first)
+    # The first decision sees the reset reading; the second the mean of readings 1..n.
+    sl = layout.slices(ctrl.obs_layout)
+    np.testing.assert_allclose(seen[0][sl["base_linvel"]], readings[0].base_linvel)
+    mean_v = np.mean([r.base_linvel for r in readings[1 : n + 1]], axis=0)
+    np.testing.assert_allclose(seen[1][sl["base_linvel"]], mean_v, atol=1e-12)
+    mean_h = np.mean([r.base_height for r in readings[1 : n + 1]])
+    np.testing.assert_allclose(seen[1][sl["base_height"]], [mean_h], atol=1e-12)
+    np.testing.assert_array_equal(seen[1][sl["last_action"]], first)
+    # The standing start took the first action's offsets (clocks moved with them).
+    cmd = hierarchy.command(ctrl.hierarchy, first, np.array([0.2, 0.1, 0.0]))
+    one = _controller(mj_model, cfg, lambda o: first)
+    one.reset(np.array([0.2, 0.1, 0.0]))
+    before = one.gait_state.clock.copy()
+    one.policy_step(_sensors(rng))
+    np.testing.assert_allclose(one.gait_state.offsets[1:], cmd.offsets, atol=1e-12)
+    np.testing.assert_allclose(
+        one.gait_state.clock[1:], (before[0] + cmd.offsets) % 1.0, atol=1e-12
+    )
+    assert not one.gait_state.started.any()
+    # The paper's config decides on every tick with the last reading.
+    paper = vkenv.default_config()
+    paper.decision.cycles = None
+    paper.obs.window_mean = False
+    seen.clear()
+    ctrl = _controller(mj_model, paper, lambda o: seen.append(o) or np.zeros(7))
+    ctrl.reset(np.zeros(3))
+    last = None
+    for _ in range(3):
+        last = _sensors(rng)
+        ctrl.policy_step(last)
+    assert len(seen) == 3
+    np.testing.assert_array_equal(seen[-1][sl["base_linvel"]], last.base_linvel)
 
 
 def test_no_forbidden_imports_in_source():

@@ -1,7 +1,9 @@
 """Env contract, terminations, randomization and rhythmic walking.
 
 Compiled functions are shared per module: one wrapped (randomized, auto-reset)
-batched reset/step, one walking rollout, one termination check.
+batched reset/step, one walking rollout, one termination check. One env step is one
+decision (half a gait cycle, 35 ticks, in the default config); tests/test_decisions.py
+checks it against a per-tick loop.
 """
 
 from __future__ import annotations
@@ -37,18 +39,18 @@ def wrapped(env):
     """Brax's training wrappers with Table 3 randomization, as the trainers use them."""
     keys = jax.random.split(jax.random.PRNGKey(1), BATCH)
     rand = functools.partial(env.randomization_fn, rng=keys)
-    w = brax_training.wrap(env, episode_length=60, action_repeat=1, randomization_fn=rand)
+    w = brax_training.wrap(env, episode_length=4, action_repeat=1, randomization_fn=rand)
     return w, jax.jit(w.reset), jax.jit(w.step)
 
 
 @pytest.fixture(scope="module")
 def random_rollout(wrapped):
-    """200 random-action policy steps: 2 s per robot, with auto-resets."""
+    """10 random-action decisions: 3.5 s per robot, with auto-resets."""
     _, reset, step = wrapped
     state = reset(jax.random.split(jax.random.PRNGKey(0), BATCH))
     key = jax.random.PRNGKey(2)
     states, cache_sizes = [], []
-    for _ in range(200):
+    for _ in range(10):
         key, k = jax.random.split(key)
         action = jax.random.uniform(k, (BATCH, layout.ACTION_SIZE), minval=-1, maxval=1)
         state = step(state, action)
@@ -57,11 +59,16 @@ def random_rollout(wrapped):
     return states, cache_sizes
 
 
-def test_layout_is_the_papers_17_and_7():
+def test_layout_is_the_papers_17_and_7_plus_the_planner_state(env):
     assert layout.OBS_SIZE == 17
     assert layout.ACTION_SIZE == 7
     names = [n for n, _ in layout.OBS_LAYOUT]
     assert names == ["base_linvel", "base_angvel", "base_height", "last_action", "target_vel"]
+    assert env.obs_layout == layout.OBS_LAYOUT + layout.PLANNER_LAYOUT
+    assert env.observation_size == 17 + 36
+    cfg = vkenv.default_config()
+    cfg.obs.planner_state = False
+    assert layout.obs_layout_for(cfg) == layout.OBS_LAYOUT
 
 
 def test_reward_terms_match_config_scales(env):
@@ -74,11 +81,11 @@ def test_reset_and_step_shapes_and_metric_keys(wrapped, random_rollout):
     w, _, _ = wrapped
     states, _ = random_rollout
     s = states[0]
-    assert s.obs.shape == (BATCH, layout.OBS_SIZE)
+    assert s.obs.shape == (BATCH, env_obs_size := layout.size(w.obs_layout))
     assert s.reward.shape == (BATCH,)
     assert s.done.shape == (BATCH,)
     assert set(s.metrics) == set(vkenv.METRIC_KEYS)
-    assert w.observation_size == 17 and w.action_size == 7
+    assert w.observation_size == env_obs_size == 53 and w.action_size == 7
 
 
 def test_step_does_not_retrace(random_rollout):
@@ -125,9 +132,11 @@ def test_living_never_pays_less_than_falling(env, wrapped, random_rollout):
 
 def test_penalty_bound_follows_the_scales():
     rc = rewards.default_config()
-    assert rewards.penalty_bound(rc) == pytest.approx(0.1 + 0.3 * rc.cot_clip + 0.1 * 2 + 0.35)
-    rc.scales.vel = -2.0
-    assert rewards.penalty_bound(rc) == pytest.approx(2.0 + 0.3 * rc.cot_clip + 0.2 + 0.35)
+    bound = 2.0 + 0.3 * rc.cot_clip + 0.1 * 2 + 0.35 + 0.25 * 4
+    assert rewards.penalty_bound(rc) == pytest.approx(bound)
+    rc.scales.vel = -0.1
+    rc.scales.action_rate = 0.0
+    assert rewards.penalty_bound(rc) == pytest.approx(0.1 + 0.3 * rc.cot_clip + 0.2 + 0.35)
     rc.balance_lambda = 1.5
     assert rewards.balance_lambda(rc) == 1.5
 
@@ -142,7 +151,7 @@ def test_long_random_rollout_has_no_nan(random_rollout):
 
 
 def test_random_actions_fall_and_auto_reset(random_rollout):
-    """Episodes end (the wrapper's 60-step limit, or a fall); the wrapper must then
+    """Episodes end (the wrapper's 4-decision limit, or a fall); the wrapper must then
     restart them."""
     states, _ = random_rollout
     dones = np.stack([np.asarray(s.done) for s in states])
@@ -278,14 +287,16 @@ WALKS = (("tripod", 0.1), ("tripod", 0.3), ("tripod", 0.5), ("quadruped", 0.2), 
 
 @pytest.fixture(scope="module")
 def walks():
-    """5 s of each rhythmic gait on the nominal model, no noise, no pushes."""
+    """5.25 s (15 decisions) of each rhythmic gait on the nominal model, no noise, no
+    pushes, starting in the gait ("action")."""
     cfg = vkenv.default_config()
     cfg.noise.enabled = False
     cfg.push.enabled = False
+    cfg.initial_gait = "action"
     env = vkenv.VkHexEnv(cfg)
     actions = jp.stack([rollout.rhythmic_action(env, g, v) for g, v in WALKS])
     commands = jp.array([[v, 0.0, 0.0] for _, v in WALKS])
-    steps = 500
+    steps = 15
 
     def one(key, command, action):
         state = env.set_command(env.reset(key), command)
@@ -306,7 +317,7 @@ def test_rhythmic_gait_walks_at_commanded_speed(walks, i):
     gait_name, v = WALKS[i]
     done, speed = walks
     assert not done[i].any(), f"{gait_name} at {v} m/s fell"
-    mean = speed[i, 100:].mean()  # after the first second
+    mean = speed[i, 3:].mean()  # after the first 1.05 s
     assert abs(mean - v) <= 0.15 * v, f"{gait_name}: {mean:.3f} m/s for {v} m/s"
 
 
@@ -339,8 +350,8 @@ def test_step_residual_reads_the_commanded_speed():
     def body(s, _):
         return env.step(s, action), None
 
-    # 0.9 s: both tripod groups have lifted off once (at 0.4 s and 0.8 s).
-    state = jax.jit(lambda s: jax.lax.scan(body, s, None, length=90)[0])(state)
+    # 1.05 s (3 decisions): both tripod groups have lifted off at least once.
+    state = jax.jit(lambda s: jax.lax.scan(body, s, None, length=3)[0])(state)
     gs = state.pipeline_state.gait
     duty, _ = gait_lib.RHYTHMIC_GAITS["tripod"]
     want = 0.5 * v * (1.0 - duty) * cfg.gait.cycle_time

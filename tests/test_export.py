@@ -19,6 +19,9 @@ from vkhex import deploy, layout
 from vkhex.learn import export, policy
 
 NUM_OBS = 4096
+# The default env's observation: the paper's 17 entries and the planner state.
+OBS_LAYOUT = layout.obs_layout(planner_state=True)
+OBS_SIZE = layout.size(OBS_LAYOUT)
 ALGORITHMS = ("sac", "td3", "ppo")
 
 
@@ -33,7 +36,7 @@ def run(request, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def observations():
-    return export.random_observations(np.random.default_rng(0), NUM_OBS)
+    return export.random_observations(np.random.default_rng(0), NUM_OBS, OBS_LAYOUT)
 
 
 def test_parity_with_load_policy(run, observations):
@@ -62,14 +65,14 @@ def test_onnx_interface(run):
     (inp,), (out,) = model.graph.input, model.graph.output
     assert inp.name == "obs" and out.name == "action"
     dims = [d.dim_param or d.dim_value for d in inp.type.tensor_type.shape.dim]
-    assert dims == ["N", layout.OBS_SIZE]
+    assert dims == ["N", OBS_SIZE]
     meta = {p.key: p.value for p in model.metadata_props}
-    assert json.loads(meta["obs_layout"]) == [list(x) for x in layout.OBS_LAYOUT]
+    assert json.loads(meta["obs_layout"]) == [list(x) for x in OBS_LAYOUT]
     assert json.loads(meta["action_layout"]) == [list(x) for x in layout.ACTION_LAYOUT]
     session = deploy.OnnxPolicy(run["onnx"])
     for n in (1, 3):
-        assert session(np.zeros((n, layout.OBS_SIZE))).shape == (n, layout.ACTION_SIZE)
-    assert session(np.zeros(layout.OBS_SIZE)).shape == (layout.ACTION_SIZE,)
+        assert session(np.zeros((n, OBS_SIZE))).shape == (n, layout.ACTION_SIZE)
+    assert session(np.zeros(OBS_SIZE)).shape == (layout.ACTION_SIZE,)
 
 
 def test_bundle_layout_mismatch_is_rejected(run, tmp_path):
@@ -140,3 +143,20 @@ def test_export_without_onnx_says_what_to_install(tmp_path, monkeypatch, capsys)
     assert e.value.code == 1
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert "pip install -e '.[export]'" in line and "--no-onnx" in line
+
+
+def test_paper_layout_run_exports_the_17_entries(tmp_path):
+    """A run on the paper's observation (--preset paper: no planner state) exports and
+    deploys with the 17-D layout, through the same reader."""
+    from vkhex.sim import env as vkenv
+
+    cfg = vkenv.default_config()
+    cfg.obs.planner_state = False
+    run_dir = export.write_random_run(tmp_path / "run", "td3", env_config=cfg)
+    bundle = export.make_bundle(run_dir)
+    assert bundle["obs_mean"].shape == (layout.OBS_SIZE,)
+    onnx_path = export.write_onnx(bundle, tmp_path / "p.onnx")
+    dims = onnx.load(str(onnx_path)).graph.input[0].type.tensor_type.shape.dim
+    assert [d.dim_param or d.dim_value for d in dims] == ["N", layout.OBS_SIZE]
+    errors = export.parity(run_dir, bundle, onnx_path, num=256)
+    assert errors["numpy"] <= 1e-5 and errors["onnx"] <= 1e-5

@@ -1,14 +1,23 @@
-"""The robot-side controller: policy at 100 Hz, gait -> trajectory -> IK -> SMC at 500 Hz.
+"""The robot-side controller: 100 Hz ticks with a policy decision every N of them, gait ->
+trajectory -> IK -> SMC at 500 Hz.
 
 Two rates, two calls::
 
     ctrl = Controller.from_bundle(load_bundle("policy.npz"), policy=OnnxPolicy("policy.onnx"))
     ctrl.reset(target_vel)
-    every 10 ms:  ctrl.policy_step(sensors)          # builds the 17-D obs, runs the policy
+    every 10 ms:  ctrl.policy_step(sensors)          # a decision every decision_ticks calls
     every  2 ms:  tau = ctrl.substep(q, qd)          # joint torques (or ctrl.last.q_des)
 
 ``tick(sensors)`` does both for a loop that runs only at 100 Hz (one policy step, then
-the n_substeps low-level steps on the same joint reading). The stages are the env's own
+the n_substeps low-level steps on the same joint reading).
+
+Decisions (env ``decision``, ``vkhex.robot.hierarchy.decision_ticks``): the policy runs on
+the first call after ``reset`` and then on every ``decision_ticks``-th call, holding its
+action in between, as the env's step does; with ``obs.window_mean`` its measured parts are
+the means of the readings since the last decision (``vkhex.robot.observation.Window``), and
+with ``obs.planner_state`` its observation carries the planner's state. A robot starts in
+the gait its policy first asks for (env ``initial_gait`` "action"; "random" is a training
+distribution and runs as "action" here). The stages are the env's own
 (``vkhex.robot``, here on float64 NumPy) in the env's order (``vkhex.sim.env.VkHexEnv.step``):
 the action latches a gait command with the heading of the target velocity; every substep
 advances the phase clock, evaluates the foot trajectories at the nominal footholds, solves
@@ -28,7 +37,7 @@ from vkhex import constants, layout
 from vkhex.deploy.policy import Bundle, NumpyPolicy
 from vkhex.robot import control, gait, hierarchy, kinematics, observation
 
-PolicyFn = Callable[[np.ndarray], np.ndarray]  # obs [17] -> action [7]
+PolicyFn = Callable[[np.ndarray], np.ndarray]  # obs [obs_size] -> action [7]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,6 +95,9 @@ class Controller:
         self.gait_params = self.hierarchy.gait
         self.footholds = self.hierarchy.footholds
         self.stance_height = kinematics.stance_height(env_config["kinematics"], geometry, np)
+        self.decision_ticks = hierarchy.decision_ticks(env_config)
+        self.obs_layout = layout.obs_layout_for(env_config)
+        self.window_mean = bool((env_config.get("obs") or {}).get("window_mean", False))
         self.reset()
 
     @classmethod
@@ -100,15 +112,23 @@ class Controller:
 
     # ------------------------------------------------------------------ state
     def initial_action(self, gait_name: str | None = None) -> np.ndarray:
-        """[7] the rhythmic gait held at reset (config ``initial_gait``), zero step."""
+        """[7] the rhythmic gait held at reset (config ``initial_gait``; the tripod for
+        "random" and "action", which take the first decision's offsets), zero step."""
         name = gait_name or self.config["initial_gait"]
+        name = name if name in gait.RHYTHMIC_GAITS else "tripod"
         cmd = gait.rhythmic_command(name, 0.0, np.array([1.0, 0.0]))
         return gait.command_to_action(cmd, self.gait_params)
 
     def reset(
         self, target_vel: np.ndarray | None = None, initial_gait: str | None = None
     ) -> np.ndarray:
-        """Standing start. Returns q_des [18] rad, the pose to put the robot in."""
+        """Standing start. Returns q_des [18] rad, the pose to put the robot in.
+
+        initial_gait: a rhythmic gait name, or "action" (take the first decision's
+        offsets); default the config's."""
+        self.start_gait = initial_gait or self.config["initial_gait"]
+        self.ticks = 0  # policy_step calls since reset
+        self.window = observation.window_start(np)
         self.command = np.zeros(3) if target_vel is None else np.asarray(target_vel, np.float64)
         self.last_action = self.initial_action(initial_gait)
         self.gait_command = hierarchy.command(self.hierarchy, self.last_action, self.command)
@@ -121,31 +141,61 @@ class Controller:
         return self.q_des.copy()
 
     # ------------------------------------------------------------------ 100 Hz
+    @staticmethod
+    def reading(sensors: Sensors) -> dict[str, np.ndarray]:
+        """The measured observation parts (``observation.MEASURED``) of one reading."""
+        return {
+            "base_linvel": np.asarray(sensors.base_linvel, np.float64),
+            "base_angvel": np.asarray(sensors.base_angvel, np.float64),
+            "base_height": np.atleast_1d(np.asarray(sensors.base_height, np.float64)),
+        }
+
     def observation(self, sensors: Sensors) -> np.ndarray:
-        """[17] policy observation in vkhex.layout.OBS_LAYOUT order (float64)."""
-        return observation.build(
-            {
-                "base_linvel": sensors.base_linvel,
-                "base_angvel": sensors.base_angvel,
-                "base_height": sensors.base_height,
-                "last_action": self.last_action,
-                "target_vel": sensors.target_vel,
-            }
-        )
+        """[obs_size] policy observation in ``self.obs_layout`` order (float64): the window's
+        mean readings (config ``obs.window_mean``, once the window holds one) or this
+        reading, the last action, the target velocity, the planner state if the layout
+        has it."""
+        if self.window_mean and self.window.count > 0:
+            parts = dict(observation.window_mean(self.window))
+        else:
+            parts = self.reading(sensors)
+        parts.update(last_action=self.last_action, target_vel=sensors.target_vel)
+        if self.obs_layout != layout.OBS_LAYOUT:
+            parts.update(observation.planner_parts(self.gait_state))
+        return observation.build(parts, self.obs_layout)
 
     def set_action(self, action: np.ndarray, target_vel: np.ndarray) -> None:
-        """Latches a [7] action in [-1, 1] (clipped) for the next n_substeps substeps."""
+        """Latches a [7] action in [-1, 1] (clipped) until the next decision. The first one
+        after a reset with initial gait "action" (or "random") also sets the standing
+        legs' phase offsets, as the env's first step does."""
         action = np.clip(np.asarray(action, np.float64).reshape(layout.ACTION_SIZE), -1.0, 1.0)
         self.command = np.asarray(target_vel, np.float64)
         self.gait_command = hierarchy.command(self.hierarchy, action, self.command)
+        if self.ticks == 0 and self.start_gait not in gait.RHYTHMIC_GAITS:
+            self.gait_state = gait.rephase(self.gait_state, self.gait_command.offsets)
         self.last_action = action
 
+    def follow_target(self, target_vel: np.ndarray) -> None:
+        """Between decisions: the held action toward the current target velocity (its
+        heading), as the env re-evaluates the command every tick."""
+        self.command = np.asarray(target_vel, np.float64)
+        self.gait_command = hierarchy.command(self.hierarchy, self.last_action, self.command)
+
     def policy_step(self, sensors: Sensors) -> np.ndarray:
-        """Runs the policy on the current reading and latches its action. Returns [7]."""
+        """One 100 Hz tick's policy work: adds the reading to the decision window, and on a
+        decision tick runs the policy and latches its action (otherwise holds it).
+        Returns the [7] action in force."""
         if self.policy is None:
             raise ValueError("this Controller has no policy; call set_action instead")
-        action = np.asarray(self.policy(self.observation(sensors)), np.float64)
-        self.set_action(action, sensors.target_vel)
+        if self.ticks > 0:
+            self.window = observation.window_add(self.window, self.reading(sensors))
+        if self.ticks % self.decision_ticks == 0:
+            action = np.asarray(self.policy(self.observation(sensors)), np.float64)
+            self.set_action(action, sensors.target_vel)
+            self.window = observation.window_start(np)
+        else:
+            self.follow_target(sensors.target_vel)
+        self.ticks += 1
         return self.last_action
 
     # ------------------------------------------------------------------ 500 Hz

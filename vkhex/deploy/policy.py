@@ -5,9 +5,11 @@ pickle:
 
     layer_<i>_weight [in, out], layer_<i>_bias [out]   i = 0 .. num_layers - 1
     hidden_activation   str, applied after every layer but the last
-    obs_mean, obs_std   [17]  the normalizer: x = (obs - mean) / std (no clipping)
+    obs_mean, obs_std   [obs_size]  the normalizer: x = (obs - mean) / std (no clipping)
     action_size         7     action = tanh(last layer's first 7 outputs)
-    obs_layout, action_layout, env_config, geometry   JSON strings
+    obs_layout, action_layout, env_config, geometry   JSON strings (the observation
+                        layout is ``vkhex.layout.obs_layout_for(env_config)``: 17-D,
+                        or 53-D with the planner state)
     tau_max [18] N·m, physics_dt s, algorithm, source (run dir and checkpoint step)
 
 The head covers all vkhex actors: SAC's mode tanh(mean) (mean = first half of the
@@ -53,25 +55,31 @@ class Bundle:
     source: dict[str, Any]
 
 
-def _layouts_json() -> tuple[str, str]:
-    return json.dumps(layout.OBS_LAYOUT), json.dumps(layout.ACTION_LAYOUT)
-
-
-def check_layouts(obs_layout: str, action_layout: str) -> None:
-    """Raises ValueError when a bundle's layouts differ from vkhex.layout's."""
-    want_obs, want_act = _layouts_json()
+def check_layouts(
+    obs_layout: str, action_layout: str, env_config: dict[str, Any] | None = None
+) -> None:
+    """Raises ValueError when a bundle's layouts differ from vkhex.layout's for its env
+    config (``obs_layout_for``; without a config, e.g. an ONNX file's metadata, either
+    of vkhex's observation layouts)."""
+    if env_config is None:
+        wants = [json.dumps(layout.obs_layout(planner)) for planner in (False, True)]
+    else:
+        wants = [json.dumps(layout.obs_layout_for(env_config))]
+    want_act = json.dumps(layout.ACTION_LAYOUT)
     got_obs = json.dumps(json.loads(obs_layout))
     got_act = json.dumps(json.loads(action_layout))
-    if (got_obs, got_act) != (want_obs, want_act):
+    if got_obs not in wants or got_act != want_act:
         raise ValueError(
-            f"bundle layouts {got_obs} / {got_act} differ from vkhex.layout {want_obs} / {want_act}"
+            f"bundle layouts {got_obs} / {got_act} differ from vkhex.layout "
+            f"{' or '.join(wants)} / {want_act}"
         )
 
 
 def load_bundle(path: str | os.PathLike) -> Bundle:
     """Reads and checks a deploy bundle .npz."""
     with np.load(path, allow_pickle=False) as z:
-        check_layouts(str(z["obs_layout"]), str(z["action_layout"]))
+        env_config = json.loads(str(z["env_config"]))
+        check_layouts(str(z["obs_layout"]), str(z["action_layout"]), env_config)
         n = int(z["num_layers"])
         return Bundle(
             weights=tuple(np.asarray(z[f"layer_{i}_weight"], np.float64) for i in range(n)),
@@ -80,7 +88,7 @@ def load_bundle(path: str | os.PathLike) -> Bundle:
             obs_mean=np.asarray(z["obs_mean"], np.float64),
             obs_std=np.asarray(z["obs_std"], np.float64),
             action_size=int(z["action_size"]),
-            env_config=json.loads(str(z["env_config"])),
+            env_config=env_config,
             geometry=LegGeometry.from_dict(json.loads(str(z["geometry"]))),
             tau_max=np.asarray(z["tau_max"], np.float64),
             physics_dt=float(z["physics_dt"]),
@@ -90,7 +98,7 @@ def load_bundle(path: str | os.PathLike) -> Bundle:
 
 
 class NumpyPolicy:
-    """Deterministic policy obs [..., 17] -> action [..., 7] in float64 NumPy."""
+    """Deterministic policy obs [..., obs_size] -> action [..., 7] in float64 NumPy."""
 
     def __init__(self, bundle: Bundle):
         if bundle.hidden_activation not in ACTIVATIONS:
@@ -111,7 +119,7 @@ class NumpyPolicy:
 
 
 class OnnxPolicy:
-    """The same policy through ONNX Runtime (CPU). Input ``obs`` [N, 17] float32."""
+    """The same policy through ONNX Runtime (CPU). Input ``obs`` [N, obs_size] float32."""
 
     def __init__(self, path: str | os.PathLike, intra_op_threads: int = 1):
         import onnxruntime as ort

@@ -412,34 +412,31 @@ class RunContext:
         self.interrupt.lossless = False
 
 
-# Env-config changes that a training preset makes on top of vkhex.sim.env.default_config()
-# (the paper's task). With the paper's eq. 11 (k = 1, w1 = -0.1) velocity tracking is
-# worth at most ~0.03 per step, while the CoT term (eq. 12, divided by the ACTUAL
-# speed) rewards walking faster: measured on the rhythmic tripod, -0.3 CoT goes
-# from -1.44 at 0.1 m/s to -0.39 at 0.5 m/s. The paper's optimum is therefore "walk
-# fast whatever the command". The time-to-gait presets sharpen and weight the
-# tracking term so that the optimum sits at the command: with k = 25 (sigma 0.2 m/s)
-# and w1 = -2 its slope near the command exceeds the CoT term's slope at every speed
-# from 0.1 m/s up. They also give the action a gait prior (PMTG-style, Iscen et al.
-# 2018): the step length is a residual on the step that walks at the command
-# (gait.step_residual, +-5 cm) and the offsets are centred on the tripod's
-# (gait.offset_prior), so a zero action is a tripod walking at the command and the
-# policy learns departures from it (other gaits stay reachable: a in [-1, 1] covers
-# every offset). Why: under the paper's mapping no algorithm learned to walk in the
-# budgets of issue 4 (SAC/TD3/DDPG/PPO, 260k CPU steps each, 4-22M H100 steps); with
-# the step residual alone SAC still had not found a coordinated gait after 260k CPU
-# steps (0.05-0.13 m/s at commands 0.1-0.4). "paper" keeps the paper's mapping.
-_TIME_TO_GAIT = (
-    ("reward.vel_k", 25.0),
-    ("reward.scales.vel", -2.0),
-    ("gait.step_residual", 0.05),
-    ("gait.offset_prior", "tripod"),
-)
-PRESET_ENV_OVERRIDES: dict[str, tuple[tuple[str, Any], ...]] = {
-    "paper": (),
-    "cpu": _TIME_TO_GAIT,
-    "fast": _TIME_TO_GAIT,
-}
+# Env-config changes that a training preset makes on top of vkhex.sim.env.default_config().
+# The default env is vkhex's task (issue 12): decisions every half gait cycle, reward and
+# measured observation on the decision window's means, the planner's state in the
+# observation, a random initial gait, the reward deviations of vkhex.sim.rewards; the
+# cpu/fast presets train on it from scratch (no gait prior: the action maps onto the
+# paper's ranges, offsets centred on the seam, no step residual). "paper" restores the
+# printed MDP: one decision per 100 Hz tick, the last reading, the 17-D observation,
+# eq. 15's reward (rewards.PAPER_OVERRIDES), one command per episode, a tripod start.
+# The gait prior of earlier versions stays available as an option, off by default:
+# --env.gait.step_residual=0.05 --env.gait.offset_prior=tripod (README, "gait prior").
+def preset_env_overrides(preset: str) -> tuple[tuple[str, Any], ...]:
+    """The env-config overrides of a preset (see above); imports the reward module (JAX),
+    so it is called only after the flags parse."""
+    if preset != "paper":
+        return ()
+    from vkhex.sim import rewards
+
+    return (
+        ("decision.cycles", None),
+        ("obs.window_mean", False),
+        ("obs.planner_state", False),
+        ("initial_gait", "tripod"),
+        ("command.resample_seconds", None),
+        *((f"reward.{key}", value) for key, value in rewards.PAPER_OVERRIDES),
+    )
 
 
 def env_config_for(
@@ -451,7 +448,7 @@ def env_config_for(
 
     if resume_cfg is not None:
         return apply_overrides(ml_collections.ConfigDict(resume_cfg["env"]), args.env_overrides)
-    base = apply_overrides(vkenv.default_config(), PRESET_ENV_OVERRIDES.get(preset, ()))
+    base = apply_overrides(vkenv.default_config(), preset_env_overrides(preset))
     return apply_overrides(base, args.env_overrides)
 
 

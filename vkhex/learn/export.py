@@ -75,8 +75,10 @@ def make_bundle(run_dir: str | os.PathLike, step: int | None = None) -> dict[str
         activation, normalize = _PPO_ACTIVATION, True
     else:
         activation, normalize = agent["actor_activation"], bool(agent["normalize_observations"])
-    mean = np.asarray(normalizer.mean, np.float32) if normalize else np.zeros(layout.OBS_SIZE)
-    std = np.asarray(normalizer.std, np.float32) if normalize else np.ones(layout.OBS_SIZE)
+    obs_layout = layout.obs_layout_for(record["env"])
+    obs_size = layout.size(obs_layout)
+    mean = np.asarray(normalizer.mean, np.float32) if normalize else np.zeros(obs_size)
+    std = np.asarray(normalizer.std, np.float32) if normalize else np.ones(obs_size)
 
     m = mujoco.MjModel.from_xml_path(str(constants.SCENE_XML))
     act = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in constants.ACTUATOR_NAMES]
@@ -87,7 +89,7 @@ def make_bundle(run_dir: str | os.PathLike, step: int | None = None) -> dict[str
         "obs_mean": mean.astype(np.float32),
         "obs_std": std.astype(np.float32),
         "action_size": np.asarray(layout.ACTION_SIZE),
-        "obs_layout": np.asarray(json.dumps(layout.OBS_LAYOUT)),
+        "obs_layout": np.asarray(json.dumps(obs_layout)),
         "action_layout": np.asarray(json.dumps(layout.ACTION_LAYOUT)),
         "env_config": np.asarray(json.dumps(record["env"])),
         "geometry": np.asarray(json.dumps(geometry_dict(m))),
@@ -101,7 +103,7 @@ def make_bundle(run_dir: str | os.PathLike, step: int | None = None) -> dict[str
     for i, (w, b) in enumerate(layers):
         out[f"layer_{i}_weight"] = w.astype(np.float32)
         out[f"layer_{i}_bias"] = b.astype(np.float32)
-    if layers[-1][0].shape[1] < layout.ACTION_SIZE or layers[0][0].shape[0] != layout.OBS_SIZE:
+    if layers[-1][0].shape[1] < layout.ACTION_SIZE or layers[0][0].shape[0] != obs_size:
         raise ValueError(f"actor shapes {[w.shape for w, _ in layers]} do not fit the layouts")
     return out
 
@@ -114,7 +116,8 @@ def write_npz(bundle: dict[str, np.ndarray], path: str | os.PathLike) -> pathlib
 
 
 def build_onnx(bundle: dict[str, np.ndarray]):
-    """onnx.ModelProto of the bundle's policy; input ``obs`` [N, 17], output ``action`` [N, 7]."""
+    """onnx.ModelProto of the bundle's policy; input ``obs`` [N, obs_size] (the bundle's
+    layout), output ``action`` [N, 7]."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
@@ -124,6 +127,7 @@ def build_onnx(bundle: dict[str, np.ndarray]):
     n = int(bundle["num_layers"])
     activation = str(bundle["hidden_activation"])
     a = int(bundle["action_size"])
+    obs_size = int(np.asarray(bundle["obs_mean"]).shape[0])
     inits = [
         const("obs_mean", bundle["obs_mean"].astype(np.float32)),
         const("obs_std", bundle["obs_std"].astype(np.float32)),
@@ -162,7 +166,7 @@ def build_onnx(bundle: dict[str, np.ndarray]):
     graph = helper.make_graph(
         nodes,
         "vkhex_policy",
-        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["N", layout.OBS_SIZE])],
+        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["N", obs_size])],
         [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["N", a])],
         initializer=inits,
     )
@@ -189,14 +193,18 @@ def write_onnx(bundle: dict[str, np.ndarray], path: str | os.PathLike) -> pathli
     return path
 
 
-def random_observations(rng: np.random.Generator, n: int) -> np.ndarray:
-    """[n, 17] float32 observations spanning realistic ranges (for parity checks).
+def random_observations(
+    rng: np.random.Generator, n: int, obs_layout: tuple[tuple[str, int], ...] = layout.OBS_LAYOUT
+) -> np.ndarray:
+    """[n, obs_size] float32 observations of a layout spanning realistic ranges (for parity
+    checks).
 
-    Body velocity ±1.2 m/s, angular velocity ±2 rad/s, height 0.1-0.4 m, previous
-    action in [-1, 1], target vx 0-1.1 m/s and vy ±0.3 m/s, vz 0.
+    Body velocity +-1.2 m/s, angular velocity +-2 rad/s, height 0.1-0.4 m, previous
+    action in [-1, 1], target vx 0-1.1 m/s and vy +-0.3 m/s, vz 0; planner state: clock
+    sin/cos of uniform phases, duty 0.15-0.55, touchdown +-0.15 m, started 0 or 1.
     """
-    s = layout.slices(layout.OBS_LAYOUT)
-    obs = np.zeros((n, layout.OBS_SIZE), np.float32)
+    s = layout.slices(obs_layout)
+    obs = np.zeros((n, layout.size(obs_layout)), np.float32)
     obs[:, s["base_linvel"]] = rng.uniform(-1.2, 1.2, (n, 3))
     obs[:, s["base_angvel"]] = rng.uniform(-2.0, 2.0, (n, 3))
     obs[:, s["base_height"]] = rng.uniform(0.1, 0.4, (n, 1))
@@ -205,6 +213,12 @@ def random_observations(rng: np.random.Generator, n: int) -> np.ndarray:
     target[:, 0] = rng.uniform(0.0, 1.1, n)
     target[:, 1] = rng.uniform(-0.3, 0.3, n)
     obs[:, s["target_vel"]] = target
+    if "gait_clock" in s:
+        phase = 2 * np.pi * rng.uniform(0.0, 1.0, (n, 6))
+        obs[:, s["gait_clock"]] = np.concatenate([np.sin(phase), np.cos(phase)], axis=1)
+        obs[:, s["gait_duty"]] = rng.uniform(0.15, 0.55, (n, 6))
+        obs[:, s["gait_touchdown"]] = rng.uniform(-0.15, 0.15, (n, 12))
+        obs[:, s["gait_started"]] = rng.integers(0, 2, (n, 6))
     return obs
 
 
@@ -221,7 +235,9 @@ def parity(
     from vkhex import deploy
     from vkhex.learn import policy
 
-    obs = random_observations(np.random.default_rng(seed), num)
+    obs_layout = json.loads(str(bundle["obs_layout"]))
+    obs_layout = tuple((name, int(size)) for name, size in obs_layout)
+    obs = random_observations(np.random.default_rng(seed), num, obs_layout)
     want = np.asarray(jax.jit(policy.load_policy(run_dir))(obs))
     numpy_policy = deploy.NumpyPolicy(bundle_from_arrays(bundle))
     out = {"num_obs": float(num), "numpy": float(np.max(np.abs(numpy_policy(obs) - want)))}
@@ -262,7 +278,8 @@ def write_random_run(
     run_dir = pathlib.Path(run_dir)
     env_config = env_config if env_config is not None else vkenv.default_config()
     k_net, k_mean, k_std = jax.random.split(jax.random.PRNGKey(seed), 3)
-    obs_size, act_size = layout.OBS_SIZE, layout.ACTION_SIZE
+    obs_size = layout.size(layout.obs_layout_for(env_config))
+    act_size = layout.ACTION_SIZE
     if algorithm == "ppo":
         agent = ppo.PPOConfig()
         actor = ppo.make_networks(agent, obs_size, act_size).policy_network.init(k_net)

@@ -61,7 +61,7 @@ def make_agent_config(
         cfg = agent_config_from_json(resume["agent"])
     else:
         cfg = agents.make_config(preset, args.algorithm)
-        overrides = {"episode_length": int(env_config.episode_length), "seed": 0, **overrides}
+        overrides = {"episode_length": vkenv.episode_steps(env_config), "seed": 0, **overrides}
     for name in (*_FLAGS, "seed"):
         value = getattr(args, name)
         if value is not None:

@@ -16,16 +16,18 @@ PolicyFn = Callable[[jax.Array], jax.Array]
 
 
 def policy_networks(record: dict) -> tuple[Any, Any]:
-    """(networks, a pytree shaped like the checkpoint's policy item) of a run's record."""
+    """(networks, a pytree shaped like the checkpoint's policy item) of a run's record
+    (its observation size from the run's env config, ``vkhex.layout.obs_layout_for``)."""
+    obs_size = layout.size(layout.obs_layout_for(record["env"]))
     if record["algorithm"] == "ppo":
         from vkhex.learn import ppo
 
-        return ppo.policy_like(record, layout.OBS_SIZE, layout.ACTION_SIZE)
+        return ppo.policy_like(record, obs_size, layout.ACTION_SIZE)
     from vkhex.learn import agents, offpolicy_runner
 
     cfg = offpolicy_runner.agent_config_from_json(record["agent"])
-    nets = agents.networks_from_config(cfg, layout.OBS_SIZE, layout.ACTION_SIZE)
-    return nets, offpolicy_runner.policy_like(cfg, layout.OBS_SIZE, layout.ACTION_SIZE)
+    nets = agents.networks_from_config(cfg, obs_size, layout.ACTION_SIZE)
+    return nets, offpolicy_runner.policy_like(cfg, obs_size, layout.ACTION_SIZE)
 
 
 def restore_policy_step(
@@ -55,7 +57,7 @@ def load_policy_params(run_dir: str | pathlib.Path, step: int | None = None):
 
 
 def policy_apply(record: dict, nets) -> Callable[[Any, jax.Array], jax.Array]:
-    """``apply(params, obs [..., 17]) -> action [..., 7]``: the deterministic policy of a
+    """``apply(params, obs [..., obs_size]) -> action [..., 7]``: the deterministic policy of a
     run (``record`` = its config.json) with the params as an argument, so one jitted
     function evaluates every checkpoint of the run."""
     if record["algorithm"] == "ppo":
@@ -68,7 +70,7 @@ def policy_apply(record: dict, nets) -> Callable[[Any, jax.Array], jax.Array]:
 
 
 def load_policy(run_dir: str | pathlib.Path, step: int | None = None) -> PolicyFn:
-    """The deterministic policy ``obs [..., 17] -> action [..., 7]``, normalization included."""
+    """The deterministic policy ``obs [..., obs_size] -> action [..., 7]``, normalization included."""
     record, nets, params = load_policy_params(run_dir, step)
     apply = policy_apply(record, nets)
     return lambda obs: apply(params, obs)

@@ -34,6 +34,7 @@ from brax.training.agents.ppo import train as brax_ppo
 from flax import linen
 
 from vkhex.learn import experiment, validate
+from vkhex.learn.agents.wrappers import decision_discount
 from vkhex.sim import env as vkenv
 
 
@@ -59,9 +60,9 @@ class PPOConfig:
 
     num_envs: int = 2048
     num_timesteps: int = 50_000_000
-    episode_length: int = 1000
+    episode_length: int = 1000  # env steps (decisions); trainers set env.episode_steps
     learning_rate: float = 3e-4  # Table 2 (given for SAC; kept for all four)
-    discounting: float = 0.99  # Table 2
+    discounting: float = 0.99  # Table 2, per 100 Hz tick (wrappers.decision_discount)
     entropy_cost: float = 1e-3
     unroll_length: int = 20
     batch_size: int = 512
@@ -90,31 +91,33 @@ class PPOConfig:
     actor_prior_weight: float = 0.0
 
 
-# The cpu/fast presets' pull toward the gait prior (their env has one, see
-# ``vkhex.learn.experiment.PRESET_ENV_OVERRIDES``). The only value tried; measured with it,
-# the cpu preset walks from 82k steps and every later checkpoint does (to 369k),
-# and the fast preset's 4096 envs on an H100 walk at the first checkpoint (655k).
-PRIOR_WEIGHT = 1.0
-
 PRESETS: dict[str, PPOConfig] = {
     # PPO has no Table 2 of its own in the paper; "paper" keeps Table 2's shared
     # settings (lr, discount, network sizes) with standard Brax-scale batching.
     "paper": PPOConfig(),
-    # Thousands of GPU envs, tuned for wall-clock time to a walking gait.
+    # Thousands of GPU envs, from scratch (no pull: actor_prior_weight 0). One env step
+    # is a decision of half a gait cycle (175 physics steps), so an update of
+    # 4096 envs x 8 decisions is already 5.7M physics steps.
     "fast": PPOConfig(
-        num_envs=4096, num_timesteps=30_000_000, batch_size=1024, actor_prior_weight=PRIOR_WEIGHT
+        num_envs=4096,
+        num_timesteps=4_000_000,
+        unroll_length=8,
+        batch_size=256,
+        num_minibatches=16,
+        num_updates_per_batch=4,
+        num_evals=11,
+        num_eval_envs=256,
     ),
-    # The 2-core CPU default: few envs, short unrolls, a few minutes.
+    # The 2-core CPU default: few envs, short unrolls, about 15 minutes.
     "cpu": PPOConfig(
-        num_envs=64,
-        num_timesteps=300_000,
-        unroll_length=16,
-        batch_size=64,
+        num_envs=32,
+        num_timesteps=40_000,
+        unroll_length=8,
+        batch_size=32,
         num_minibatches=8,
         num_updates_per_batch=4,
-        num_evals=10,
-        num_eval_envs=16,
-        actor_prior_weight=PRIOR_WEIGHT,
+        num_evals=6,
+        num_eval_envs=8,
     ),
 }
 
@@ -176,7 +179,7 @@ def make_record(
         cfg = _config_from_json(resume["agent"])
     else:
         cfg = PRESETS[preset]
-        overrides = {"episode_length": int(env_config.episode_length), "seed": 0, **overrides}
+        overrides = {"episode_length": vkenv.episode_steps(env_config), "seed": 0, **overrides}
     for name in (*_FLAGS, "seed"):
         value = getattr(args, name)
         if value is not None:
@@ -319,7 +322,7 @@ def train(ctx: experiment.RunContext) -> None:
             randomization_fn=env.randomization_fn,
             learning_rate=cfg.learning_rate,
             entropy_cost=cfg.entropy_cost,
-            discounting=cfg.discounting,
+            discounting=decision_discount(cfg.discounting, env),
             unroll_length=cfg.unroll_length,
             batch_size=cfg.batch_size,
             num_minibatches=cfg.num_minibatches,

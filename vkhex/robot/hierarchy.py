@@ -58,6 +58,27 @@ class Hierarchy:
         )
 
 
+def decision_ticks(cfg: Mapping[str, Any]) -> int:
+    """100 Hz ticks per policy decision of an env config (env ``decision.cycles`` gait
+    cycles; 1 = every tick, the paper's, also for configs made before the key existed).
+    The env steps this many ticks per decision; the robot runtime decides on the same clock.
+
+    Raises ValueError unless ``decision.cycles`` gait cycles are a whole number of ticks.
+    """
+    decision = cfg.get("decision") or {}
+    cycles = decision.get("cycles")
+    if cycles is None:
+        return 1
+    seconds = float(cycles) * float(cfg["gait"]["cycle_time"])
+    ticks = round(seconds / float(cfg["ctrl_dt"]))
+    if ticks < 1 or abs(ticks * float(cfg["ctrl_dt"]) - seconds) > 1e-9:
+        raise ValueError(
+            f"decision.cycles {cycles} x cycle_time {cfg['gait']['cycle_time']} s is not a "
+            f"whole number of {cfg['ctrl_dt']} s ticks"
+        )
+    return ticks
+
+
 def command(h: Hierarchy, action: Array, target_vel: Array) -> gait.GaitCommand:
     """The gait command of a policy action [7] (clipped to [-1, 1]) walking toward a
     body-frame target velocity [3] m/s (its heading, and its speed for ``step_residual``)."""

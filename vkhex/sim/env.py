@@ -61,7 +61,7 @@ _GRAVITY = 9.81
 def default_config() -> ml_collections.ConfigDict:
     """Everything that defines the task: paper numbers where the paper gives them; every
     other value is vkhex's, and every deviation from the printed MDP is a named key whose
-    comment says why (``vkhex.learn.experiment.PAPER_ENV_OVERRIDES`` restores the paper's).
+    comment says why (``vkhex.learn.experiment.preset_env_overrides("paper")`` restores the paper's).
     """
     cfg = ml_collections.ConfigDict()
     cfg.ctrl_dt = 0.01  # s: the policy ticks at 100 Hz (paper §4.5)
@@ -152,23 +152,7 @@ def default_config() -> ml_collections.ConfigDict:
     return cfg
 
 
-def decision_ticks(cfg) -> int:
-    """100 Hz ticks per policy decision of an env config (1 = every tick, the paper).
-
-    Raises ValueError unless ``decision.cycles`` gait cycles are a whole number of ticks.
-    """
-    decision = cfg.get("decision") or {}
-    cycles = decision.get("cycles")
-    if cycles is None:
-        return 1
-    seconds = float(cycles) * float(cfg["gait"]["cycle_time"])
-    ticks = round(seconds / float(cfg["ctrl_dt"]))
-    if ticks < 1 or abs(ticks * float(cfg["ctrl_dt"]) - seconds) > 1e-9:
-        raise ValueError(
-            f"decision.cycles {cycles} x cycle_time {cfg['gait']['cycle_time']} s is not a "
-            f"whole number of {cfg['ctrl_dt']} s ticks"
-        )
-    return ticks
+decision_ticks = hierarchy.decision_ticks  # ticks per decision of a config (re-exported)
 
 
 def episode_steps(cfg) -> int:
@@ -176,7 +160,7 @@ def episode_steps(cfg) -> int:
     ``episode_seconds`` existed give ``episode_length`` ticks)."""
     if "episode_seconds" not in cfg:
         return int(cfg["episode_length"])
-    step_seconds = decision_ticks(cfg) * float(cfg["ctrl_dt"])
+    step_seconds = hierarchy.decision_ticks(cfg) * float(cfg["ctrl_dt"])
     return max(1, round(float(cfg["episode_seconds"]) / step_seconds))
 
 
@@ -254,7 +238,7 @@ class VkHexEnv(Env):
         if abs(self._n_substeps * phys_dt - config.ctrl_dt) > 1e-9:
             raise ValueError(f"ctrl_dt {config.ctrl_dt} is not a multiple of {phys_dt}")
         self._phys_dt = phys_dt
-        self._ticks = decision_ticks(config)
+        self._ticks = hierarchy.decision_ticks(config)
         self._episode_steps = episode_steps(config)
         self._obs_layout = layout.obs_layout_for(config)
         obs_cfg = config.get("obs") or {}
@@ -329,7 +313,7 @@ class VkHexEnv(Env):
 
     @property
     def ticks_per_step(self) -> int:
-        """100 Hz ticks per env step (``decision_ticks``)."""
+        """100 Hz ticks per env step (``hierarchy.decision_ticks`` of the config)."""
         return self._ticks
 
     @property

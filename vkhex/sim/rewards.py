@@ -104,8 +104,7 @@ def default_config() -> ml_collections.ConfigDict:
 PAPER_OVERRIDES: tuple[tuple[str, object], ...] = (
     ("scales.vel", -0.1),
     ("scales.action_rate", 0.0),
-    ("vel_kernel", "gauss"),
-    ("vel_k", 1.0),
+    ("vel_kernel", "gauss"),  # with vel_k = 1, the default (eq. 11's k)
     ("energy_speed", "actual"),
     ("fall_alpha", 10.0),
 )

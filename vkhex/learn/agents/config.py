@@ -24,14 +24,14 @@ class OffPolicyConfig:
     # Run size. The paper does not state a run length; SAC converges after ~150k steps (Fig. 8).
     num_envs: int = 1
     num_timesteps: int = 300_000
-    episode_length: int = 1000
+    episode_length: int = 1000  # env steps (decisions); trainers set env.episode_steps
     action_repeat: int = 1
     seed: int = 0
     # Optimization (Table 2: lr 3e-4, discount 0.99, buffer 1e5, 1 update per step).
     actor_learning_rate: float = 3e-4
     critic_learning_rate: float = 3e-4
     alpha_learning_rate: float = 3e-4
-    discount: float = 0.99
+    discount: float = 0.99  # per 100 Hz tick (wrappers.decision_discount)
     tau: float = 0.005  # not in Table 2: Stable-Baselines3 default
     batch_size: int = 256  # not in Table 2: Stable-Baselines3 default
     buffer_size: int = 100_000
@@ -97,42 +97,50 @@ class OffPolicyConfig:
         return self.grad_updates_per_step * self.batch_size / self.steps_per_iteration
 
 
+# Learning rate of the cpu/fast presets (Table 2: 3e-4). Measured on issue 12's bandit
+# model of the half-cycle decision (toy, no physics, gamma 0.7): lr 3e-4 reached a
+# velocity penalty of -0.30 after 10k decisions, 1e-3 -0.28 by 8k (converged); with a
+# decision every half cycle a run sees 35x fewer transitions than at 100 Hz.
+FAST_LEARNING_RATE = 1e-3
+
 PRESETS: dict[str, OffPolicyConfig] = {
     # Table 2 with one env: exactly one gradient step of 256 samples per env step.
     "paper": OffPolicyConfig(),
-    # Wall-clock preset for thousands of GPU envs (not tuned on the hexapod yet): large
-    # batches, several updates per vectorized step, a buffer holding ~1000 vectorized steps,
-    # automatic entropy tuning.
-    # The 2-core CPU default (`python -m train.sac` with no flags): a few envs and
-    # two gradient steps per vectorized step, sized to finish in minutes (measured:
-    # 100k steps in 3 min 56 s on an idle 2-core CPU, compile included).
+    # The 2-core CPU default (`python -m train.sac` with no flags), from scratch (standard
+    # initialisation, no pull toward any gait): 32 envs, several gradient steps per
+    # vectorized decision (one decision of 32 envs is 5.6k physics steps on the CPU, the
+    # gradient steps are cheap beside it), sized for about 15 minutes on 2 cores.
     "cpu": OffPolicyConfig(
         num_envs=32,
-        num_timesteps=250_000,
+        num_timesteps=40_000,
         batch_size=256,
-        grad_updates_per_step=2,
-        learning_starts=5_000,
+        grad_updates_per_step=8,
+        learning_starts=2_048,
+        actor_learning_rate=FAST_LEARNING_RATE,
+        critic_learning_rate=FAST_LEARNING_RATE,
+        alpha_learning_rate=FAST_LEARNING_RATE,
         alpha=None,
         init_alpha=0.1,
-        actor_init_scale=0.01,
-        actor_prior_weight=0.5,
-        eval_every=20_000,
+        eval_every=8_000,
         num_eval_envs=8,
     ),
+    # Thousands of GPU envs, from scratch: large batches, several updates per vectorized
+    # decision, a buffer holding ~500 vectorized decisions, automatic entropy tuning.
     "fast": OffPolicyConfig(
-        num_envs=1024,
-        num_timesteps=20_000_000,
+        num_envs=2048,
+        num_timesteps=3_000_000,
         batch_size=4096,
-        grad_updates_per_step=4,
+        grad_updates_per_step=8,
         buffer_size=1 << 20,
-        learning_starts=16_384,
+        learning_starts=32_768,
+        actor_learning_rate=FAST_LEARNING_RATE,
+        critic_learning_rate=FAST_LEARNING_RATE,
+        alpha_learning_rate=FAST_LEARNING_RATE,
         tau=0.01,
         alpha=None,
         init_alpha=0.1,
-        actor_init_scale=0.01,
-        actor_prior_weight=0.5,
-        eval_every=500_000,
-        num_eval_envs=128,
+        eval_every=204_800,
+        num_eval_envs=256,
     ),
 }
 

@@ -67,6 +67,7 @@ from vkhex.learn.agents.replay import (
     env_ring_insert,
 )
 from vkhex.learn.agents.wrappers import (
+    decision_discount,
     RandomizationFn,
     observation_sizes,
     transition_from_step,
@@ -191,7 +192,7 @@ def make_trainer(
     is_sac = cfg.algorithm == "sac"
     auto_alpha = is_sac and cfg.alpha is None
     loss_cfg = losses.LossConfig(
-        gamma=cfg.discount,
+        gamma=decision_discount(cfg.discount, env),
         reward_scale=cfg.reward_scale,
         target_entropy=(
             -float(action_size) if cfg.target_entropy is None else float(cfg.target_entropy)

@@ -1,0 +1,349 @@
+"""The fixed-gait landscape of the training task: which fixed action the reward ranks best
+at each commanded speed, before any learning (issue 12, item 1).
+
+    python -m eval.gait_landscape [--json eval/results/gait_landscape.json]
+                                  [--plot eval/results/gait_landscape.png] [--quick]
+
+A grid of fixed actions: duty factor (P_swing) x phase-offset pattern (the three rhythmic
+gaits' and ``--random_patterns`` random ones, drawn once from ``--pattern_seed``) x step
+length (``--step_factors`` times the step s = v (1 - P) T that walks at the command).
+Every action runs at every commanded speed for one training episode (env
+``episode_seconds``, decisions of the env's default config, a command held for the whole
+episode) on ``--seeds`` models with Table 3 randomization, Table 4 noise and pushes, as
+in training; the robot starts in the action's own gait (``initial_gait = "action"``).
+Rollout i of every action at a speed meets the same model and noise (paired seeds).
+
+Per action and speed: the return per decision (eq. 15 with vkhex's deviations, the env's
+default reward, summed up to and including a fall and divided by the episode's decisions)
+with its standard error over seeds, the mean speed, CoT and falls. Per speed: the best
+action overall, and the best action of each family (the rhythmic gait nearest to the
+action, ``vkhex.sim.rollout.nearest_gait``), with the paired difference of each family's
+best to the overall best and its standard error. "The optimum depends on speed" means
+the best family changes between speeds, each time by more than two standard errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jp
+import numpy as np
+
+from vkhex.robot import gait
+from vkhex.sim import env as env_lib
+from vkhex.sim import rollout
+
+SPEEDS = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
+DUTIES = (0.15, 1 / 6, 0.25, 1 / 3, 0.42, 0.5, 0.55)
+STEP_FACTORS = (0.9, 1.0, 1.1, 1.2)
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="python -m eval.gait_landscape", description=__doc__.split("\n")[0]
+    )
+    p.add_argument("--json", metavar="PATH", default="eval/results/gait_landscape.json")
+    p.add_argument("--plot", metavar="PATH", default="eval/results/gait_landscape.png")
+    p.add_argument("--speeds", type=float, nargs="+", default=list(SPEEDS))
+    p.add_argument("--duties", type=float, nargs="+", default=list(DUTIES))
+    p.add_argument("--step_factors", type=float, nargs="+", default=list(STEP_FACTORS))
+    p.add_argument("--random_patterns", type=int, default=3)
+    p.add_argument("--pattern_seed", type=int, default=0)
+    p.add_argument("--seeds", type=int, default=8, help="randomized models per action")
+    p.add_argument("--nominal", action="store_true", help="no randomization, noise, pushes")
+    p.add_argument("--batch", type=int, default=4096, help="rollouts per compiled call")
+    p.add_argument(
+        "--quick", action="store_true", help="a tiny grid and 2 decisions (tests, CPU)"
+    )
+    p.add_argument("--episode_steps", type=int, default=None, help="decisions (default env's)")
+    return p.parse_args(argv)
+
+
+def patterns(num_random: int, seed: int) -> dict[str, tuple[float, ...]]:
+    """Offset patterns of legs 2..6 (cycles): the rhythmic gaits' and random draws."""
+    out = {name: tuple(offsets) for name, (_, offsets) in gait.RHYTHMIC_GAITS.items()}
+    rng = np.random.default_rng(seed)
+    for i in range(num_random):
+        out[f"random{i}"] = tuple(float(x) for x in rng.uniform(0.0, 1.0, 5))
+    return out
+
+
+def grid(args: argparse.Namespace, params: gait.GaitParams) -> list[dict[str, Any]]:
+    """The fixed actions per speed: dicts of speed, duty, pattern, offsets, step factor,
+    step (m) and the [7] action; steps over ``step_length_max`` are left out."""
+    rows = []
+    for v in args.speeds:
+        for name, offsets in patterns(args.random_patterns, args.pattern_seed).items():
+            for duty in args.duties:
+                for f in args.step_factors:
+                    step = f * float(gait.feedforward_step(v, duty, params))
+                    if step > params.step_length_max + 1e-9:
+                        continue
+                    cmd = gait.GaitCommand(
+                        duty=np.float64(duty),
+                        offsets=np.asarray(offsets, np.float64),
+                        step_length=np.float64(step),
+                        heading=np.array([1.0, 0.0]),
+                    )
+                    action = gait.command_to_action(cmd, params)
+                    rows.append(
+                        dict(
+                            speed=float(v),
+                            duty=float(duty),
+                            pattern=name,
+                            offsets=[float(o) for o in offsets],
+                            step_factor=float(f),
+                            step=step,
+                            action=[float(a) for a in action],
+                        )
+                    )
+    return rows
+
+
+def make_run(env: env_lib.VkHexEnv, num_steps: int, randomize: bool):
+    """jitted (keys [B, 2], commands [B, 3], actions [B, 7]) -> per-rollout sums over the
+    decisions up to and including a fall: return, speed, power, decisions alive, fell."""
+
+    def one(key, command, action):
+        state = env.set_command(env.reset(key), command)
+
+        def body(carry, _):
+            state, alive = carry
+            nxt = env.step(state, action)
+            w = alive.astype(jp.float32)
+            out = jp.stack(
+                [w * nxt.reward, w * nxt.metrics["speed"], w * nxt.metrics["power"], w]
+            )
+            return (nxt, alive & (nxt.done < 0.5)), out
+
+        (_, alive), sums = jax.lax.scan(body, (state, jp.ones((), bool)), None, num_steps)
+        return jp.concatenate([jp.sum(sums, axis=0), (~alive).astype(jp.float32)[None]])
+
+    if not randomize:
+        return jax.jit(jax.vmap(one))
+
+    def batched(keys, commands, actions):
+        k_sys, k_env = jax.vmap(lambda k: tuple(jax.random.split(k)))(keys)
+        sys_v, in_axes = env.randomization_fn(env.sys, k_sys)
+
+        def with_sys(sys, key, command, action):
+            nominal = env.sys
+            env.sys = sys
+            try:
+                return one(key, command, action)
+            finally:
+                env.sys = nominal
+
+        return jax.vmap(with_sys, in_axes=(in_axes, 0, 0, 0))(sys_v, k_env, commands, actions)
+
+    return jax.jit(batched)
+
+
+def _paired(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """Mean and standard error of a - b over paired seeds."""
+    d = np.asarray(a) - np.asarray(b)
+    se = float(np.std(d, ddof=1) / np.sqrt(d.size)) if d.size > 1 else 0.0
+    return float(np.mean(d)), se
+
+
+def summarize_speed(rows: list[dict[str, Any]], speed: float) -> dict[str, Any]:
+    """Best action overall and per family at one speed (see module docstring)."""
+    mine = [r for r in rows if r["speed"] == speed]
+    best = max(mine, key=lambda r: r["return_per_decision"])
+    families: dict[str, Any] = {}
+    for r in mine:
+        fam = r["family"]
+        if fam not in families or r["return_per_decision"] > families[fam]["return_per_decision"]:
+            families[fam] = r
+    fam_rows = {}
+    for fam, r in families.items():
+        diff, se = _paired(np.asarray(best["per_seed"]), np.asarray(r["per_seed"]))
+        fam_rows[fam] = {
+            "action": {k: r[k] for k in ("duty", "pattern", "step_factor", "step")},
+            "return_per_decision": r["return_per_decision"],
+            "se": r["se"],
+            "mean_speed": r["mean_speed"],
+            "cot": r["cot"],
+            "fell_fraction": r["fell_fraction"],
+            "below_best": diff,
+            "below_best_se": se,
+        }
+    ranked = sorted(fam_rows, key=lambda f: -fam_rows[f]["return_per_decision"])
+    margin = se = None
+    if len(ranked) > 1:
+        margin, se = _paired(
+            np.asarray(families[ranked[0]]["per_seed"]),
+            np.asarray(families[ranked[1]]["per_seed"]),
+        )
+    return {
+        "speed": speed,
+        "best": {k: best[k] for k in ("duty", "pattern", "step_factor", "step", "family")},
+        "best_return_per_decision": best["return_per_decision"],
+        "best_family": ranked[0],
+        "runner_up_family": ranked[1] if len(ranked) > 1 else None,
+        "family_margin": margin,
+        "family_margin_se": se,
+        "family_margin_over_2se": (margin > 2 * se) if margin is not None else None,
+        "families": fam_rows,
+    }
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    cfg = env_lib.default_config()
+    cfg.initial_gait = "action"
+    cfg.command.resample_seconds = None
+    randomize = not args.nominal
+    cfg.noise.enabled = cfg.push.enabled = cfg.randomization.enabled = randomize
+    env = env_lib.VkHexEnv(cfg)
+    params = env._gait_params
+    num_steps = args.episode_steps or env.episode_steps
+    rows = grid(args, params)
+    n_seeds = args.seeds
+    run_fn = make_run(env, num_steps, randomize)
+
+    keys, commands, actions = [], [], []
+    for r in rows:
+        for s in range(n_seeds):
+            keys.append(jax.random.fold_in(jax.random.PRNGKey(s), int(round(r["speed"] * 1000))))
+            commands.append([r["speed"], 0.0, 0.0])
+            actions.append(r["action"])
+    keys = jp.stack(keys)
+    commands = jp.asarray(commands, jp.float32)
+    actions = jp.asarray(actions, jp.float32)
+    t0 = time.time()
+    out = []
+    n = keys.shape[0]
+    batch = min(args.batch, n)
+    for start in range(0, n, batch):
+        sl = slice(start, start + batch)
+        k, c, a = keys[sl], commands[sl], actions[sl]
+        pad = batch - k.shape[0]
+        if pad:  # one compiled shape for every chunk
+            k = jp.concatenate([k, jp.tile(k[-1:], (pad, 1))])
+            c = jp.concatenate([c, jp.tile(c[-1:], (pad, 1))])
+            a = jp.concatenate([a, jp.tile(a[-1:], (pad, 1))])
+        res = np.asarray(run_fn(k, c, a))
+        out.append(res[: batch - pad])
+        print(f"  {min(start + batch, n)}/{n} rollouts, {time.time() - t0:.0f} s", flush=True)
+    res = np.concatenate(out).reshape(len(rows), n_seeds, 5)
+    mass = float(np.sum(env.mj_model.body_mass))
+    for r, per in zip(rows, res, strict=True):
+        ret, speed_sum, power_sum, alive, fell = per.T
+        per_decision = ret / num_steps
+        alive = np.maximum(alive, 1.0)
+        v = speed_sum / alive
+        p = power_sum / alive
+        r["per_seed"] = [float(x) for x in per_decision]
+        r["return_per_decision"] = float(np.mean(per_decision))
+        r["se"] = float(np.std(per_decision, ddof=1) / np.sqrt(n_seeds)) if n_seeds > 1 else 0.0
+        r["mean_speed"] = float(np.mean(v))
+        r["power"] = float(np.mean(p))
+        r["cot"] = float(np.mean(p / (mass * 9.81 * np.maximum(v, 1e-3))))
+        r["fell_fraction"] = float(np.mean(fell))
+        r["family"] = rollout.nearest_gait(r["duty"], r["offsets"])[0]
+    speeds = sorted({r["speed"] for r in rows})
+    summary = [summarize_speed(rows, v) for v in speeds]
+    return {
+        "config": {
+            "randomized": randomize,
+            "seeds": n_seeds,
+            "decisions": num_steps,
+            "decision_seconds": env.dt,
+            "cycle_time": float(cfg.gait.cycle_time),
+            "reward": cfg.reward.to_dict(),
+            "duties": list(args.duties),
+            "step_factors": list(args.step_factors),
+            "patterns": patterns(args.random_patterns, args.pattern_seed),
+            "device": jax.devices()[0].device_kind,
+            "wall_seconds": time.time() - t0,
+        },
+        "summary": summary,
+        "rows": [{k: v for k, v in r.items() if k != "action"} for r in rows],
+    }
+
+
+def table(result: dict[str, Any]) -> str:
+    """Plain-text table: per speed the best family, its margin, each family's best."""
+    fams = sorted(gait.RHYTHMIC_GAITS)
+    head = "speed  best (duty, pattern, f)        margin +- se   " + "  ".join(
+        f"{f:>16}" for f in fams
+    )
+    lines = [head]
+    for s in result["summary"]:
+        b = s["best"]
+        margin = s["family_margin"]
+        m = "   -" if margin is None else f"{margin:6.3f} +- {s['family_margin_se']:.3f}"
+        cells = []
+        for f in fams:
+            r = s["families"].get(f)
+            cells.append(
+                f"{'-':>16}"
+                if r is None
+                else f"{r['return_per_decision']:7.3f} ({r['mean_speed']:.2f})".rjust(16)
+            )
+        lines.append(
+            f"{s['speed']:.2f}   {b['family']:>9} {b['duty']:.2f} {b['pattern']:>9} "
+            f"{b['step_factor']:.1f}  {m}   " + "  ".join(cells)
+        )
+    return "\n".join(lines)
+
+
+def plot(result: dict[str, Any], path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    speeds = [s["speed"] for s in result["summary"]]
+    for fam in sorted(gait.RHYTHMIC_GAITS):
+        ys, es, cots, xs = [], [], [], []
+        for s in result["summary"]:
+            r = s["families"].get(fam)
+            if r is None:
+                continue
+            xs.append(s["speed"])
+            ys.append(r["return_per_decision"])
+            es.append(2 * r["se"])
+            cots.append(r["cot"] if r["fell_fraction"] == 0 else np.nan)
+        ax1.errorbar(xs, ys, yerr=es, marker="o", capsize=3, label=f"best {fam}-like")
+        ax2.plot(xs, cots, marker="o", label=f"best {fam}-like")
+    ax1.set_xlabel("commanded speed (m/s)")
+    ax1.set_ylabel("return per decision (+- 2 s.e.)")
+    ax1.set_title("fixed-gait landscape: best action per family")
+    ax1.legend()
+    ax2.set_xlabel("commanded speed (m/s)")
+    ax2.set_ylabel("cost of transport")
+    ax2.set_yscale("log")
+    ax2.set_xticks(speeds)
+    ax2.legend()
+    fig.tight_layout()
+    pathlib.Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    if args.quick:
+        args.speeds, args.duties, args.step_factors = [0.1, 0.5], [1 / 6, 0.5], [1.0]
+        args.random_patterns, args.seeds = 0, 2
+        args.episode_steps = args.episode_steps or 2
+    result = run(args)
+    print(table(result))
+    path = pathlib.Path(args.json)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(rollout.json_safe(result), indent=1) + "\n")
+    print(f"wrote {path}")
+    if args.plot:
+        plot(result, args.plot)
+        print(f"wrote {args.plot}")
+
+
+if __name__ == "__main__":
+    main()

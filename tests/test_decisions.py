@@ -1,0 +1,185 @@
+"""The decision structure and the reward terms against independent references.
+
+One decision of the default env (half a gait cycle, 35 ticks, the action held) against a
+plain Python loop of 35 steps of the per-tick env (``decision.cycles = None``, the
+paper's MDP) under the same action, with the decision's reward and observation rebuilt in
+NumPy from the loop's ticks. Noise, pushes and randomization are off and the command is
+fixed, so both see the same physics. The reward functions themselves against NumPy
+formulas written out here.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jp
+import numpy as np
+import pytest
+
+from vkhex import layout
+from vkhex.robot import gait, observation
+from vkhex.sim import env as vkenv
+from vkhex.sim import rewards
+
+COMMAND = (0.25, 0.0, 0.0)
+ACTION = (-0.2, 0.3, -0.6, 0.1, 0.5, -0.4, 0.2)
+
+
+def _config(cycles):
+    cfg = vkenv.default_config()
+    cfg.decision.cycles = cycles
+    cfg.noise.enabled = cfg.push.enabled = cfg.randomization.enabled = False
+    cfg.initial_gait = "tripod"
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def decision_and_ticks():
+    """(decision env, its state after reset and after one step, per-tick env, the
+    per-tick states of 35 steps from the same reset)."""
+    dec_env = vkenv.VkHexEnv(_config(0.5))
+    tick_env = vkenv.VkHexEnv(_config(None))
+    assert dec_env.ticks_per_step == 35 and tick_env.ticks_per_step == 1
+    key = jax.random.PRNGKey(3)
+    command = jp.asarray(COMMAND)
+    action = jp.asarray(ACTION)
+
+    s0 = jax.jit(lambda k: dec_env.set_command(dec_env.reset(k), command))(key)
+    s1 = jax.jit(dec_env.step)(s0, action)
+
+    # Reset jitted too, as the trainers do (an eager reset's arrays are placed
+    # differently, and jit compiles once more for them).
+    step = jax.jit(tick_env.step)
+    t = jax.jit(lambda k: tick_env.set_command(tick_env.reset(k), command))(key)
+    ticks = []
+    for _ in range(dec_env.ticks_per_step):
+        t = step(t, action)
+        ticks.append(t)
+    return dec_env, s0, s1, tick_env, ticks, step
+
+
+def test_one_decision_is_the_ticks_of_a_loop(decision_and_ticks):
+    dec_env, _, s1, _, ticks, step = decision_and_ticks
+    assert step._cache_size() == 1, "the per-tick step retraced"
+    end = ticks[-1].pipeline_state
+    sim = s1.pipeline_state
+    np.testing.assert_allclose(sim.data.qpos, end.data.qpos, atol=2e-5)
+    np.testing.assert_allclose(sim.data.qvel, end.data.qvel, atol=2e-3)
+    for a, b in zip(sim.gait, end.gait, strict=True):
+        np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), atol=1e-5)
+    assert int(sim.step) == int(end.step) == 35
+    np.testing.assert_allclose(sim.last_action, jp.asarray(ACTION), atol=1e-7)
+    assert float(s1.done) == 0.0
+
+
+def _numpy_reward_terms(env, ticks, previous, action):
+    """The decision's raw terms from the per-tick loop, in NumPy (rewards.py docstring)."""
+    rc = env.config.reward
+    v = np.stack([np.asarray(env._base_linvel(t.pipeline_state.data)) for t in ticks])
+    omega = np.stack([np.asarray(env._base_angvel(t.pipeline_state.data)) for t in ticks])
+    power = np.array([float(t.metrics["power"]) for t in ticks])
+    mass = float(np.sum(env.mj_model.body_mass))
+    cmd = np.asarray(COMMAND)
+    err = np.linalg.norm(cmd - v.mean(axis=0))
+    cot = power.mean() / (mass * 9.81 * max(np.linalg.norm(cmd[:2]), rc.cot_speed_guard))
+    joint = np.array([float(t.metrics["reward/joint"]) for t in ticks]) / rc.scales.joint
+    rp = 1.0 - np.exp(-rc.rp_beta * np.sum(omega**2, axis=1))
+    return {
+        "balance": rewards.penalty_bound(rc),
+        "vel": 1.0 - np.exp(-err / rc.vel_sigma),
+        "energy": min(cot, rc.cot_clip),
+        "joint": joint.mean(),
+        "rp": rp.mean(),
+        "action_rate": np.mean((np.asarray(action) - np.asarray(previous)) ** 2),
+    }
+
+
+def test_decision_reward_is_eq15_on_the_window_means(decision_and_ticks):
+    dec_env, s0, s1, _, ticks, _ = decision_and_ticks
+    rc = dec_env.config.reward
+    raw = _numpy_reward_terms(dec_env, ticks, s0.pipeline_state.last_action, ACTION)
+    for name in rewards.TERMS:
+        got = float(s1.metrics[f"reward/{name}"])
+        assert got == pytest.approx(rc.scales[name] * raw[name], rel=2e-3, abs=2e-4), name
+    want = sum(rc.scales[k] * raw[k] for k in rewards.TERMS)
+    assert float(s1.reward) == pytest.approx(want, rel=2e-3, abs=5e-4)
+
+
+def test_decision_observation_is_the_window_mean_and_the_planner(decision_and_ticks):
+    dec_env, _, s1, tick_env, ticks, _ = decision_and_ticks
+    # Noise off: each tick's reading is its true state.
+    readings = [tick_env._measure(t.pipeline_state.data) for t in ticks]
+    sl = layout.slices(dec_env.obs_layout)
+    obs = np.asarray(s1.obs)
+    for name in observation.MEASURED:
+        want = np.mean([np.asarray(r[name]) for r in readings], axis=0)
+        np.testing.assert_allclose(obs[sl[name]], want, atol=2e-4, err_msg=name)
+    np.testing.assert_allclose(obs[sl["last_action"]], ACTION, atol=1e-6)
+    np.testing.assert_allclose(obs[sl["target_vel"]], COMMAND, atol=1e-6)
+    planner = observation.planner_parts(ticks[-1].pipeline_state.gait)
+    for name, _ in layout.PLANNER_LAYOUT:
+        np.testing.assert_allclose(obs[sl[name]], np.asarray(planner[name]), atol=1e-4)
+
+
+def test_trace_holds_every_tick(decision_and_ticks):
+    dec_env, s0, _, _, ticks, _ = decision_and_ticks
+    _, trace = jax.jit(dec_env.step_trace)(s0, jp.asarray(ACTION))
+    assert trace["speed"].shape == (35,)
+    want = np.array([float(t.metrics["speed"]) for t in ticks])
+    np.testing.assert_allclose(np.asarray(trace["speed"]), want, atol=2e-3)
+    np.testing.assert_allclose(
+        np.asarray(trace["power"]), [float(t.metrics["power"]) for t in ticks], rtol=1e-3
+    )
+    swing = np.stack([np.asarray(gait.in_swing(t.pipeline_state.gait)) for t in ticks])
+    np.testing.assert_array_equal(np.asarray(trace["swing"]), swing)
+
+
+# ------------------------------------------------------------------ terms vs NumPy
+def test_velocity_kernels_against_numpy():
+    rc = rewards.default_config()
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        cmd, v = rng.uniform(-0.6, 0.6, 3), rng.uniform(-0.6, 0.6, 3)
+        err = np.linalg.norm(cmd - v)
+        rc.vel_kernel = "laplace"
+        got = float(rewards.velocity(jp.asarray(cmd), jp.asarray(v), rc))
+        assert got == pytest.approx(1 - np.exp(-err / rc.vel_sigma), rel=1e-5, abs=1e-6)
+        rc.vel_kernel = "gauss"
+        got = float(rewards.velocity(jp.asarray(cmd), jp.asarray(v), rc))
+        assert got == pytest.approx(1 - np.exp(-rc.vel_k * err**2), rel=1e-5, abs=1e-6)
+    rc.vel_kernel = "laplace"
+    assert float(rewards.velocity(jp.zeros(3), jp.zeros(3), rc)) == pytest.approx(0.0, abs=1e-4)
+
+
+def test_energy_divides_by_the_commanded_or_the_actual_speed():
+    rc = rewards.default_config()
+    mass, g = 2.0, 9.81
+    # 20 W walking 0.4 m/s commanded 0.2: "command" ranks the power at the command.
+    got = float(rewards.energy(jp.float32(20.0), mass, jp.float32(0.4), jp.float32(0.2), g, rc))
+    assert got == pytest.approx(20.0 / (mass * g * 0.2), rel=1e-5)
+    rc.energy_speed = "actual"
+    got = float(rewards.energy(jp.float32(20.0), mass, jp.float32(0.4), jp.float32(0.2), g, rc))
+    assert got == pytest.approx(20.0 / (mass * g * 0.4), rel=1e-5)
+    # Below the guard speed the denominator is held; huge powers are clipped.
+    got = float(rewards.energy(jp.float32(5.0), mass, jp.float32(0.0), jp.float32(0.0), g, rc))
+    assert got == pytest.approx(5.0 / (mass * g * rc.cot_speed_guard), rel=1e-5)
+    got = float(rewards.energy(jp.float32(1e4), mass, jp.float32(0.3), jp.float32(0.3), g, rc))
+    assert got == pytest.approx(rc.cot_clip)
+
+
+def test_action_rate_balance_and_paper_overrides():
+    a, b = np.linspace(-1, 1, 7), np.linspace(1, -1, 7)
+    got = float(rewards.action_rate(jp.asarray(a), jp.asarray(b)))
+    assert got == pytest.approx(np.mean((a - b) ** 2), rel=1e-6)
+    assert float(rewards.balance(jp.asarray(True), 3.0, 2.0)) == -6.0
+    assert float(rewards.balance(jp.asarray(False), 3.0, 2.0)) == 3.0
+    cfg = rewards.default_config()
+    for key, value in rewards.PAPER_OVERRIDES:
+        node = cfg
+        *parents, leaf = key.split(".")
+        for name in parents:
+            node = node[name]
+        assert node[leaf] != value, f"{key} is already the paper's: not a deviation"
+    with pytest.raises(ValueError, match="vel_kernel"):
+        bad = rewards.default_config()
+        bad.vel_kernel = "cauchy"
+        rewards.validate(bad)
