@@ -2,6 +2,13 @@
 
 Library code (no file I/O) behind ``python -m eval.rollout``, ``python -m
 eval.gait_sweep`` and the tests.
+
+Time base. One env step is one policy decision (``env.ticks_per_step`` 100 Hz ticks with
+the action held, ``env.dt`` s); a rollout is a whole number of decisions
+(``num_decisions(env, seconds)``), and what it returns is tick-resolution: arrays
+[T, B, ...] with T = decisions x ``env.ticks_per_step``, one row per tick,
+``env.tick_dt`` s apart. Everything here that takes a ``dt`` (``summarize``,
+``gait_cycles``) means that tick spacing.
 """
 
 from __future__ import annotations
@@ -17,9 +24,9 @@ import numpy as np
 
 from vkhex.robot import gait
 from vkhex.sim import env as env_lib
-from vkhex.sim.env import SimState, VkHexEnv
+from vkhex.sim.env import VkHexEnv
 
-Policy = Callable[[jax.Array], jax.Array]  # obs [17] -> action [7]
+Policy = Callable[[jax.Array], jax.Array]  # obs [env.observation_size] -> action [7]
 Rollout = Callable[..., dict[str, jax.Array]]
 
 _GRAVITY = 9.81
@@ -35,8 +42,9 @@ def eval_config(
     randomize=False: nominal model, no sensor noise, no pushes (a clean measurement).
     randomize=True: paper Table 3 randomization (applied by ``make_rollout(...,
     randomize=True)``), Table 4 sensor noise and §4.1 pushes, as in training.
-    initial_gait: the rhythmic gait the planner holds at reset (default: config's),
-    so that a rhythmic-gait rollout does not start with a slew from another gait.
+    initial_gait: the env's ``initial_gait`` (default: the config's). A rhythmic-gait
+    rollout passes the gait's own name, so that it starts in that gait instead of
+    slewing from the default's random offsets; "action" starts in the first action's.
     base: the config to start from (e.g. a trained run's env config, so that a
     policy is evaluated on the planner it was trained with); default
     ``vkhex.sim.env.default_config()``. Copied, never modified.
@@ -44,7 +52,7 @@ def eval_config(
     cfg = env_lib.default_config() if base is None else ml_collections.ConfigDict(base.to_dict())
     cfg.noise.enabled = randomize
     cfg.push.enabled = randomize
-    # A privileged critic is training-only: the policy acts on the 17-D observation.
+    # A privileged critic is training-only: the policy acts on its own observation.
     cfg.privileged_critic = False
     cfg.randomization.enabled = randomize
     if initial_gait is not None:
@@ -59,11 +67,38 @@ def rhythmic_action(env: VkHexEnv, name: str, speed: float) -> jax.Array:
     return gait.rhythmic_action(name, speed, env._gait_params, jp)
 
 
+def num_decisions(env: VkHexEnv, seconds: float) -> int:
+    """Decisions (env steps) that cover ``seconds`` s of robot time: ceil(seconds /
+    env.dt), at least 1. The rollout is then up to one decision longer than asked."""
+    return max(1, math.ceil(float(seconds) / env.dt - 1e-9))
+
+
+def warmup_ticks(env: VkHexEnv, seconds: float, num_ticks: int) -> int:
+    """Ticks of a ``seconds`` s warm-up, clipped to half a rollout of ``num_ticks``."""
+    return min(int(round(float(seconds) / env.tick_dt)), num_ticks // 2)
+
+
 def make_rollout(
-    env: VkHexEnv, policy: Policy | None, num_steps: int, *, randomize: bool = False
+    env: VkHexEnv, policy: Policy | None, num_decisions: int, *, randomize: bool = False
 ) -> Rollout:
     """Returns jitted ``run(keys [B, 2], commands [B, 3], actions=None, params=None)
-    -> dict of [T, B, ...]``.
+    -> dict of [T, B, ...]``, T = num_decisions x ``env.ticks_per_step`` ticks.
+
+    num_decisions: env steps (policy decisions) per rollout; for a duration use
+    ``num_decisions(env, seconds)``. Rows are 100 Hz ticks, ``env.tick_dt`` s apart:
+
+    - per tick, from ``env.step_trace``: done (fell at or before this tick of its
+      decision; a robot left lying is done again from the next decision's first tick),
+      speed (along the command, m/s), power (W), swing [6], duty [6], offsets [6],
+      qpos, x (qpos[:3]), command [3] (the target this tick tracked: with
+      ``command.mode`` "ramp" it moves) and term/<condition> (the four terminations;
+      a done tick with none of them is exploded physics);
+    - per rollout, repeated on every tick: mass (summed from ``env.sys``, so CoT uses
+      the randomized mass of each rollout); per decision, repeated on its ticks: action;
+    - per decision, on ONE tick and zero on the others: reward and reward/<term>
+      (eq. 15's weighted terms, summing to reward). That tick is the decision's last,
+      or its first done tick when it fell (where the env's window ends), so sums over
+      ticks are episode returns and a sum up to the first fall includes the fall's.
 
     params: when given, ``policy`` is called as ``policy(params, obs)`` and params are
     an argument of the compiled function, so many checkpoints of one run share one
@@ -76,10 +111,11 @@ def make_rollout(
     ``DomainRandomizationVmapWrapper`` pattern: the env's step reads ``env.sys``,
     which is swapped for the per-rollout model while tracing). The env's config
     decides noise and pushes (see ``eval_config``). After a fall the robot is left
-    where it lies (no auto-reset), and ``done`` marks every terminated step.
+    where it lies (no auto-reset).
     """
     if randomize and env.randomization_fn is None:
         raise ValueError("randomize=True needs an env with config.randomization.enabled")
+    ticks = env.ticks_per_step
 
     def act(obs: jax.Array, fixed: jax.Array | None, params: Any) -> jax.Array:
         if fixed is not None:
@@ -91,36 +127,28 @@ def make_rollout(
 
         def body(state, _):
             action = act(state.obs, fixed, params)
-            nxt = env.step(state, action)
-            sim: SimState = nxt.pipeline_state
+            nxt, per_tick = env.step_trace(state, action)
+            fell = per_tick["done"] > 0
+            end = jp.where(jp.any(fell), jp.argmax(fell), ticks - 1)
+            on_end = (jp.arange(ticks) == end).astype(jp.float32)
+            decision = {"reward": nxt.reward}
+            decision.update({k: v for k, v in nxt.metrics.items() if k.startswith("reward/")})
+
+            def repeat(x: jax.Array) -> jax.Array:
+                return jp.broadcast_to(x, (ticks, *jp.shape(x)))
+
             out = {
-                "done": nxt.done,
-                "speed": nxt.metrics["speed"],
-                "power": nxt.metrics["power"],
-                "cot": nxt.metrics["cot"],
-                "reward": nxt.reward,
-                "action": action,
-                "swing": gait.in_swing(sim.gait),
-                "duty": sim.gait.duty,
-                "offsets": sim.gait.offsets,
-                "qpos": sim.data.qpos,
-                "x": sim.data.qpos[:3],
-                # The target this step tracked: with command.mode "ramp" it moves.
-                "command": sim.command,
-                # Summed here, not read from the nominal mj_model, so CoT uses the
-                # randomized mass of each rollout.
-                "mass": jp.sum(env.sys.body_mass),
-                # Termination conditions, and eq. 15's weighted terms (they sum to reward).
-                **{
-                    k: v
-                    for k, v in nxt.metrics.items()
-                    if k.startswith("term/") or k.startswith("reward/")
-                },
+                **per_tick,
+                "x": per_tick["qpos"][:, :3],
+                "action": repeat(action),
+                "mass": repeat(jp.sum(env.sys.body_mass)),
+                **{k: on_end * v for k, v in decision.items()},
             }
             return nxt.replace(done=jp.zeros_like(nxt.done)), out
 
-        _, traj = jax.lax.scan(body, state, None, length=num_steps)
-        return traj
+        _, traj = jax.lax.scan(body, state, None, length=num_decisions)
+        # [decisions, ticks, ...] -> [decisions x ticks, ...]
+        return jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), traj)
 
     if randomize:
 
@@ -163,19 +191,23 @@ def make_rollout(
 
 
 def _fall_reason(traj: dict[str, np.ndarray], b: int, t: int) -> str | None:
-    """Termination terms active at step t of rollout b, joined by "+" (None if not logged)."""
+    """Termination terms active at tick t of rollout b, joined by "+" ("nan": done with
+    none of them, i.e. exploded physics; None if traj logs no terms)."""
     names = [k.removeprefix("term/") for k in traj if k.startswith("term/") and k != "term/fell"]
+    if not names:
+        return None
     hit = [n for n in names if traj[f"term/{n}"][t, b] > 0]
-    return "+".join(hit) if names else None
+    return "+".join(hit) if hit else "nan"
 
 
 def summarize(
     traj: dict[str, np.ndarray], mass: float, dt: float, warmup_steps: int
 ) -> list[dict[str, float]]:
-    """Per-rollout figures from ``make_rollout`` output (arrays [T, B, ...]).
+    """Per-rollout figures from ``make_rollout`` output (arrays [T, B, ...], rows dt s
+    apart: ``env.tick_dt`` for make_rollout's ticks; warmup_steps counts rows).
 
     mean_speed: along the commanded heading (body frame) after warm-up, m/s;
-    fell: any termination (fall_time: end of the first terminated step, s;
+    fell: any termination (fall_time: end of the first terminated row, s;
     fall_reason: its ``term/*`` conditions where traj holds them);
     cot: sum |tau w| dt / (m g distance) over the same window (mass in kg;
     traj["mass"] [T, B], the rollout's own model mass, overrides it where present);
@@ -183,8 +215,9 @@ def summarize(
     circular mean, cycles in [0, 1), legs 2..6); world_speed_x: world-frame x
     displacement over the window / its duration, m/s (a check on heading drift);
     return: the episode return from reset (warm-up included) up to and including
-    the first terminated step, as training counts it, and ``return/<term>`` its
-    eq. 15 terms (where traj holds ``reward/<term>``; they sum to return).
+    the first terminated row, as training counts it (make_rollout puts a decision's
+    reward on its fall tick), and ``return/<term>`` its eq. 15 terms (where traj
+    holds ``reward/<term>``; they sum to return).
     """
     traj = {k: np.asarray(v) for k, v in traj.items()}
     out = []
@@ -276,22 +309,21 @@ def evaluate(
     action (for a ``make_rollout(env, None, ...)`` run). warmup_seconds is clipped
     to half the rollout. Returns (report, traj): report holds the ``aggregate``
     figures plus command, seed, warmup_seconds and the per-rollout list
-    ``rollouts``; traj the raw [T, B, ...] arrays as NumPy.
+    ``rollouts``; traj the raw [T, B, ...] tick arrays as NumPy.
     """
     keys = rollout_keys(seed, num_rollouts)
     commands = jp.tile(jp.asarray(command, jp.float32)[None], (num_rollouts, 1))
     actions = None if action is None else jp.tile(jp.asarray(action)[None], (num_rollouts, 1))
     traj = jax.tree.map(np.asarray, run(keys, commands, actions))
-    num_steps = traj["done"].shape[0]
-    warmup = min(int(round(warmup_seconds / env.dt)), num_steps // 2)
+    warmup = warmup_ticks(env, warmup_seconds, traj["done"].shape[0])
     mass = float(np.sum(env.mj_model.body_mass))
-    rows = summarize(traj, mass, env.dt, warmup)
+    rows = summarize(traj, mass, env.tick_dt, warmup)
     report = aggregate(rows)
     report.update(
         command=[float(c) for c in command],
         seed=int(seed),
         num_rollouts=int(num_rollouts),
-        warmup_seconds=warmup * env.dt,
+        warmup_seconds=warmup * env.tick_dt,
         rollouts=rows,
     )
     return report, traj
@@ -366,9 +398,8 @@ def sweep_actions(
     if not keys:
         return rows
     traj = jax.tree.map(np.asarray, run(jp.stack(keys), jp.stack(commands), jp.stack(actions)))
-    num_steps = traj["done"].shape[0]
-    warmup = min(int(round(warmup_seconds / env.dt)), num_steps // 2)
-    per = summarize(traj, float(np.sum(env.mj_model.body_mass)), env.dt, warmup)
+    warmup = warmup_ticks(env, warmup_seconds, traj["done"].shape[0])
+    per = summarize(traj, float(np.sum(env.mj_model.body_mass)), env.tick_dt, warmup)
     for r, row in enumerate(rows):
         mine = [p for p, o in zip(per, owner, strict=True) if o == r]
         if mine:
@@ -421,9 +452,8 @@ def sweep_policy(
     keys = [jax.random.fold_in(jax.random.PRNGKey(s), i) for i in range(len(speeds)) for s in seeds]
     commands = [jp.array([v, 0.0, 0.0], jp.float32) for v in speeds for _ in seeds]
     traj = jax.tree.map(np.asarray, run(jp.stack(keys), jp.stack(commands), params=params))
-    num_steps = traj["done"].shape[0]
-    warmup = min(int(round(warmup_seconds / env.dt)), num_steps // 2)
-    per = summarize(traj, float(np.sum(env.mj_model.body_mass)), env.dt, warmup)
+    warmup = warmup_ticks(env, warmup_seconds, traj["done"].shape[0])
+    per = summarize(traj, float(np.sum(env.mj_model.body_mass)), env.tick_dt, warmup)
     n = len(seeds)
     rows = []
     for i, v in enumerate(speeds):
@@ -507,7 +537,8 @@ def gait_cycles(
     b: int = 0,
     duty_weight: float = GAIT_DISTANCE_DUTY_WEIGHT,
 ) -> list[dict[str, Any]]:
-    """Per-gait-cycle figures of rollout b of ``make_rollout`` output ([T, B, ...]).
+    """Per-gait-cycle figures of rollout b of ``make_rollout`` output ([T, B, ...], rows
+    dt s apart: ``env.tick_dt``).
 
     The reference clock (leg 1) starts at 0 and runs at 1/cycle_time, so cycle k
     is [k T, (k + 1) T): leg 1 lifts off at the start of each; a trailing partial
