@@ -5,8 +5,9 @@
 
 Each gait (and the policy, if given) runs every commanded speed (+x) ``--repeats``
 times (seeds ``--seed`` .. ``--seed + repeats - 1``) in one jitted batched call.
-A rollout is ``--warmup`` s followed by ``--periods`` gait cycles (``cycle_time``
-of the env config); CoT is measured over the cycles only, as in
+A rollout is ``--warmup`` s (stretched by less than one policy decision so that the
+rollout is whole decisions) followed by ``--periods`` gait cycles (``cycle_time``
+of the env config); CoT is measured over the cycles only, per 100 Hz tick, as in
 ``vkhex.sim.rollout.summarize``: sum |tau w| dt / (m g distance) over the whole
 window. The paper "added up the transportation cost of all periods"; a sum of
 per-period CoTs is the per-period mean times the number of periods, so the ratio
@@ -104,15 +105,27 @@ def base_config(policy_dir: str | None) -> ml_collections.ConfigDict | None:
 
 
 def window_steps(env: VkHexEnv, periods: int, warmup_seconds: float) -> tuple[int, int]:
-    """(warmup steps, total steps): warm-up then ``periods`` whole gait cycles."""
-    per = int(round(env.config.gait.cycle_time / env.dt))
-    warmup = int(round(warmup_seconds / env.dt))
-    if warmup > periods * per:
+    """(warm-up ticks, total ticks): a warm-up, then ``periods`` whole gait cycles.
+
+    A rollout is whole policy decisions (``env.ticks_per_step`` ticks each), so the
+    warm-up is the requested one stretched by less than one decision to make the total a
+    whole number of decisions; the measured window is always exactly the cycles.
+    """
+    per = int(round(env.config.gait.cycle_time / env.tick_dt))
+    asked = int(round(warmup_seconds / env.tick_dt))
+    if asked > periods * per:
         # vkhex.sim.rollout clips the warm-up to half the rollout; keep the window exact.
         raise ValueError(
             f"--warmup {warmup_seconds} s is longer than the {periods} measured cycles"
         )
-    return warmup, warmup + periods * per
+    total = -(-(asked + periods * per) // env.ticks_per_step) * env.ticks_per_step
+    warmup = total - periods * per
+    if warmup > total // 2:
+        raise ValueError(
+            f"--warmup {warmup_seconds} s, stretched to whole decisions ({warmup * env.tick_dt:g}"
+            f" s), is longer than the {periods} measured cycles"
+        )
+    return warmup, total
 
 
 def run_one(
@@ -125,8 +138,9 @@ def run_one(
     seeds = tuple(range(args.seed, args.seed + args.repeats))
     initial = None if name == POLICY else name
     env = VkHexEnv(rollout.eval_config(args.randomize, initial_gait=initial, base=base))
-    warmup, steps = window_steps(env, args.periods, args.warmup)
-    warmup_s = warmup * env.dt
+    warmup, ticks = window_steps(env, args.periods, args.warmup)
+    warmup_s = warmup * env.tick_dt
+    steps = ticks // env.ticks_per_step
     if name == POLICY:
         run = rollout.make_rollout(env, _load_policy(args.policy), steps, randomize=args.randomize)
         rows = rollout.sweep_policy(env, run, args.speeds, seeds=seeds, warmup_seconds=warmup_s)
@@ -223,7 +237,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         out["seconds"][name] = seconds
         out.update(
             cycle_time=float(env.config.gait.cycle_time),
-            warmup_seconds=window_steps(env, args.periods, args.warmup)[0] * env.dt,
+            warmup_seconds=window_steps(env, args.periods, args.warmup)[0] * env.tick_dt,
+            decision_seconds=env.dt,
             window_seconds=args.periods * float(env.config.gait.cycle_time),
             gait_config=env.config.gait.to_dict(),
         )

@@ -6,7 +6,8 @@
 RL can only improve on what its reward ranks higher. This rolls out, at each
 commanded speed (+x) and under the training conditions of a preset or of a run
 (Table 3 randomization, Table 4 noise, pushes; ``--nominal`` turns them off), one
-training episode from reset (``episode_length`` policy steps) of
+training episode from reset (the env's ``episode_steps`` policy decisions, its
+``initial_gait`` start included) of
 
 - the zero action: under the cpu/fast presets' gait prior (``gait.offset_prior``,
   ``gait.step_residual``) a tripod at the speed-matched step;
@@ -115,7 +116,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     env = VkHexEnv(cfg)
     speeds = [float(v) for v in args.speeds.split(",")]
     seeds = tuple(range(args.seeds))
-    num_steps = int(cfg.episode_length)
+    num_steps = env.episode_steps
     t0 = time.time()
     fixed_run = rollout.make_rollout(env, None, num_steps, randomize=randomize)
     results: dict[str, list[dict[str, Any]]] = {}
@@ -137,6 +138,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "source": args.run or f"preset {args.preset}",
         "randomize": randomize,
         "episode_steps": num_steps,
+        "decision_seconds": env.dt,
+        "episode_seconds": num_steps * env.dt,
         "seeds": len(seeds),
         "summary": rows,
         "results": results,

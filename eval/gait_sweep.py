@@ -1,10 +1,13 @@
 """Real speed range of each rhythmic gait: commanded vs measured speed, falls, CoT.
 
-    python -m eval.gait_sweep --json sweep.json [--seconds 8] [--seeds 4]
+    python -m eval.gait_sweep --json sweep.json [--seconds 8] [--seeds 4] [--speeds 0.1,0.3]
 
-For each gait a grid of commanded speeds (+x) runs in one jitted call, once on
-the nominal model (noise and pushes off, one rollout per speed) and once with
-Table 3 randomization, Table 4 noise and pushes (``--seeds`` rollouts per speed).
+For each gait a grid of commanded speeds (+x; ``--speeds`` replaces every gait's grid)
+runs in one jitted call, once on the nominal model (noise and pushes off, one rollout per
+speed) and once with Table 3 randomization, Table 4 noise and pushes (``--seeds``
+rollouts per speed). Each gait starts in its own gait (the env's ``initial_gait``) and
+holds its action for whole policy decisions (``--seconds`` rounded up to the next one);
+the figures are per 100 Hz tick after ``--warmup``.
 A speed "tracks" when no rollout fell and |mean speed - cmd| <= ``--tolerance`` * cmd.
 Speeds whose step would exceed the gait config's ``step_length_max`` are listed
 as skipped.
@@ -49,7 +52,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--warmup", type=float, default=2.0, help="s left out of the figures")
     p.add_argument("--seeds", type=int, default=4, help="rollouts per speed when randomized")
     p.add_argument("--tolerance", type=float, default=0.15)
-    return p.parse_args(argv)
+    p.add_argument("--speeds", help="comma list of commanded speeds (m/s) for every gait")
+    args = p.parse_args(argv)
+    if args.speeds is not None:
+        try:
+            args.speeds = [float(v) for v in args.speeds.split(",") if v.strip()]
+        except ValueError as e:
+            p.error(f"--speeds: {e}")
+        if not args.speeds or min(args.speeds) <= 0:
+            p.error("--speeds must be positive")
+    return args
 
 
 def _table(name: str, mode: str, rows: list[dict]) -> str:
@@ -70,6 +82,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     out: dict = {
         "seconds": args.seconds,
+        "decision_seconds": None,
         "warmup_seconds": args.warmup,
         "tolerance": args.tolerance,
         "seeds_randomized": args.seeds,
@@ -82,13 +95,16 @@ def main(argv: list[str] | None = None) -> dict:
         for name in args.gaits:
             t0 = time.time()
             env = VkHexEnv(rollout.eval_config(randomize, initial_gait=name))
-            num_steps = int(round(args.seconds / env.dt))
+            num_steps = rollout.num_decisions(env, args.seconds)
             run = rollout.make_rollout(env, None, num_steps, randomize=randomize)
+            speeds = args.speeds or SPEED_GRIDS[name]
             rows = rollout.sweep_speeds(
-                env, run, name, SPEED_GRIDS[name], seeds=seeds, warmup_seconds=args.warmup
+                env, run, name, speeds, seeds=seeds, warmup_seconds=args.warmup
             )
             rng = rollout.tracking_range(rows, args.tolerance)
             out["gait_config"] = env.config.gait.to_dict()
+            out["decision_seconds"] = env.dt
+            out["seconds"] = num_steps * env.dt
             out["results"].setdefault(mode, {})[name] = rows
             out["ranges"].setdefault(mode, {})[name] = rng
             print(_table(name, mode, rows))

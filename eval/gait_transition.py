@@ -5,8 +5,9 @@
 
 The env is the run's own env config with the command section replaced: mode
 "ramp", vx from ``--start-speed`` (~0) to ``--top-speed`` over ``--ramp-seconds``,
-then held. Without ``--randomize`` the model is nominal and noise and pushes are
-off; with it, a Table 3 model, Table 4 noise and pushes.
+then held (the policy decides on its run's decision clock; ``--seconds`` is rounded up
+to whole decisions). Without ``--randomize`` the model is nominal and noise and pushes
+are off; with it, a Table 3 model, Table 4 noise and pushes.
 
 Each whole gait cycle (leg 1 lifts off at its start, every ``cycle_time`` s) is
 labelled by its nearest rhythmic gait (wave-, quadruped- or tripod-like) under
@@ -113,7 +114,8 @@ def transition_report(
     cycle_time: float,
     duty_weight: float = rollout.GAIT_DISTANCE_DUTY_WEIGHT,
 ) -> dict[str, Any]:
-    """Per-cycle classification and the time series of rollout 0 of ``make_rollout`` output.
+    """Per-cycle classification and the time series of rollout 0 of ``make_rollout`` output
+    (rows dt s apart: the env's 100 Hz ticks).
 
     monotone: the nearest gaits of the cycles before any fall never step back in
     ``GAIT_ORDER`` (wave -> quadruped -> tripod).
@@ -183,11 +185,11 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, np.ndarray]
         record["env"], args.start_speed, args.top_speed, args.ramp_seconds, args.randomize
     )
     env = VkHexEnv(cfg)
-    num_steps = max(1, int(round(args.seconds / env.dt)))
+    num_steps = rollout.num_decisions(env, args.seconds)
     fn = rollout.make_rollout(env, load_policy(args.run_dir), num_steps, randomize=args.randomize)
     keys = rollout.rollout_keys(args.seed, 1)
     traj = jax.tree.map(np.asarray, fn(keys, jp.array([[args.top_speed, 0.0, 0.0]], jp.float32)))
-    report = transition_report(traj, env.dt, float(cfg.gait.cycle_time), args.duty_weight)
+    report = transition_report(traj, env.tick_dt, float(cfg.gait.cycle_time), args.duty_weight)
     report = {
         "run_dir": str(args.run_dir),
         "algorithm": record.get("algorithm"),
@@ -195,6 +197,8 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, np.ndarray]
         "top_speed": args.top_speed,
         "ramp_seconds": args.ramp_seconds,
         "seconds": num_steps * env.dt,
+        "decisions": num_steps,
+        "decision_seconds": env.dt,
         "seed": args.seed,
         "randomize": bool(args.randomize),
         "cycle_time": float(cfg.gait.cycle_time),
@@ -217,7 +221,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             f"{args.top_speed:.2f} m/s over {args.ramp_seconds:g} s"
             + (f", fell at {report['fall_time']:.2f} s" if report["fell"] else "")
         )
-        plot(traj, report, env.dt, args.phase_plot, title)
+        plot(traj, report, env.tick_dt, args.phase_plot, title)
     for c in report["cycles"]:
         print(
             f"cycle {c['cycle']:2d} t {c['t_start']:5.2f}-{c['t_end']:5.2f} s  cmd "

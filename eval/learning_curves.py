@@ -9,6 +9,11 @@ the second first trains each algorithm (``python -m train.<algo>``, one after th
 other, same env overrides, run directories ``OUT/<algo>``), recording each
 trainer's wall time, then plots those runs and any RUN_DIRs given.
 
+Env steps are policy decisions, whose length in robot time the run's env config sets
+(``decision``: one 100 Hz tick in the paper's MDP, half a gait cycle by default); episode
+lengths are plotted in seconds where every run's config.json holds its env config, else
+in decisions.
+
 Summary per run (JSON): the final return (mean of the last ``--final-window``
 evaluations), and the env steps and training wall time at which the evaluation
 return first reaches ``--percent`` % of the way from the first evaluation to the
@@ -36,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from vkhex.learn import experiment
+from vkhex.sim import env as env_lib
 from vkhex.sim.rollout import json_safe
 
 _PASSTHROUGH = ("--env.", "--agent.")
@@ -112,7 +118,8 @@ def curve(rows: Sequence[dict[str, Any]]) -> dict[str, list]:
         out["episode_length"].append(_first(row, LENGTH_KEYS))
         out["wall_seconds"].append(w)
         out["env_steps"].append(_first(row, ("charts/env_steps",)))
-        # Mean |v_cmd - v| per step, m/s: the episode sum over the episode length.
+        # Mean |v_cmd - v| per decision (the env's window means), m/s: the episode sum
+        # over the episode length.
         err, length = _first(row, ("eval/episode_speed_error",)), out["episode_length"][-1]
         out["speed_error"].append(err / length if err is not None and length else None)
     return out
@@ -148,14 +155,28 @@ def summarize_curve(c: dict[str, list], percent: float = 90.0, final_window: int
     return out
 
 
+def decision_seconds(record: dict[str, Any]) -> float | None:
+    """Robot seconds per env step (policy decision) of a run's config record (None when
+    it holds no env config)."""
+    env = record.get("env")
+    if not env:
+        return None
+    return env_lib.decision_ticks(env) * float(env["ctrl_dt"])
+
+
 def load_run(run_dir: str | pathlib.Path, percent: float, final_window: int) -> dict[str, Any]:
-    """Curve and summary of one run directory, labelled "algorithm (preset)"."""
+    """Curve and summary of one run directory, labelled "algorithm (preset)"; with the
+    run's env config, episode lengths also in seconds (``curve["episode_seconds"]``)."""
     record = experiment.read_config(run_dir)
     c = curve(read_metrics(run_dir))
+    step_s = decision_seconds(record)
+    if step_s is not None:
+        c["episode_seconds"] = [None if n is None else n * step_s for n in c["episode_length"]]
     return {
         "run_dir": str(run_dir),
         "algorithm": record.get("algorithm"),
         "preset": record.get("preset"),
+        "decision_seconds": step_s,
         "label": f"{record.get('algorithm', '?')} ({record.get('preset', '?')})",
         "curve": c,
         "summary": summarize_curve(c, percent, final_window),
@@ -179,6 +200,9 @@ def plot(runs: Sequence[dict[str, Any]], path: str | pathlib.Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    # Env steps are decisions, whose length a run's env config sets: episode lengths are
+    # comparable across runs in seconds, when every run's config gives them.
+    in_seconds = all("episode_seconds" in r["curve"] for r in runs)
     fig, (ax_len, ax_ret, ax_err) = plt.subplots(1, 3, figsize=(15.0, 4.0), dpi=100)
     for r in runs:
         c = r["curve"]
@@ -188,14 +212,17 @@ def plot(runs: Sequence[dict[str, Any]], path: str | pathlib.Path) -> None:
         # A band of ± the evaluation episodes' S.D. where logged (NaN leaves a gap).
         std = np.asarray([np.nan if s is None else s for s in c["episode_reward_std"]], float)
         ax_ret.fill_between(steps, ret - std, ret + std, color=line.get_color(), alpha=0.15)
-        length = np.asarray([np.nan if v is None else v for v in c["episode_length"]], float)
+        key = "episode_seconds" if in_seconds else "episode_length"
+        length = np.asarray([np.nan if v is None else v for v in c[key]], float)
         ax_len.plot(steps, length, ".-", markersize=3, color=line.get_color(), label=r["label"])
         err = np.asarray([np.nan if v is None else v for v in c["speed_error"]], float)
         ax_err.plot(steps, err, ".-", markersize=3, color=line.get_color(), label=r["label"])
     ax_err.set_xlabel("env steps")
     ax_err.set_ylabel("mean |v_cmd - v| (m/s)")
     ax_len.set_xlabel("env steps")
-    ax_len.set_ylabel("mean episode length (policy steps)")
+    ax_len.set_ylabel(
+        "mean episode length (s)" if in_seconds else "mean episode length (policy decisions)"
+    )
     ax_ret.set_xlabel("env steps")
     ax_ret.set_ylabel("mean episode return")
     ax_ret.legend(fontsize="small")

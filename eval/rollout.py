@@ -8,8 +8,11 @@ With ``--policy`` the env is the run's own (its config.json: planner, gait prior
 controller), as in ``eval.track``; without, ``vkhex.sim.env.default_config()``.
 Without ``--randomize`` the model is nominal and sensor noise and pushes are off;
 with it, Table 3 randomization (one model per rollout), Table 4 noise and pushes
-are on. The command is along body +x. ``--video`` needs an OpenGL backend (see
-``vkhex.viz.render``) and ffmpeg.
+are on. The command is along body +x. A rollout is whole policy decisions (the env's
+``decision`` config; ``--seconds`` is rounded up to the next one) and its figures, phase
+plot and video are per 100 Hz tick. A rhythmic gait starts in that gait (the env's
+``initial_gait``); a policy starts as its run's config says. ``--video`` needs an OpenGL
+backend (see ``vkhex.viz.render``) and ffmpeg.
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     who.add_argument("--gait", choices=("tripod", "quadruped", "wave"), help="default tripod")
     who.add_argument("--policy", metavar="RUN_DIR", help="trained run, see vkhex.learn.policy")
     p.add_argument("--speed", type=float, default=0.3, help="commanded speed along +x, m/s")
-    p.add_argument("--seconds", type=float, default=4.0, help="rollout length, s")
+    p.add_argument("--seconds", type=float, default=4.0, help="rollout length, s (whole decisions)")
     p.add_argument("--warmup", type=float, default=2.0, help="s left out of the figures")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--num-rollouts", type=int, default=1)
@@ -61,7 +64,7 @@ def _load_policy(run_dir: str) -> rollout.Policy:
         if e.name != "vkhex.learn.policy":
             raise
         raise SystemExit(
-            "--policy needs vkhex/policy.py (load_policy(run_dir) -> obs[...,17] -> "
+            "--policy needs vkhex/learn/policy.py (load_policy(run_dir) -> obs -> "
             "action[...,7]), which is not in this checkout yet"
         ) from e
     return load_policy(run_dir)
@@ -76,9 +79,9 @@ def env_config(args: argparse.Namespace) -> ml_collections.ConfigDict:
 
 
 def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, np.ndarray], VkHexEnv]:
-    """Builds the env, runs the rollouts; returns (report, traj [T, B, ...], env)."""
+    """Builds the env, runs the rollouts; returns (report, traj [T ticks, B, ...], env)."""
     env = VkHexEnv(env_config(args))
-    num_steps = max(1, int(round(args.seconds / env.dt)))
+    num_steps = rollout.num_decisions(env, args.seconds)
     command = (args.speed, 0.0, 0.0)
     if args.policy is not None:
         run_fn = rollout.make_rollout(
@@ -105,6 +108,8 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, np.ndarray]
         policy=args.policy,
         speed=args.speed,
         seconds=num_steps * env.dt,
+        decisions=num_steps,
+        decision_seconds=env.dt,
         randomize=bool(args.randomize),
         gait_config=env.config.gait.to_dict(),
     )
@@ -123,7 +128,7 @@ def write_outputs(
 
         phase_plot.plot_phases(
             traj["swing"][:, 0],
-            env.dt,
+            env.tick_dt,
             args.phase_plot,
             title=f"{label}, command {args.speed:.2f} m/s, "
             f"measured {report['rollouts'][0]['mean_speed']:.3f} m/s",
@@ -132,7 +137,11 @@ def write_outputs(
         from vkhex.viz import render
 
         frames, fps = render.render_rollout(
-            env.mj_model, traj["qpos"][:, 0], env.dt, fps=args.fps, max_frames=args.max_frames
+            env.mj_model,
+            traj["qpos"][:, 0],
+            env.tick_dt,
+            fps=args.fps,
+            max_frames=args.max_frames,
         )
         render.write_video(args.video, frames, fps)
 

@@ -4,7 +4,8 @@
                                  [--seeds 0,1] [--all-steps] [--zero-action] [--json PATH]
 
 "Walks" = at every commanded speed, no rollout fell and the mean
-speed along the command is within --tolerance (default 15 %) of it.
+speed along the command is within --tolerance (default 15 %) of it, measured per
+100 Hz tick after a 2 s warm-up over --seconds rounded up to whole policy decisions.
 
 --all-steps evaluates every checkpoint the run kept (train with --keep_checkpoints N),
 one compilation for all, and reports the first that walks with its training wall
@@ -61,8 +62,9 @@ def track(
     cfg = rollout.eval_config(randomize=randomize, base=ml_collections.ConfigDict(record["env"]))
     env = VkHexEnv(cfg)
     nets, like = policy.policy_networks(record)
+    decisions = rollout.num_decisions(env, seconds)
     run = rollout.make_rollout(
-        env, policy.policy_apply(record, nets), round(seconds / env.dt), randomize=randomize
+        env, policy.policy_apply(record, nets), decisions, randomize=randomize
     )
     if all_steps:
         checkpointer = ckpt.Checkpointer(run_dir)
@@ -89,13 +91,14 @@ def track(
         "run_dir": str(run_dir),
         "algorithm": record["algorithm"],
         "randomize": randomize,
-        "seconds": seconds,
+        "seconds": decisions * env.dt,
+        "decisions": decisions,
         "tolerance": tolerance,
         "walks": results[-1]["walks"],
         "rows": results[-1]["rows"],
     }
     if zero_action:
-        fixed = rollout.make_rollout(env, None, round(seconds / env.dt), randomize=randomize)
+        fixed = rollout.make_rollout(env, None, decisions, randomize=randomize)
         zeros = rollout.sweep_actions(
             env, fixed, speeds, lambda v: jp.zeros(env.action_size), seeds=seeds
         )
