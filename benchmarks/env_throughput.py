@@ -1,27 +1,32 @@
 """Throughput of the batched VkHex env against a bare ``mjx.step`` of the same model.
 
     python -m benchmarks.env_throughput [--batch-sizes 1,8,32,128] [--steps N]
-        [--unroll 20] [--json PATH] [--randomize]
+        [--unroll 20] [--json PATH] [--randomize] [--per-tick]
 
-For each batch size B it measures two jitted functions, each a ``lax.scan`` of
-``unroll`` policy ticks over the whole batch, which is how the trainers run the env
-(they unroll env steps under ``lax.scan`` inside one jit):
+One env step is one policy decision: ``ticks_per_step`` 100 Hz ticks with the action
+held (the env's ``decision`` config, half a gait cycle by default; ``--per-tick`` sets
+``decision.cycles = None``, one tick per env step, the paper's MDP and the unit of the
+tables measured before decisions existed). For each batch size B it measures two
+jitted functions, each a ``lax.scan`` of ``unroll`` env steps over the whole batch,
+which is how the trainers run the env (they unroll env steps under ``lax.scan`` inside
+one jit):
 
 * **env**: the env wrapped as Brax's trainers wrap it (``brax.envs.wrappers.training.wrap``:
   vmap or domain-randomized vmap, episode limit, auto-reset), one random action
-  U[-1, 1]^7 per env per tick drawn inside the scan. Each tick runs ``n_substeps``
+  U[-1, 1]^7 per env per env step drawn inside the scan. Each tick runs ``n_substeps``
   physics steps with the whole hierarchy (gait planner, trajectory, IK, SMC) in front
-  of each ``mjx.step``, plus rewards, terminations, noise and observation.
+  of each ``mjx.step``, plus the per-tick measurements; each env step adds rewards,
+  terminations and observation over its window.
 * **bare**: the same ``mjx.Model`` (randomized the same way under ``--randomize``),
   the same batch of initial ``mjx.Data`` (the env's reset pose) and the same
-  ``n_substeps`` ``mjx.step`` calls per tick, with ``ctrl`` held at zero and nothing
-  else.
+  ``ticks_per_step x n_substeps`` ``mjx.step`` calls per env step, with ``ctrl`` held
+  at zero and nothing else.
 
 Reported per batch size: compile time (trace + lowering + XLA compile, from JAX's
 monitoring events during the first call) of the unroll and of reset, the first-call
-wall time, env steps/s (policy ticks summed over the batch, from the median timed
-call) and physics steps/s (env steps/s x substeps), for both, and the hierarchy
-overhead ratio = bare physics steps/s / env physics steps/s.
+wall time, env steps/s (decisions summed over the batch, from the median timed call),
+ticks/s (env steps/s x ticks_per_step) and physics steps/s (ticks/s x substeps), for
+both, and the hierarchy overhead ratio = bare physics steps/s / env physics steps/s.
 
 Each jitted function is called twice before timing, and the benchmark asserts that
 its jit cache still holds one entry: a ``step`` state that differed from ``reset``'s
@@ -68,11 +73,12 @@ class Args:
     """Command line; also the keyword arguments of ``run_benchmark``."""
 
     batch_sizes: tuple[int, ...] = (1, 8, 32, 128)
-    steps: int = 100  # timed policy ticks per batch size (rounded up to whole unrolls)
-    unroll: int = 20  # policy ticks per jitted call, as in a trainer's unroll
+    steps: int = 100  # timed env steps per batch size (rounded up to whole unrolls)
+    unroll: int = 20  # env steps per jitted call, as in a trainer's unroll
     randomize: bool = False  # paper Table 3 domain randomization (per-env model)
     seed: int = 0
     json: str | None = None
+    per_tick: bool = False  # decision.cycles = None: one 100 Hz tick per env step
 
 
 @contextmanager
@@ -137,7 +143,9 @@ def _time_loop(jitted: Any, advance: Callable[[Any], tuple], args: tuple, calls:
     return times
 
 
-def _rates(times: Sequence[float], batch: int, unroll: int, substeps: int) -> dict:
+def _rates(times: Sequence[float], batch: int, unroll: int, substeps: int, ticks: int = 1) -> dict:
+    """Rates of the median call of ``unroll`` env steps of ``ticks`` ticks of ``substeps``
+    physics steps each, over ``batch`` envs."""
     median = statistics.median(times)
     env_sps = batch * unroll / median
     return {
@@ -146,20 +154,21 @@ def _rates(times: Sequence[float], batch: int, unroll: int, substeps: int) -> di
         "call_s_max": max(times),
         "call_s": list(times),
         "env_steps_per_s": env_sps,
-        "physics_steps_per_s": env_sps * substeps,
+        "ticks_per_s": env_sps * ticks,
+        "physics_steps_per_s": env_sps * ticks * substeps,
     }
 
 
 def n_substeps(env: vkenv.VkHexEnv) -> int:
-    """Physics steps per policy tick, as the env derives it."""
-    return round(env.dt / float(env.mj_model.opt.timestep))
+    """Physics steps per 100 Hz tick, as the env derives it."""
+    return round(env.tick_dt / float(env.mj_model.opt.timestep))
 
 
 def make_env_fns(env: vkenv.VkHexEnv, batch: int, unroll: int, randomize: bool, seed: int):
     """Jitted ``reset(keys [B, 2]) -> State`` and ``run(state, key) -> (state, key)``.
 
-    ``run`` is a ``lax.scan`` of ``unroll`` ticks of the trainer-wrapped env, one
-    random action U[-1, 1]^7 per env per tick.
+    ``run`` is a ``lax.scan`` of ``unroll`` env steps of the trainer-wrapped env, one
+    random action U[-1, 1]^7 per env per step.
     """
     randomization_fn = None
     if randomize:
@@ -167,7 +176,7 @@ def make_env_fns(env: vkenv.VkHexEnv, batch: int, unroll: int, randomize: bool, 
         fn = env.randomization_fn
         randomization_fn = lambda sys: fn(sys, keys)  # noqa: E731
     wrapped = brax_training.wrap(
-        env, episode_length=env.config.episode_length, randomization_fn=randomization_fn
+        env, episode_length=env.episode_steps, randomization_fn=randomization_fn
     )
 
     def run(state, key):
@@ -184,12 +193,13 @@ def make_env_fns(env: vkenv.VkHexEnv, batch: int, unroll: int, randomize: bool, 
 
 
 def make_bare_fn(env: vkenv.VkHexEnv, batch: int, unroll: int, randomize: bool, seed: int):
-    """Jitted ``run(data [B]) -> data``: ``unroll`` x ``n_substeps`` bare ``mjx.step``s."""
+    """Jitted ``run(data [B]) -> data``: ``unroll`` x ``ticks_per_step`` x ``n_substeps``
+    bare ``mjx.step``s."""
     sys_v, in_axes = env.sys, None
     if randomize:
         keys = jax.random.split(jax.random.PRNGKey(seed + 1), batch)
         sys_v, in_axes = env.randomization_fn(env.sys, keys)
-    substeps = n_substeps(env)
+    substeps = n_substeps(env) * env.ticks_per_step
 
     def one(sys: mjx.Model, data: mjx.Data) -> mjx.Data:
         data = data.replace(ctrl=jp.zeros(sys.nu))
@@ -229,8 +239,9 @@ def bench_batch(env: vkenv.VkHexEnv, batch: int, args: Args) -> dict:
     bare_times = _time_loop(bare, lambda out: (out,), bare_args, calls)
     bare_info["cache_size_after_timing"] = _cache_size(bare)
 
-    env_rates = _rates(env_times, batch, args.unroll, substeps)
-    bare_rates = _rates(bare_times, batch, args.unroll, substeps)
+    ticks = env.ticks_per_step
+    env_rates = _rates(env_times, batch, args.unroll, substeps, ticks)
+    bare_rates = _rates(bare_times, batch, args.unroll, substeps, ticks)
     return {
         "batch": batch,
         "timed_calls": calls,
@@ -274,10 +285,14 @@ def run_benchmark(
     randomize: bool = Args.randomize,
     seed: int = Args.seed,
     log: Callable[[str], None] | None = None,
+    per_tick: bool = Args.per_tick,
 ) -> dict:
     """Runs every batch size; returns the JSON-able result (see ``format_table``)."""
-    args = Args(tuple(batch_sizes), steps, unroll, randomize, seed)
-    env = vkenv.VkHexEnv()
+    args = Args(tuple(batch_sizes), steps, unroll, randomize, seed, per_tick=per_tick)
+    cfg = vkenv.default_config()
+    if per_tick:
+        cfg.decision.cycles = None
+    env = vkenv.VkHexEnv(cfg)
     if randomize and env.randomization_fn is None:
         raise ValueError("the env config has no randomization function")
     result = {
@@ -286,10 +301,12 @@ def run_benchmark(
             **{k: v for k, v in dataclasses.asdict(args).items() if k != "json"},
             "warmup_calls": WARMUP_CALLS,
             "substeps": n_substeps(env),
+            "ticks_per_step": env.ticks_per_step,
             "physics_dt": float(env.mj_model.opt.timestep),
-            "ctrl_dt": env.dt,
+            "ctrl_dt": env.tick_dt,
+            "decision_seconds": env.dt,
             "controller": env.config.controller,
-            "action": "uniform [-1, 1]^7 per env per tick",
+            "action": "uniform [-1, 1]^7 per env per env step",
             "bare_ctrl": "zeros",
             "env_wrapping": "brax.envs.wrappers.training.wrap",
         },
@@ -317,7 +334,8 @@ def format_table(result: dict) -> str:
     head = (
         f"{m['device_kind']} ({m['platform']}), {m['cpu_count']} CPUs ({m['cpu_model']}), "
         f"jax {m['jax']}, mujoco {m['mujoco']}; {c['substeps']} substeps/tick, "
-        f"unroll {c['unroll']}, randomize={c['randomize']}"
+        f"{c.get('ticks_per_step', 1)} ticks/env step, unroll {c['unroll']}, "
+        f"randomize={c['randomize']}"
     )
     cols = (
         "| B | env compile s | env step/s | env phys/s | bare compile s | bare phys/s "
@@ -344,9 +362,10 @@ def _parse(argv: Sequence[str] | None) -> Args:
     p.add_argument("--randomize", action="store_true")
     p.add_argument("--seed", type=int, default=Args.seed)
     p.add_argument("--json", default=None)
+    p.add_argument("--per-tick", action="store_true", help="one 100 Hz tick per env step")
     a = p.parse_args(argv)
     sizes = tuple(int(s) for s in a.batch_sizes.split(",") if s.strip())
-    return Args(sizes, a.steps, a.unroll, a.randomize, a.seed, a.json)
+    return Args(sizes, a.steps, a.unroll, a.randomize, a.seed, a.json, a.per_tick)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -358,6 +377,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         args.randomize,
         args.seed,
         log=lambda s: print(s, flush=True),
+        per_tick=args.per_tick,
     )
     if args.json:
         with open(args.json, "w") as f:

@@ -18,7 +18,8 @@ Sizes: weak scaling by default (num_envs = envs_per_device x D and batch_size =
 batch_per_device x D, the global sizes growing with D, which is how one uses more
 GPUs); `--strong` keeps the global sizes of the largest D for every D.
 Efficiency = (rate(D) / rate(D0)) / (D / D0) for the smallest measured D0
-(normally 1): 1.0 is perfect linear scaling of env steps/s.
+(normally 1): 1.0 is perfect linear scaling of env steps/s. An env step is one policy
+decision of the env's default config (``ticks_per_step`` 100 Hz ticks, in the result).
 
 On CPU, `--cpu-devices K` splits the host into K XLA devices
 (`--xla_force_host_platform_device_count`) for a smoke check of the machinery;
@@ -86,7 +87,7 @@ def measure(
         batch_size=batch_size,
         buffer_size=args.buffer_rows * num_envs,
         learning_starts=0,
-        episode_length=int(env_cfg.episode_length),
+        episode_length=env.episode_steps,
         seed=args.seed,
     )
     devices = jax.devices()[:num_devices]
@@ -113,6 +114,7 @@ def measure(
         "num_envs": num_envs,
         "batch_size": batch_size,
         "envs_per_device": num_envs // num_devices,
+        "ticks_per_step": env.ticks_per_step,
         "grad_updates_per_step": cfg.grad_updates_per_step,
         "compile_s": compile_s,
         "call_s": times,

@@ -7,9 +7,11 @@
 The robot side runs exactly as it would on hardware: ``vkhex.deploy.Controller`` with
 the exported policy (ONNX Runtime or the NumPy MLP, from RUN_DIR/export/, written by
 ``python -m train.export`` in a subprocess when missing, so this process never imports
-JAX), the policy at 100 Hz and the low level at every 2 ms physics step of a plain
-``mujoco.MjModel`` of assets/scene_flat.xml on the CPU. ``--gait`` replaces the policy
-by a fixed rhythmic action (the gait planner alone, walking at each speed).
+JAX), fed one sensor reading every 100 Hz tick (``Controller.policy_step``, which runs
+the policy on the run's decision clock, the env's ``decision`` config), and the low level
+at every 2 ms physics step of a plain ``mujoco.MjModel`` of assets/scene_flat.xml on the
+CPU. ``--gait`` replaces the policy by a fixed rhythmic action (the gait planner alone,
+walking at each speed, started in that gait).
 
 ``--randomize``: each episode draws paper Table 3 physics (the run's env config
 ``randomization`` section, applied to the MjModel fields with NumPy as
@@ -19,7 +21,8 @@ section) to what the controller reads. The controller keeps the nominal torque l
 pushes. Episodes end on the env's terminations (``vkhex.robot.terminations``, the same
 code the MJX env runs, here on native MjData).
 
-Figures per speed, over the window after ``--warmup`` s, as vkhex.sim.rollout.summarize:
+Figures per speed, per 100 Hz tick over the window after ``--warmup`` s, as
+vkhex.sim.rollout.summarize does for the MJX rollouts:
 mean speed along the command (body frame), falls, and CoT = Σ|τ ω| dt / (m g d) with
 τ the torque MuJoCo applied, m the (randomized) total mass and d = mean speed x time.
 """
@@ -131,8 +134,10 @@ def run_episode(
 ) -> dict[str, Any]:
     """One episode at a commanded +x speed (m/s); policy, or the fixed ``gait`` action.
 
+    The loop runs ``seconds`` of 100 Hz ticks: each tick hands the controller that tick's
+    (noisy) reading, which it adds to its decision window, deciding on its own clock.
     Returns mean_speed (m/s), fell, fall_reason, cot, world_speed_x, seconds (walked),
-    and, with record, qpos [T, nq] per policy tick.
+    and, with record, qpos [T, nq] per tick.
     """
     cfg = bundle.env_config
     rng = np.random.default_rng(seed)
@@ -210,6 +215,7 @@ def run_episode(
         "fell": reason is not None,
         "fall_reason": reason,
         "fall_time": (len(speeds) * float(cfg["ctrl_dt"])) if reason else None,
+        "seconds": len(speeds) * float(cfg["ctrl_dt"]),
         "cot": cot,
         "world_speed_x": (
             float((d.qpos[j.root_qadr] - x_at["start"][0]) / walked)
