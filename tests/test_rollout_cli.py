@@ -1,6 +1,9 @@
-"""eval.rollout CLI, vkhex.sim.rollout summaries, phase plot and video rendering.
+"""eval.rollout CLI, vkhex.sim.rollout (tick trajectories, summaries), phase plot and
+video rendering.
 
-One short tripod rollout is compiled once for the module and shared.
+One short tripod rollout is compiled once for the module and shared; the tick trajectory
+is checked against a plain loop over ``env.step_trace`` (one more rollout and one step
+compile) and, for the placement of per-decision rewards around a fall, on a toy env.
 """
 
 from __future__ import annotations
@@ -13,8 +16,11 @@ import shutil
 import subprocess
 import sys
 
+import jax
+import jax.numpy as jp
 import numpy as np
 import pytest
+from brax.envs.base import State
 
 from eval import rollout as cli
 from vkhex.constants import LEGS
@@ -22,6 +28,8 @@ from vkhex.sim import rollout
 from vkhex.viz import phase_plot
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
+# Per-tick fields of env.step_trace that must agree exactly (flags, the command).
+DISCRETE = ("done", "swing", "command")
 REQUIRED_KEYS = {
     "mean_speed",
     "fell",
@@ -63,7 +71,10 @@ def test_json_report(tripod):
     assert REQUIRED_KEYS <= set(data)
     assert data["command"] == [0.3, 0.0, 0.0]
     assert data["gait"] == "tripod"
-    assert data["seconds"] == pytest.approx(1.0)
+    # Whole decisions: 1 s rounded up to the next decision (3 x 0.35 s by default).
+    decisions = math.ceil(1.0 / env.dt - 1e-9)
+    assert data["decisions"] == decisions and data["decision_seconds"] == pytest.approx(env.dt)
+    assert data["seconds"] == pytest.approx(decisions * env.dt)
     assert len(data["rollouts"]) == 2
     assert data["fell"] is False
     # Moving forward (still accelerating 0.5 s after a standing start), with the
@@ -74,11 +85,16 @@ def test_json_report(tripod):
     assert data["duty_factor"] == pytest.approx(0.5)
     np.testing.assert_allclose(data["phase_offsets"], [0.5, 0.0, 0.5, 0.0, 0.5], atol=1e-5)
     assert math.isfinite(data["cot"]) and data["cot"] > 0
-    assert traj["qpos"].shape == (100, 2, env.mj_model.nq)
+    assert traj["qpos"].shape == (decisions * env.ticks_per_step, 2, env.mj_model.nq)
 
 
 def test_tripod_groups_swing_together(tripod):
-    swing = tripod[2]["swing"][:, 0]  # [T, 6]
+    env = tripod[3]
+    # Every leg stands until its first lift-off (standing start): both groups have lifted
+    # off once a whole cycle has passed.
+    start = int(round(env.config.gait.cycle_time / env.tick_dt))
+    swing = tripod[2]["swing"][start:, 0]  # [T, 6]
+    assert len(swing) > 0
     odd, even = swing[:, [0, 2, 4]], swing[:, [1, 3, 5]]
     assert np.all(odd == odd[:, :1]) and np.all(even == even[:, :1])
     assert np.all(odd[:, 0] != even[:, 0])
@@ -206,7 +222,7 @@ def test_randomized_rollouts_get_their_own_models():
     from vkhex.sim.env import VkHexEnv
 
     env = VkHexEnv(rollout.eval_config(randomize=True))
-    run = rollout.make_rollout(env, None, 5, randomize=True)
+    run = rollout.make_rollout(env, None, 2, randomize=True)
     action = rollout.rhythmic_action(env, "tripod", 0.2)
     keys = rollout.rollout_keys(0, 3)
     keys = keys.at[2].set(keys[0])
@@ -219,3 +235,135 @@ def test_randomized_rollouts_get_their_own_models():
     # Same key, same model and the same noise: identical rollouts.
     assert mass[2] == mass[0]
     np.testing.assert_array_equal(np.asarray(traj["qpos"][:, 2]), np.asarray(traj["qpos"][:, 0]))
+
+
+def test_fall_reason_names_exploded_physics():
+    """A done tick with none of the four conditions is exploded physics."""
+    traj = {
+        "done": np.array([[0.0], [1.0]]),
+        "term/height": np.array([[0.0], [0.0]]),
+        "term/roll_pitch": np.array([[0.0], [0.0]]),
+    }
+    assert rollout._fall_reason(traj, 0, 1) == "nan"
+    traj["term/height"][1, 0] = 1.0
+    assert rollout._fall_reason(traj, 0, 1) == "height"
+    assert rollout._fall_reason({"done": traj["done"]}, 0, 1) is None
+
+
+class _ToyEnv:
+    """Decisions of 4 ticks without physics: decision k's ticks are 4k .. 4k + 3 and its
+    reward is 10 (k + 1); rollout b (set by the command's vx) falls at tick 6 when b = 1."""
+
+    ticks_per_step = 4
+    tick_dt = 0.01
+    dt = 0.04
+    randomization_fn = None
+
+    def __init__(self):
+        self.sys = type("Sys", (), {"body_mass": jp.array([1.0, 2.5])})()
+
+    def reset(self, key):
+        metrics = {"reward/a": jp.zeros(()), "reward/b": jp.zeros(()), "speed": jp.zeros(())}
+        return State(jp.zeros((), jp.int32), jp.zeros(2), jp.zeros(()), jp.zeros(()), metrics, {})
+
+    def set_command(self, state, command):
+        return state.replace(obs=command[:2])
+
+    def step_trace(self, state, action):
+        k = state.pipeline_state
+        tick = 4 * k + jp.arange(4)
+        done = ((tick >= 6) & (state.obs[0] > 0.5)).astype(jp.float32)
+        reward = 10.0 * (k + 1)
+        metrics = {"reward/a": reward - 1.0, "reward/b": jp.ones(()), "speed": jp.ones(())}
+        per_tick = {
+            "done": done,
+            "speed": tick.astype(jp.float32),
+            "power": jp.ones(4),
+            "duty": jp.full((4, 6), 0.5),
+            "offsets": jp.zeros((4, 6)),
+            "qpos": jp.tile(tick[:, None].astype(jp.float32), (1, 5)),
+        }
+        out = state.replace(pipeline_state=k + 1, reward=reward, done=done[-1], metrics=metrics)
+        return out, per_tick
+
+
+def test_decision_rewards_sit_on_the_last_or_fall_tick():
+    env = _ToyEnv()
+    run = rollout.make_rollout(env, lambda obs: jp.full(7, 0.25) + obs[0], 3)
+    commands = jp.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    traj = jax.tree.map(np.asarray, run(rollout.rollout_keys(0, 2), commands))
+    assert set(traj) == {
+        "done", "speed", "power", "duty", "offsets", "qpos", "x", "action", "mass",
+        "reward", "reward/a", "reward/b",
+    }  # fmt: skip
+    assert traj["done"].shape == (12, 2) and traj["x"].shape == (12, 2, 3)
+    np.testing.assert_array_equal(traj["speed"][:, 0], np.arange(12))
+    np.testing.assert_array_equal(traj["x"][:, 1, 0], np.arange(12))
+    np.testing.assert_array_equal(traj["mass"], 3.5)
+    np.testing.assert_allclose(traj["action"][:, 1], 1.25)  # the policy's, before the env
+    np.testing.assert_allclose(traj["action"][:, 0], 0.25)
+    want = np.zeros((12, 2))
+    want[[3, 7, 11], 0] = [10.0, 20.0, 30.0]
+    # Rollout 1 falls at tick 6, in decision 1, and lies there: decision 2 is done from
+    # its first tick, which then holds its reward.
+    want[[3, 6, 8], 1] = [10.0, 20.0, 30.0]
+    np.testing.assert_array_equal(traj["reward"], want)
+    np.testing.assert_array_equal(traj["reward/b"], (want > 0).astype(float))
+    np.testing.assert_array_equal(traj["reward/a"] + traj["reward/b"], want)
+    rows = rollout.summarize(traj, 1.0, env.tick_dt, 0)
+    assert rows[0]["return"] == pytest.approx(60.0) and not rows[0]["fell"]
+    # Up to and including the first fall: the falling decision's reward counts.
+    assert rows[1]["return"] == pytest.approx(30.0) and rows[1]["fell"]
+    assert rows[1]["fall_time"] == pytest.approx(0.07)
+    assert rows[1]["return/a"] + rows[1]["return/b"] == pytest.approx(30.0)
+
+
+def test_make_rollout_matches_a_loop_over_step_trace():
+    """make_rollout's tick trajectory = a plain Python loop of the jitted env.step_trace from
+    the same keys: the same keys, per-tick fields equal, each decision's reward on its
+    last tick (nothing falls here), the action repeated on its ticks."""
+    from vkhex.sim.env import VkHexEnv
+
+    env = VkHexEnv(rollout.eval_config(initial_gait="tripod"))
+    num, ticks = 3, env.ticks_per_step
+    base = rollout.rhythmic_action(env, "tripod", 0.25)
+    w = 0.05 * jax.random.normal(jax.random.PRNGKey(5), (7, env.observation_size))
+
+    def policy(obs):
+        return base + jp.tanh(w @ obs)
+
+    keys = rollout.rollout_keys(3, 2)
+    commands = jp.array([[0.25, 0.0, 0.0], [0.15, 0.05, 0.0]])
+    traj = jax.tree.map(np.asarray, rollout.make_rollout(env, policy, num)(keys, commands))
+    step = jax.jit(env.step_trace)
+    act = jax.jit(policy)
+
+    def close(got, want, key):
+        # One compile vmaps and scans the step, the other does not: float32 rounding that
+        # contacts amplify to ~1e-4 m/s and ~0.03 W (of tens) by the third decision,
+        # measured; a tick out of place differs by ~0.05 m/s.
+        np.testing.assert_allclose(got, want, rtol=5e-3, atol=1e-3, err_msg=key)
+
+    for b in range(2):
+        state = env.set_command(env.reset(keys[b]), commands[b])
+        for d in range(num):
+            action = act(state.obs)
+            state, per_tick = step(state, action)
+            rows = slice(d * ticks, (d + 1) * ticks)
+            if b == 0 and d == 0:
+                derived = {"x", "action", "mass", "reward"}
+                derived |= {k for k in state.metrics if k.startswith("reward/")}
+                assert set(traj) == set(per_tick) | derived
+            for k, v in per_tick.items():
+                if k in DISCRETE or k.startswith("term/"):
+                    np.testing.assert_array_equal(traj[k][rows, b], v, err_msg=k)
+                else:
+                    close(traj[k][rows, b], v, k)
+            np.testing.assert_array_equal(traj["x"][rows, b], traj["qpos"][rows, b, :3])
+            close(traj["action"][rows, b], np.tile(action, (ticks, 1)), "action")
+            assert not np.any(per_tick["done"])
+            for k in ("reward", *(k for k in state.metrics if k.startswith("reward/"))):
+                got = traj[k][rows, b]
+                value = state.reward if k == "reward" else state.metrics[k]
+                np.testing.assert_array_equal(got[:-1], 0.0, err_msg=k)
+                close(got[-1], value, k)
