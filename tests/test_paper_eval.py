@@ -257,11 +257,18 @@ def test_cot_compare_tripod(cot_tripod):
     data = json.loads((out / "cot.json").read_text())
     assert (out / "cot.png").stat().st_size > 10_000
     assert data["periods"] == 1 and data["repeats"] == 1 and data["seeds"] == [0]
-    assert data["window_seconds"] == pytest.approx(0.8)
-    assert data["warmup_seconds"] == pytest.approx(0.4)
+    cfg = env_lib.default_config()
+    cycle = cfg.gait.cycle_time
+    assert data["window_seconds"] == pytest.approx(cycle)
+    # The 0.4 s warm-up stretched so that warm-up + one cycle is whole decisions.
+    decision = data["decision_seconds"]
+    total = data["warmup_seconds"] + data["window_seconds"]
+    assert total / decision == pytest.approx(round(total / decision), abs=1e-6)
+    assert 0.4 - 1e-9 <= data["warmup_seconds"] < 0.4 + decision
     rows = data["results"]["tripod"]
     assert [r["cmd"] for r in rows] == [0.2, 0.3, 0.9]
-    # 0.9 m/s needs a 0.36 m tripod step, over step_length_max (0.25 m): not run.
+    # 0.9 m/s needs a 0.9 x 0.5 x 0.7 = 0.315 m tripod step, over step_length_max
+    # (0.25 m): not run.
     assert rows[2]["status"] == "step_too_long" and "cot" not in rows[2]
     for r in rows[:2]:
         assert r["num_rollouts"] == 1 and r["fell"] is False
@@ -273,9 +280,12 @@ def test_cot_compare_tripod(cot_tripod):
     assert data["lowest_cot"][2]["gait"] is None
 
 
-def test_cot_compare_rejects_long_warmup():
+def test_cot_compare_window_is_whole_decisions_and_rejects_long_warmup():
     env = env_lib.VkHexEnv(rollout.eval_config())
-    assert cot_compare.window_steps(env, 10, 2.0) == (200, 1000)
+    per = round(env.config.gait.cycle_time / env.tick_dt)
+    warmup, total = cot_compare.window_steps(env, 10, 2.0)
+    assert total % env.ticks_per_step == 0 and total - warmup == 10 * per
+    assert 200 <= warmup < 200 + env.ticks_per_step
     with pytest.raises(ValueError):
         cot_compare.window_steps(env, 1, 2.0)
 
@@ -284,7 +294,10 @@ def test_cot_compare_rejects_long_warmup():
 @pytest.fixture(scope="module")
 def transition(tmp_path_factory):
     out = tmp_path_factory.mktemp("transition")
-    run_dir = export.write_random_run(out / "run", "sac", seed=3)
+    # A run of the paper's 17-D observation: write_random_run's networks take that layout.
+    cfg = env_lib.default_config()
+    cfg.obs.planner_state = False
+    run_dir = export.write_random_run(out / "run", "sac", seed=3, env_config=cfg)
     argv = [str(run_dir), "--start-speed", str(RAMP["start"]), "--top-speed", str(RAMP["top"])]
     argv += ["--ramp-seconds", str(RAMP["ramp_seconds"]), "--seconds", str(RAMP["seconds"])]
     argv += ["--json", str(out / "t.json"), "--phase-plot", str(out / "t.png")]
@@ -297,16 +310,22 @@ def test_gait_transition_random_policy(transition):
     assert (out / "t.png").stat().st_size > 10_000
     keys = {"fell", "fall_time", "cycles", "gait_sequence", "monotone", "series", "cycle_time"}
     assert keys <= set(data)
-    assert data["seconds"] == pytest.approx(2.0) and data["cycle_time"] == pytest.approx(0.8)
+    gcfg = env_lib.default_config().gait
+    # 2 s rounded up to whole decisions; the series is per 100 Hz tick.
+    decisions = int(np.ceil(RAMP["seconds"] / data["decision_seconds"] - 1e-9))
+    assert data["decisions"] == decisions
+    assert data["seconds"] == pytest.approx(decisions * data["decision_seconds"])
+    assert data["cycle_time"] == pytest.approx(gcfg.cycle_time)
+    num_ticks = int(round(data["seconds"] / 0.01))
+    per = int(round(gcfg.cycle_time / 0.01))
     cycles = data["cycles"]
-    assert [c["cycle"] for c in cycles] == [0, 1]  # 2 s holds two whole 0.8 s cycles
+    assert [c["cycle"] for c in cycles] == list(range(num_ticks // per))
     # The commanded speed is the env's linear ramp, held after ramp_seconds.
-    t = np.arange(200) * 0.01
+    t = np.arange(num_ticks) * 0.01
     want = RAMP["start"] + (RAMP["top"] - RAMP["start"]) * np.minimum(t / RAMP["ramp_seconds"], 1)
     np.testing.assert_allclose(data["series"]["command"], want, atol=1e-5)
-    gcfg = env_lib.default_config().gait
     for k, c in enumerate(cycles):
-        assert c["command"] == pytest.approx(np.mean(want[80 * k : 80 * (k + 1)]), abs=1e-5)
+        assert c["command"] == pytest.approx(np.mean(want[per * k : per * (k + 1)]), abs=1e-5)
         assert gcfg.duty_min - 1e-6 <= c["duty"] <= gcfg.duty_max + 1e-6
         assert len(c["offsets"]) == 5 and all(0.0 <= o < 1.0 for o in c["offsets"])
         assert all(0.0 <= f <= 1.0 for f in c["swing_fraction"])

@@ -24,7 +24,13 @@ from vkhex.sim import env as vkenv
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
-    return export.write_random_run(tmp_path_factory.mktemp("s2s") / "run", "sac", seed=1)
+    # The paper's 17-D observation (what write_random_run's networks and the exporter
+    # take) and a rhythmic start (deploy.Controller.reset takes a gait name).
+    cfg = vkenv.default_config()
+    cfg.obs.planner_state = False
+    cfg.initial_gait = "tripod"
+    out = tmp_path_factory.mktemp("s2s") / "run"
+    return export.write_random_run(out, "sac", seed=1, env_config=cfg)
 
 
 def test_end_to_end(run_dir, tmp_path):
@@ -39,6 +45,7 @@ def test_end_to_end(run_dir, tmp_path):
     assert len(rows) == 1 and rows[0]["cmd"] == 0.2
     ep = rows[0]["episodes"][0]
     assert np.isfinite(ep["mean_speed"]) and ep["mass"] != pytest.approx(10.0, abs=1e-9)
+    assert 0.0 < ep["seconds"] <= 1.0 + 1e-9
     assert (run_dir / "export" / "policy.onnx").exists()
 
 
