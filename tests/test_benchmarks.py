@@ -30,20 +30,31 @@ def test_rates_use_the_median_call():
     r = bench._rates([0.5, 0.1, 0.2], batch=4, unroll=10, substeps=5)
     assert r["call_s_median"] == 0.2
     assert math.isclose(r["env_steps_per_s"], 4 * 10 / 0.2)
+    assert math.isclose(r["ticks_per_s"], r["env_steps_per_s"])
     assert math.isclose(r["physics_steps_per_s"], 5 * 4 * 10 / 0.2)
+
+
+def test_rates_count_every_tick_of_a_decision():
+    r = bench._rates([0.2], batch=4, unroll=10, substeps=5, ticks=35)
+    assert math.isclose(r["env_steps_per_s"], 4 * 10 / 0.2)
+    assert math.isclose(r["ticks_per_s"], 35 * 4 * 10 / 0.2)
+    assert math.isclose(r["physics_steps_per_s"], 5 * 35 * 4 * 10 / 0.2)
 
 
 @pytest.mark.slow
 def test_smoke_run():
     result = bench.run_benchmark(batch_sizes=(2,), steps=2, unroll=2)
     (r,) = result["results"]
+    c = result["config"]
     assert r["batch"] == 2 and r["timed_env_steps"] == 2 * 2
+    # An env step is a decision of the default config's ticks (half a 0.7 s cycle).
+    assert c["ticks_per_step"] == 35 and c["decision_seconds"] == 35 * c["ctrl_dt"]
     for part in ("env", "bare"):
         assert r[part]["cache_size"] == 1 == r[part]["cache_size_after_timing"]
         assert math.isfinite(r[part]["physics_steps_per_s"]) and r[part]["physics_steps_per_s"] > 0
         assert math.isclose(
             r[part]["physics_steps_per_s"],
-            r[part]["env_steps_per_s"] * result["config"]["substeps"],
+            r[part]["env_steps_per_s"] * c["ticks_per_step"] * c["substeps"],
         )
     assert r["reset"]["cache_size"] == 1
     ratio = r["bare"]["physics_steps_per_s"] / r["env"]["physics_steps_per_s"]
