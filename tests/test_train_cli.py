@@ -267,28 +267,29 @@ def test_track_and_gait_returns_on_a_tiny_run(tmp_path):
     import jax.numpy as jp
 
     from eval import gait_returns
-    from vkhex.sim import rollout
+    from vkhex.sim import rewards, rollout
     from vkhex.sim.env import VkHexEnv
 
     res = gait_returns.main(["--run", str(run), "--speeds", "0.3", "--seeds", "1", "--nominal"])
     assert set(res["results"]) == {*gait_returns.FIXED, "policy"}
-    assert res["episode_steps"] == 20
+    cfg = rollout.eval_config(base=ml_collections.ConfigDict(experiment.read_config(run)["env"]))
+    env = VkHexEnv(cfg)
+    assert res["episode_steps"] == env.episode_steps
     for name, (row,) in res["results"].items():
         terms = [v for k, v in row.items() if k.startswith("return/") and not k.endswith("_sd")]
-        assert len(terms) == 5 and row["return"] == pytest.approx(sum(terms), rel=1e-5), name
+        assert len(terms) == len(rewards.TERMS), name
+        assert row["return"] == pytest.approx(sum(terms), rel=1e-5), name
     (summ,) = res["summary"]
     fixed = {k: v for k, v in summ["return"].items() if k in gait_returns.FIXED}
     assert summ["best_fixed"] == max(fixed, key=fixed.get)
     assert summ["policy_minus_zero"] == pytest.approx(summ["return"]["policy"] - fixed["zero"])
 
-    cfg = rollout.eval_config(base=ml_collections.ConfigDict(experiment.read_config(run)["env"]))
-    env = VkHexEnv(cfg)
     step = jax.jit(env.step)
     state = env.set_command(
         env.reset(jax.random.fold_in(jax.random.PRNGKey(0), 0)), jp.array([0.3, 0.0, 0.0])
     )
     total = 0.0
-    for _ in range(cfg.episode_length):
+    for _ in range(env.episode_steps):
         state = step(state, jp.zeros(env.action_size))
         total += float(state.reward)
         if float(state.done):
