@@ -44,7 +44,7 @@ def _env(env_name: str):
     from vkhex.learn import experiment
     from vkhex.sim import env as vkenv
 
-    cfg = experiment.apply_overrides(vkenv.default_config(), experiment.PRESET_ENV_OVERRIDES["cpu"])
+    cfg = experiment.apply_overrides(vkenv.default_config(), experiment.preset_env_overrides("cpu"))
     return vkenv.VkHexEnv(cfg)
 
 

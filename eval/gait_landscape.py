@@ -57,9 +57,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seeds", type=int, default=8, help="randomized models per action")
     p.add_argument("--nominal", action="store_true", help="no randomization, noise, pushes")
     p.add_argument("--batch", type=int, default=4096, help="rollouts per compiled call")
-    p.add_argument(
-        "--quick", action="store_true", help="a tiny grid and 2 decisions (tests, CPU)"
-    )
+    p.add_argument("--quick", action="store_true", help="a tiny grid and 2 decisions (tests, CPU)")
     p.add_argument("--episode_steps", type=int, default=None, help="decisions (default env's)")
     return p.parse_args(argv)
 
@@ -116,9 +114,7 @@ def make_run(env: env_lib.VkHexEnv, num_steps: int, randomize: bool):
             state, alive = carry
             nxt = env.step(state, action)
             w = alive.astype(jp.float32)
-            out = jp.stack(
-                [w * nxt.reward, w * nxt.metrics["speed"], w * nxt.metrics["power"], w]
-            )
+            out = jp.stack([w * nxt.reward, w * nxt.metrics["speed"], w * nxt.metrics["power"], w])
             return (nxt, alive & (nxt.done < 0.5)), out
 
         (_, alive), sums = jax.lax.scan(body, (state, jp.ones((), bool)), None, num_steps)

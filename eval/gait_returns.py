@@ -46,7 +46,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     src.add_argument(
         "--preset",
         default="cpu",
-        choices=sorted(experiment.PRESET_ENV_OVERRIDES),
+        choices=sorted(experiment.PRESET_NAMES),
         help="env config of this training preset (default cpu)",
     )
     src.add_argument("--run", metavar="RUN_DIR", help="a run: its env config and its policy")
@@ -63,7 +63,7 @@ def env_config(args: argparse.Namespace) -> tuple[ml_collections.ConfigDict, dic
         record = experiment.read_config(args.run)
         return ml_collections.ConfigDict(record["env"]), record
     base = experiment.apply_overrides(
-        env_lib.default_config(), experiment.PRESET_ENV_OVERRIDES[args.preset]
+        env_lib.default_config(), experiment.preset_env_overrides(args.preset)
     )
     return base, None
 

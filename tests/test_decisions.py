@@ -183,3 +183,29 @@ def test_action_rate_balance_and_paper_overrides():
         bad = rewards.default_config()
         bad.vel_kernel = "cauchy"
         rewards.validate(bad)
+
+
+def test_a_config_from_before_the_decisions_keeps_its_meaning():
+    """A run's env config without the issue-12 keys is completed with what their absence
+    meant (per-tick decisions, 17-D observation, eq. 11/12 as printed), not the new
+    defaults, so old runs evaluate as they were trained."""
+    import ml_collections
+
+    old = vkenv.default_config().to_dict()
+    for key in ("decision", "obs", "episode_seconds"):
+        del old[key]
+    for key in ("vel_kernel", "vel_sigma", "energy_speed"):
+        del old["reward"][key]
+    del old["reward"]["scales"]["action_rate"]
+    del old["gait"]["standing_start"]
+    old["episode_length"] = 500
+    cfg = vkenv.complete_config(ml_collections.ConfigDict(old))
+    assert vkenv.decision_ticks(cfg) == 1 and vkenv.episode_steps(cfg) == 500
+    assert layout.obs_layout_for(cfg) == layout.OBS_LAYOUT
+    assert cfg.reward.vel_kernel == "gauss" and cfg.reward.energy_speed == "actual"
+    assert cfg.reward.scales.action_rate == 0.0 and cfg.gait.standing_start is False
+    # Keys it has are kept; a current config is unchanged.
+    assert cfg.reward.scales.vel == old["reward"]["scales"]["vel"]
+    assert vkenv.complete_config(vkenv.default_config()).to_dict() == (
+        vkenv.default_config().to_dict()
+    )

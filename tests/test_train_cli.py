@@ -19,7 +19,8 @@ from vkhex import layout
 from vkhex.learn import experiment, policy
 
 ALGOS = ("sac", "td3", "ddpg", "ppo")
-TINY_ENV = ["--env.episode_length=20"]
+# 70 ticks in the paper preset (a decision per tick), 2 half-cycle decisions in cpu.
+TINY_ENV = ["--env.episode_seconds=0.7"]
 TINY = {
     "sac": [
         "--preset",
@@ -39,7 +40,7 @@ TINY = {
         "--num_envs",
         "8",
         "--num_timesteps",
-        "1000",
+        "256",
         "--agent.num_evals=2",
         "--agent.num_eval_envs=2",
         "--agent.batch_size=8",
@@ -97,7 +98,9 @@ def test_tiny_run_checkpoints_and_reloads(algo, tmp_path):
     assert record["algorithm"] == algo
     assert (run / "metrics.jsonl").read_text().strip()
     pi = policy.load_policy(run)
-    obs = np.random.default_rng(0).normal(size=(5, layout.OBS_SIZE)).astype(np.float32)
+    obs_size = layout.size(layout.obs_layout_for(record["env"]))
+    assert obs_size == (17 if record["preset"] == "paper" else 53)
+    obs = np.random.default_rng(0).normal(size=(5, obs_size)).astype(np.float32)
     act = np.asarray(pi(obs))
     assert act.shape == (5, layout.ACTION_SIZE)
     assert np.all(np.isfinite(act)) and np.all(np.abs(act) <= 1.0)

@@ -154,6 +154,44 @@ def default_config() -> ml_collections.ConfigDict:
 
 decision_ticks = hierarchy.decision_ticks  # ticks per decision of a config (re-exported)
 
+# What a config made before a key existed meant by its absence (runs trained before issue
+# 12): one decision per tick on the last reading, the 17-D observation, eq. 11's Gaussian
+# kernel, eq. 12 at the actual speed, no action-rate term, one command per episode, legs
+# starting inside their swing. ``complete_config`` fills these in, so old runs evaluate as
+# they were trained.
+LEGACY_DEFAULTS: dict[str, object] = {
+    "decision.cycles": None,
+    "obs.window_mean": False,
+    "obs.planner_state": False,
+    "reward.vel_kernel": "gauss",
+    "reward.vel_sigma": 0.1,
+    "reward.energy_speed": "actual",
+    "reward.scales.action_rate": 0.0,
+    "command.resample_seconds": None,
+    "gait.standing_start": False,
+}
+
+
+def complete_config(cfg: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """A copy of an env config with the keys it lacks filled in: ``LEGACY_DEFAULTS`` where
+    the key's absence meant the old behaviour, else ``default_config()``'s value."""
+    out = ml_collections.ConfigDict(cfg.to_dict())
+    if "episode_seconds" not in out and "episode_length" in out:  # ticks, one per step
+        out.episode_seconds = float(out.episode_length) * float(out.ctrl_dt)
+
+    def fill(node, default, prefix):
+        for key, value in default.items():
+            path = f"{prefix}{key}"
+            if isinstance(value, ml_collections.ConfigDict):
+                if key not in node:
+                    node[key] = ml_collections.ConfigDict()
+                fill(node[key], value, f"{path}.")
+            elif key not in node:
+                node[key] = LEGACY_DEFAULTS.get(path, value)
+
+    fill(out, default_config(), "")
+    return out
+
 
 def episode_steps(cfg) -> int:
     """Env steps (decisions) per episode of an env config (runs made before
@@ -229,7 +267,8 @@ class VkHexEnv(Env):
     """
 
     def __init__(self, config: ml_collections.ConfigDict | None = None):
-        self._config = config = config if config is not None else default_config()
+        # A run's config from before a key existed gets what its absence meant.
+        self._config = config = complete_config(config) if config is not None else default_config()
         self._mj_model = mujoco.MjModel.from_xml_path(str(constants.SCENE_XML))
         self.sys = mjx.put_model(self._mj_model)
         m = self._mj_model
