@@ -70,7 +70,8 @@ def policy_apply(record: dict, nets) -> Callable[[Any, jax.Array], jax.Array]:
 
 
 def load_policy(run_dir: str | pathlib.Path, step: int | None = None) -> PolicyFn:
-    """The deterministic policy ``obs [..., obs_size] -> action [..., 7]``, normalization included."""
+    """The deterministic policy ``obs [..., obs_size] -> action [..., 7]``, normalization
+    included."""
     record, nets, params = load_policy_params(run_dir, step)
     apply = policy_apply(record, nets)
     return lambda obs: apply(params, obs)

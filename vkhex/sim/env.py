@@ -61,7 +61,8 @@ _GRAVITY = 9.81
 def default_config() -> ml_collections.ConfigDict:
     """Everything that defines the task: paper numbers where the paper gives them; every
     other value is vkhex's, and every deviation from the printed MDP is a named key whose
-    comment says why (``vkhex.learn.experiment.preset_env_overrides("paper")`` restores the paper's).
+    comment says why (``vkhex.learn.experiment.preset_env_overrides("paper")`` restores
+    the paper's).
     """
     cfg = ml_collections.ConfigDict()
     cfg.ctrl_dt = 0.01  # s: the policy ticks at 100 Hz (paper §4.5)

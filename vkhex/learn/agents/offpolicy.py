@@ -67,8 +67,8 @@ from vkhex.learn.agents.replay import (
     env_ring_insert,
 )
 from vkhex.learn.agents.wrappers import (
-    decision_discount,
     RandomizationFn,
+    decision_discount,
     observation_sizes,
     transition_from_step,
     wrap_env,
