@@ -163,6 +163,7 @@ def run_episode(
     mujoco.mj_forward(m, d)
 
     ticks = int(round(seconds / float(cfg["ctrl_dt"])))
+    ticks = -(-ticks // ctrl.decision_ticks) * ctrl.decision_ticks  # whole decisions, as MJX
     warm = min(int(round(warmup / float(cfg["ctrl_dt"]))), ticks // 2)
     dt = ctrl.physics_dt
     speeds, energy, qpos, x_at = [], [], [], {}

@@ -124,13 +124,15 @@ PRESETS: dict[str, OffPolicyConfig] = {
         eval_every=8_000,
         num_eval_envs=8,
     ),
-    # Thousands of GPU envs, from scratch: large batches, several updates per vectorized
-    # decision, a buffer holding ~500 vectorized decisions, automatic entropy tuning.
+    # Thousands of GPU envs, from scratch: large batches, many updates per vectorized
+    # decision (a decision of 2048 envs is 358k physics steps, ~0.3 s on an H100, against
+    # a few ms per gradient step), a buffer holding ~500 vectorized decisions, automatic
+    # entropy tuning.
     "fast": OffPolicyConfig(
         num_envs=2048,
         num_timesteps=3_000_000,
         batch_size=4096,
-        grad_updates_per_step=8,
+        grad_updates_per_step=32,
         buffer_size=1 << 20,
         learning_starts=32_768,
         actor_learning_rate=FAST_LEARNING_RATE,
