@@ -24,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from vkhex import constants, layout
+from vkhex import constants
+from vkhex.deploy import faults
 from vkhex.deploy.policy import Bundle, NumpyPolicy
 from vkhex.robot import control, gait, hierarchy, kinematics, observation
 
@@ -72,11 +73,12 @@ class Controller:
         policy: PolicyFn | None,
         tau_max: np.ndarray | float,
         physics_dt: float,
+        sensor_limits: faults.SensorLimits | None = None,
     ):
         self.config = env_config
         self.geometry = geometry
         self.policy = policy
-        self.tau_max = np.broadcast_to(np.asarray(tau_max, np.float64), (constants.NUM_JOINTS,))
+        self.tau_max = faults.check_tau_max(tau_max)
         self.physics_dt = float(physics_dt)
         ctrl_dt = float(env_config["ctrl_dt"])
         self.n_substeps = round(ctrl_dt / self.physics_dt)
@@ -86,6 +88,8 @@ class Controller:
         self.gait_params = self.hierarchy.gait
         self.footholds = self.hierarchy.footholds
         self.stance_height = kinematics.stance_height(env_config["kinematics"], geometry, np)
+        # faults: the checks of every input and their counters (vkhex.deploy.faults)
+        self.faults = faults.Monitor(geometry, ctrl_dt, self.physics_dt, sensor_limits)
         self.reset()
 
     @classmethod
@@ -108,13 +112,21 @@ class Controller:
     def reset(
         self, target_vel: np.ndarray | None = None, initial_gait: str | None = None
     ) -> np.ndarray:
-        """Standing start. Returns q_des [18] rad, the pose to put the robot in."""
-        self.command = np.zeros(3) if target_vel is None else np.asarray(target_vel, np.float64)
+        """Standing start. Returns q_des [18] rad, the pose to put the robot in.
+
+        The fault holds start again from their defaults (this pose, zero velocities, the
+        command); ``faults.counts`` are kept."""
         self.last_action = self.initial_action(initial_gait)
+        # faults: holds back to their defaults; a bad command is held at zero
+        self.faults.reset(self.stance_height)
+        self.command = self.faults.check(
+            "target_vel", np.zeros(3) if target_vel is None else target_vel
+        )
         self.gait_command = hierarchy.command(self.hierarchy, self.last_action, self.command)
         self.gait_state, self.q_des = hierarchy.start(self.hierarchy, self.gait_command)
         feet = hierarchy.foot_targets(self.hierarchy, self.gait_state)
         self.smc_state = control.smc_init(constants.NUM_JOINTS, np)
+        self.faults.set_start(self.q_des, self._state())
         self.last = JointCommand(
             feet, self.q_des, np.zeros_like(self.q_des), np.zeros_like(self.q_des)
         )
@@ -134,26 +146,53 @@ class Controller:
         )
 
     def set_action(self, action: np.ndarray, target_vel: np.ndarray) -> None:
-        """Latches a [7] action in [-1, 1] (clipped) for the next n_substeps substeps."""
-        action = np.clip(np.asarray(action, np.float64).reshape(layout.ACTION_SIZE), -1.0, 1.0)
-        self.command = np.asarray(target_vel, np.float64)
+        """Latches a [7] action in [-1, 1] (clipped) for the next n_substeps substeps.
+
+        A non-finite action keeps the last one, a bad target_vel its last good value
+        (counted in ``faults``)."""
+        # faults: both inputs checked (held where bad)
+        self._latch(
+            self.faults.action(action, self.last_action),
+            self.faults.check("target_vel", target_vel),
+        )
+
+    def _latch(self, action: np.ndarray, target_vel: np.ndarray) -> None:
+        action = np.clip(action, -1.0, 1.0)
+        self.command = target_vel
         self.gait_command = hierarchy.command(self.hierarchy, action, self.command)
         self.last_action = action
 
     def policy_step(self, sensors: Sensors) -> np.ndarray:
-        """Runs the policy on the current reading and latches its action. Returns [7]."""
+        """Runs the policy on the current reading and latches its action. Returns [7].
+
+        Bad readings are held at their last good values and a non-finite action keeps the
+        last one (counted in ``faults``), so the action is always finite."""
         if self.policy is None:
             raise ValueError("this Controller has no policy; call set_action instead")
-        action = np.asarray(self.policy(self.observation(sensors)), np.float64)
-        self.set_action(action, sensors.target_vel)
+        sensors = self.faults.sensors(sensors)  # faults: the readings the policy sees, checked
+        return self._policy_step(sensors)
+
+    def _policy_step(self, sensors: Sensors) -> np.ndarray:
+        action = self.policy(self.observation(sensors))
+        # faults: a non-finite action (or one the policy held) keeps the last action
+        self._latch(self.faults.action(action, self.last_action, self.policy), sensors.target_vel)
         return self.last_action
 
     # ------------------------------------------------------------------ 500 Hz
     def substep(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """One physics-rate step on joint readings q [18] rad, qd [18] rad/s -> tau [18] N·m.
 
-        The step's targets are kept in ``self.last`` (feet, q_des, qd_des, tau).
+        The step's targets are kept in ``self.last`` (feet, q_des, qd_des, tau). Bad joint
+        readings are held at their last good values; a substep whose torque is not finite
+        is skipped and the previous torque sent again (counted in ``faults``).
         """
+        q, qd = self.faults.joints(q, qd)  # faults: the joint readings, checked
+        return self._substep(q, qd)
+
+    def _state(self) -> tuple:
+        return self.gait_state, self.smc_state, self.q_des
+
+    def _substep(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         out = hierarchy.substep(
             self.hierarchy,
             self.gait_state,
@@ -164,16 +203,27 @@ class Controller:
             qd,
             self.tau_max,
         )
-        self.gait_state, self.smc_state, self.q_des = out.gait, out.ctrl, out.q_des
-        self.last = JointCommand(out.feet, out.q_des, out.qd_des, out.tau)
-        return out.tau
+        # faults: a non-finite result is not taken; the torque within +-tau_max
+        state, tau = self.faults.substep(
+            self._state(), (out.gait, out.ctrl, out.q_des), out.tau, self.tau_max
+        )
+        self.gait_state, self.smc_state, self.q_des = state
+        if tau is not None:
+            self.last = JointCommand(out.feet, out.q_des, out.qd_des, tau)
+        return self.last.tau
 
     def tick(self, sensors: Sensors) -> JointCommand:
-        """policy_step, then n_substeps substeps on sensors.q / sensors.qd (100 Hz loops)."""
-        self.policy_step(sensors)
+        """policy_step, then n_substeps substeps on sensors.q / sensors.qd (100 Hz loops).
+
+        Each reading is checked once (as in policy_step and substep)."""
+        if self.policy is None:
+            raise ValueError("this Controller has no policy; call set_action instead")
+        sensors = self.faults.sensors(sensors)  # faults: checked once for the whole tick
+        q, qd = self.faults.joints(sensors.q, sensors.qd)
+        self._policy_step(sensors)
         steps = []
         for _ in range(self.n_substeps):
-            self.substep(sensors.q, sensors.qd)
+            self._substep(q, qd)
             steps.append(self.last)
         return JointCommand(
             feet=np.stack([s.feet for s in steps]),

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from vkhex import layout
+from vkhex.deploy import faults
 from vkhex.robot.kinematics import LegGeometry
 
 ACTIVATIONS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
@@ -90,7 +91,11 @@ def load_bundle(path: str | os.PathLike) -> Bundle:
 
 
 class NumpyPolicy:
-    """Deterministic policy obs [..., 17] -> action [..., 7] in float64 NumPy."""
+    """Deterministic policy obs [..., 17] -> action [..., 7] in float64 NumPy.
+
+    The action is always finite: a row of obs with a non-finite value, or whose action is
+    not finite, gets the held action instead, counted in ``faults`` (``faults.PolicyGuard``).
+    """
 
     def __init__(self, bundle: Bundle):
         if bundle.hidden_activation not in ACTIVATIONS:
@@ -99,8 +104,14 @@ class NumpyPolicy:
         self._act = ACTIVATIONS[bundle.hidden_activation]
         self._mean, self._std = bundle.obs_mean, bundle.obs_std
         self._action_size = bundle.action_size
+        # faults: bad observation rows and non-finite actions are held, counted
+        self._guard = faults.PolicyGuard(bundle.action_size)
+        self.faults = self._guard.faults
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self._guard(self._forward, obs)
+
+    def _forward(self, obs: np.ndarray) -> np.ndarray:
         x = (np.asarray(obs, np.float64) - self._mean) / self._std
         last = len(self._weights) - 1
         for i, (w, b) in enumerate(zip(self._weights, self._biases, strict=True)):
@@ -111,7 +122,9 @@ class NumpyPolicy:
 
 
 class OnnxPolicy:
-    """The same policy through ONNX Runtime (CPU). Input ``obs`` [N, 17] float32."""
+    """The same policy through ONNX Runtime (CPU). Input ``obs`` [N, 17] float32.
+
+    Bad inputs and outputs as NumpyPolicy (``faults``)."""
 
     def __init__(self, path: str | os.PathLike, intra_op_threads: int = 1):
         import onnxruntime as ort
@@ -126,9 +139,16 @@ class OnnxPolicy:
         meta = self._session.get_modelmeta().custom_metadata_map
         if "obs_layout" in meta:
             check_layouts(meta["obs_layout"], meta["action_layout"])
+        size = self._session.get_outputs()[0].shape[-1]
+        # faults: bad observation rows and non-finite actions are held, counted
+        size = size if isinstance(size, int) else layout.ACTION_SIZE
+        self._guard = faults.PolicyGuard(size, np.float32)
+        self.faults = self._guard.faults
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        obs = np.asarray(obs, np.float32)
+        return self._guard(self._forward, np.asarray(obs, np.float32))
+
+    def _forward(self, obs: np.ndarray) -> np.ndarray:
         batched = obs.reshape(-1, obs.shape[-1])
         (action,) = self._session.run(["action"], {"obs": batched})
         return action.reshape(obs.shape[:-1] + (action.shape[-1],))
