@@ -604,7 +604,7 @@ def test_wiring_errors_raise():
     """A wrong-sized reading, a non-finite or non-positive torque limit: ValueError, not a
     fault (a wiring or configuration bug shows at the first tick)."""
     ctrl = _controller()
-    with pytest.raises(ValueError, match="q: expected shape"):
+    with pytest.raises(ValueError, match="q: expected 18 values"):
         ctrl.substep(np.zeros(J - 1), np.zeros(J))
     with pytest.raises(ValueError, match="base_linvel"):
         ctrl.faults.sensors(dataclasses.replace(_sensors(_defaults(ctrl)), base_linvel=[0.0]))

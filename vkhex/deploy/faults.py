@@ -162,6 +162,11 @@ class Hold:
             ]
         )
         self.good = good
+        self._none_held = [False] * len(parts)
+        self._views = [
+            (s, None if len(shape) == 1 else shape)
+            for s, shape in zip(self.slices, self.shapes, strict=True)
+        ]
 
     def reset(self, name: str, value: Any) -> None:
         """The value of one part held until its first good reading (within its bounds)."""
@@ -176,37 +181,36 @@ class Hold:
         """(the value to use of each part, whether any of its elements was held). Raises
         ValueError on a wrong size."""
         flat = []
-        for name, shape, size, v in zip(self.names, self.shapes, self.sizes, values, strict=True):
+        for v, name, size in zip(values, self.names, self.sizes, strict=True):
             a = np.asarray(v, np.float64)
-            if a.shape != shape and a.size != size:
-                raise ValueError(f"{name}: expected shape {shape}, got {a.shape}")
-            flat.append(a.reshape(-1))
+            if a.ndim != 1 or a.size != size:
+                if a.size != size:
+                    raise ValueError(f"{name}: expected {size} values, got shape {a.shape}")
+                a = a.reshape(-1)
+            flat.append(a)
         y = np.concatenate(flat)  # a copy: the caller may reuse its buffers
-        if np.logical_and.reduce((y >= self.lo) & (y <= self.hi)):
-            held = [False] * len(self.names)
+        ok = (y >= self.lo) & (y <= self.hi)
+        if _all(ok):
+            held = self._none_held
         else:
-            ok = (y >= self.lo) & (y <= self.hi)
             prev = np.concatenate([self.good[name].reshape(-1) for name in self.names])
             y = np.where(ok, y, prev)
-            held = [not ok[s].all() for s in self.slices]
-        out = [
-            y[s] if len(shape) == 1 else y[s].reshape(shape)
-            for s, shape in zip(self.slices, self.shapes, strict=True)
-        ]
+            held = [not _all(ok[s]) for s in self.slices]
+        out = [y[s] if shape is None else y[s].reshape(shape) for s, shape in self._views]
         for name, value in zip(self.names, out, strict=True):
             self.good[name] = value
         return out, held
+
+
+_all = np.logical_and.reduce  # ndarray.all() costs a Python-level call more
 
 
 def all_finite(*trees: Any) -> bool:
     """True if every float in the arrays (or NamedTuples / tuples of arrays) is finite."""
     leaves: list[np.ndarray] = []
     for t in trees:
-        if isinstance(t, tuple):
-            leaves.extend(np.ravel(a) for a in t)
-        else:
-            leaves.append(np.ravel(t))
-    return bool(np.isfinite(np.concatenate(leaves)).all())
+        leaves.extend(a.ravel() for a in t) if isinstance(t, tuple) else leaves.append(t.ravel())
+    return bool(_all(np.isfinite(np.concatenate(leaves))))
 
 
 class Monitor(Counters):
@@ -278,13 +282,13 @@ class Monitor(Counters):
         linvel, angvel, height, target = self._checks(
             self._tick, s.base_linvel, s.base_angvel, s.base_height, s.target_vel
         )
-        return dataclasses.replace(
-            s, base_linvel=linvel, base_angvel=angvel, base_height=float(height), target_vel=target
-        )
+        return type(s)(linvel, angvel, float(height), s.q, s.qd, target)
 
     def joints(self, q: Any, qd: Any) -> tuple[np.ndarray, np.ndarray]:
         """(q [18] rad, qd [18] rad/s) checked."""
-        q, qd = self._checks(self._joints, q, qd)
+        (q, qd), (held_q, held_qd) = self._joints(q, qd)
+        self.record("q", held_q)
+        self.record("qd", held_qd)
         return q, qd
 
     def action(self, action: Any, held: np.ndarray, policy: Any = None) -> np.ndarray:
@@ -312,7 +316,7 @@ class Monitor(Counters):
         this check is put back. Records ``state``.
         """
         self._since_check += 1
-        if not (np.abs(tau) <= tau_max).all():  # NaN fails the comparison too
+        if not _all(np.abs(tau) <= tau_max):  # NaN fails the comparison too
             if not np.isfinite(tau).all():
                 self.record("state", True)
                 return prev, None
