@@ -131,7 +131,8 @@ def run_episode(
 ) -> dict[str, Any]:
     """One episode at a commanded +x speed (m/s); policy, or the fixed ``gait`` action.
 
-    Returns mean_speed (m/s), fell, fall_reason, cot, world_speed_x, seconds (walked),
+    Returns mean_speed (m/s), fell, fall_reason, cot, world_speed_x, seconds (walked), faults
+    (the runtime's fault counts by kind, only those > 0),
     and, with record, qpos [T, nq] per policy tick.
     """
     cfg = bundle.env_config
@@ -218,6 +219,8 @@ def run_episode(
         ),
         "mass": mass,
         "seed": seed,
+        # vkhex.deploy.faults: readings the runtime held, by kind (all 0 when healthy)
+        "faults": {k: n for k, n in ctrl.faults.counts.items() if n},
     }
     if record:
         out["qpos"] = np.asarray(qpos)

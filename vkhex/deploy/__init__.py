@@ -6,10 +6,13 @@ planner, foot trajectories, IK, joint controller; the same code the MJX env trai
 at the physics rate. See docs/deploy.md.
 
     controller.py  Controller: the 100 Hz / 500 Hz clocking, sensors in, joint commands out
+    faults.py      checks of every input (held at the last good value, counted), the fault
+                   flag and counters a watchdog reads (Controller.faults)
     policy.py      the deploy bundle (.npz), the NumPy MLP and the ONNX Runtime policy
 """
 
 from vkhex.deploy.controller import Controller, JointCommand, Sensors
+from vkhex.deploy.faults import SensorLimits
 from vkhex.deploy.policy import Bundle, NumpyPolicy, OnnxPolicy, load_bundle
 from vkhex.robot.kinematics import LegGeometry
 
@@ -20,6 +23,7 @@ __all__ = [
     "LegGeometry",
     "NumpyPolicy",
     "OnnxPolicy",
+    "SensorLimits",
     "Sensors",
     "load_bundle",
 ]

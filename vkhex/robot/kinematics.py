@@ -43,8 +43,10 @@ Inverse kinematics (closed form, paper eq. 6 corrected)
 5. Knee and ankle are clamped to their joint limits.
 
 Every square root, division and atan2 is guarded (``where`` on safe inputs,
-floors under ``sqrt``) so that no target, however far, near or degenerate (on
-the hip axis, at the knee), gives NaN in the output or in its gradient.
+floors under ``sqrt``) so that no finite target, however far (up to ~1e307 m, where
+x cos q1 + y sin q1 overflows), near or degenerate (on the hip axis, at the knee),
+gives NaN in the output or in its gradient (``tests/test_faults.py`` tries 1e300 m).
+A non-finite target gives NaN: the robot runtime never passes one (vkhex.deploy.faults).
 
 Everything broadcasts over the six legs (and any leading batch axes) and runs on NumPy
 float64 and jax.numpy float32 inputs alike (``vkhex.robot.xp``). ``LegGeometry`` holds
@@ -198,7 +200,8 @@ def leg_ik(p: Array, geom: LegGeometry) -> Array:
     """Closed-form knee-up IK of a leg, clamped to the workspace and joint limits.
 
     Args:
-      p: [..., 3] foot target in the hip frame, m (any value).
+      p: [..., 3] foot target in the hip frame, m: any finite value below ~1e307 m (beyond
+        it the projection onto the leg plane overflows to inf and the result is NaN).
       geom: uses l1, l2, l3, q_min, q_max.
     Returns:
       [..., 3] hip, knee, ankle angles, rad, within [q_min, q_max]. For a reachable
