@@ -611,3 +611,16 @@ def test_wiring_errors_raise():
     for bad in (np.nan, 0.0, -1.0):
         with pytest.raises(ValueError, match="tau_max"):
             deploy.Controller(CONFIGS["default"], GEOMETRY, None, bad, DT)
+
+
+def test_from_bundle_takes_other_servos_torque_limit(bundles):
+    """docs/deploy.md: pass tau_max= to from_bundle for other servos (it used to raise a
+    TypeError: tau_max twice); every torque is then within the new limit."""
+    bundle, _ = bundles["good"]
+    with pytest.raises(ValueError, match="tau_max"):
+        deploy.Controller.from_bundle(bundle, tau_max=np.nan)
+    ctrl = deploy.Controller.from_bundle(bundle, tau_max=1.0)
+    ctrl.reset(TARGET)
+    for r in _clean_readings(ctrl, 5, seed=9):
+        tau = ctrl.tick(_sensors(r)).tau
+        assert np.all(np.isfinite(tau)) and np.max(np.abs(tau)) == pytest.approx(1.0)

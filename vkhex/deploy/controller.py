@@ -96,10 +96,11 @@ class Controller:
     def from_bundle(
         cls, bundle: Bundle, policy: PolicyFn | None | str = "numpy", **overrides: Any
     ) -> Controller:
-        """policy: a callable, None (actions given with set_action), or "numpy"."""
+        """policy: a callable, None (actions given with set_action), or "numpy"; overrides:
+        constructor arguments (tau_max for other servos, sensor_limits)."""
         if policy == "numpy":
             policy = NumpyPolicy(bundle)
-        kwargs = dict(tau_max=bundle.tau_max, physics_dt=bundle.physics_dt, **overrides)
+        kwargs = {"tau_max": bundle.tau_max, "physics_dt": bundle.physics_dt, **overrides}
         return cls(bundle.env_config, bundle.geometry, policy, **kwargs)
 
     # ------------------------------------------------------------------ state
