@@ -602,8 +602,15 @@ def test_a_non_finite_substep_result_is_not_taken(monkeypatch):
 
 def test_wiring_errors_raise():
     """A wrong-sized reading, a non-finite or non-positive torque limit: ValueError, not a
-    fault (a wiring or configuration bug shows at the first tick)."""
-    ctrl = _controller()
+    fault (a wiring or configuration bug shows at the first tick). Lists and float32 arrays
+    are readings like any other."""
+    ctrl, twin = _controller(), _controller()
+    ctrl.reset(TARGET), twin.reset(TARGET)
+    r = _clean_readings(ctrl, 1, seed=10)[0]  # a list takes the general path, float32 is cast
+    np.testing.assert_array_equal(
+        ctrl.substep(list(r["q"]), r["qd"].astype(np.float32)),
+        twin.substep(r["q"], r["qd"].astype(np.float32).astype(np.float64)),
+    )
     with pytest.raises(ValueError, match="q: expected 18 values"):
         ctrl.substep(np.zeros(J - 1), np.zeros(J))
     with pytest.raises(ValueError, match="base_linvel"):

@@ -89,7 +89,9 @@ class Controller:
         self.footholds = self.hierarchy.footholds
         self.stance_height = kinematics.stance_height(env_config["kinematics"], geometry, np)
         # faults: the checks of every input and their counters (vkhex.deploy.faults)
-        self.faults = faults.Monitor(geometry, ctrl_dt, self.physics_dt, sensor_limits)
+        self.faults = faults.Monitor(
+            geometry, self.tau_max, ctrl_dt, self.physics_dt, sensor_limits
+        )
         self.reset()
 
     @classmethod
@@ -205,9 +207,7 @@ class Controller:
             self.tau_max,
         )
         # faults: a non-finite result is not taken; the torque within +-tau_max
-        state, tau = self.faults.substep(
-            self._state(), (out.gait, out.ctrl, out.q_des), out.tau, self.tau_max
-        )
+        state, tau = self.faults.substep(self._state(), (out.gait, out.ctrl, out.q_des), out.tau)
         self.gait_state, self.smc_state, self.q_des = state
         if tau is not None:
             self.last = JointCommand(out.feet, out.q_des, out.qd_des, tau)

@@ -203,6 +203,7 @@ class Hold:
 
 
 _all = np.logical_and.reduce  # ndarray.all() costs a Python-level call more
+_sum = np.add.reduce
 
 
 def all_finite(*trees: Any) -> bool:
@@ -220,10 +221,14 @@ class Monitor(Counters):
     def __init__(
         self,
         geometry: LegGeometry,
+        tau_max: np.ndarray,
         ctrl_dt: float,
         physics_dt: float,
         limits: SensorLimits | None = None,
     ):
+        """tau_max: [18] N·m (check_tau_max); ctrl_dt, physics_dt: the two periods, s."""
+        self.tau_max = check_tau_max(tau_max)
+        self._tau_lo = -self.tau_max
         self.check_every = max(1, round(ctrl_dt / physics_dt))
         periods = {**dict.fromkeys(TICK_KINDS, ctrl_dt), **dict.fromkeys(SUBSTEP_KINDS, physics_dt)}
         super().__init__(KINDS, periods)
@@ -282,10 +287,25 @@ class Monitor(Counters):
         linvel, angvel, height, target = self._checks(
             self._tick, s.base_linvel, s.base_angvel, s.base_height, s.target_vel
         )
-        return type(s)(linvel, angvel, float(height), s.q, s.qd, target)
+        # dataclasses.replace keeps any other fields a Sensors may carry (100 Hz: its few
+        # microseconds do not matter)
+        return dataclasses.replace(
+            s, base_linvel=linvel, base_angvel=angvel, base_height=float(height), target_vel=target
+        )
 
     def joints(self, q: Any, qd: Any) -> tuple[np.ndarray, np.ndarray]:
         """(q [18] rad, qd [18] rad/s) checked."""
+        n = constants.NUM_JOINTS
+        if type(q) is np.ndarray and type(qd) is np.ndarray and q.shape == qd.shape == (n,):
+            # the 500 Hz path: one copy, one range test, no per-part bookkeeping
+            y = np.concatenate((q, qd), dtype=np.float64)
+            if _all((y >= self._joints.lo) & (y <= self._joints.hi)):
+                q, qd = y[:n], y[n:]
+                self.good["q"], self.good["qd"] = q, qd
+                if self.active["q"] or self.active["qd"]:
+                    self.record("q", False)
+                    self.record("qd", False)
+                return q, qd
         (q, qd), (held_q, held_qd) = self._joints(q, qd)
         self.record("q", held_q)
         self.record("qd", held_qd)
@@ -301,26 +321,22 @@ class Monitor(Counters):
         return held if bad else action
 
     def substep(
-        self,
-        prev: tuple[Any, ...],
-        new: tuple[Any, ...],
-        tau: np.ndarray,
-        tau_max: np.ndarray,
+        self, prev: tuple[Any, ...], new: tuple[Any, ...], tau: np.ndarray
     ) -> tuple[tuple[Any, ...], np.ndarray | None]:
         """Whether to take one substep's result. prev, new: the controller state before and
         after it (planner state, SMC state, q_des); tau [18] N·m its torque.
 
-        Returns (the state to keep, the torque to send: tau within +-tau_max, or None to
+        Returns (the state to keep, the torque to send: tau clipped to +-tau_max, or None to
         send the previous one). A non-finite torque keeps ``prev``; every ``check_every``
         substeps ``new`` is checked whole and, if not finite, the last state that passed
         this check is put back. Records ``state``.
         """
         self._since_check += 1
-        if not _all(np.abs(tau) <= tau_max):  # NaN fails the comparison too
-            if not np.isfinite(tau).all():
-                self.record("state", True)
-                return prev, None
-            tau = np.minimum(np.maximum(tau, -tau_max), tau_max)
+        if not math.isfinite(_sum(tau)):  # a NaN or inf anywhere makes the sum so
+            self.record("state", True)
+            return prev, None
+        # The stack clips already; clipped here again, the limit holds whatever stack runs.
+        tau = np.minimum(np.maximum(tau, self._tau_lo), self.tau_max)
         if self._since_check >= self.check_every:
             self._since_check = 0
             if not all_finite(*new):
