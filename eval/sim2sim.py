@@ -134,10 +134,11 @@ def run_episode(
 ) -> dict[str, Any]:
     """One episode at a commanded +x speed (m/s); policy, or the fixed ``gait`` action.
 
-    The loop runs ``seconds`` of 100 Hz ticks: each tick hands the controller that tick's
-    (noisy) reading, which it adds to its decision window, deciding on its own clock.
-    Returns mean_speed (m/s), fell, fall_reason, cot, world_speed_x, seconds (walked),
-    and, with record, qpos [T, nq] per tick.
+    The loop runs ``seconds`` of 100 Hz ticks (whole decisions): each tick hands the
+    controller that tick's (noisy) reading, which it adds to its decision window, deciding
+    on its own clock. Returns mean_speed (m/s), fell, fall_reason, cot, world_speed_x,
+    seconds (walked), faults (the runtime's fault counts by kind, only those > 0), and,
+    with record, qpos [T, nq] per tick.
     """
     cfg = bundle.env_config
     rng = np.random.default_rng(seed)
@@ -225,6 +226,8 @@ def run_episode(
         ),
         "mass": mass,
         "seed": seed,
+        # vkhex.deploy.faults: readings the runtime held, by kind (all 0 when healthy)
+        "faults": {k: n for k, n in ctrl.faults.counts.items() if n},
     }
     if record:
         out["qpos"] = np.asarray(qpos)
