@@ -480,11 +480,7 @@ def test_policies_never_return_a_non_finite_action(bundles, kind):
     obs0 = export.random_observations(np.random.default_rng(5), 8, OBS_LAYOUT).astype(np.float64)
 
     @SETTINGS
-    @given(
-        st.lists(
-            st.tuples(st.integers(0, 7), st.integers(0, OBS_SIZE - 1), ANY), max_size=10
-        )
-    )
+    @given(st.lists(st.tuples(st.integers(0, 7), st.integers(0, OBS_SIZE - 1), ANY), max_size=10))
     def run(hits):
         obs = obs0.copy()
         for i, j, v in hits:
