@@ -20,6 +20,12 @@ action overall, and the best action of each family (the rhythmic gait nearest to
 action, ``vkhex.sim.rollout.nearest_gait``), with the paired difference of each family's
 best to the overall best and its standard error. "The optimum depends on speed" means
 the best family changes between speeds, each time by more than two standard errors.
+
+The defaults are the grid of the committed ``eval/results/gait_landscape.json`` (6 duties
+x 4 patterns x 2 step factors x 7 speeds, 4 seeds: 1056 rollouts of 10 s, 21 min on 2
+shared CPU cores); a GPU takes ``--seeds 8 --random_patterns 3 --step_factors 0.9 1.0
+1.1 1.2 --batch 4096``. ``--decision_cycles 1`` evaluates the same actions with one
+decision per gait cycle (a diagnostic of the decision window, see docs/hierarchy.md).
 """
 
 from __future__ import annotations
@@ -36,11 +42,11 @@ import numpy as np
 
 from vkhex.robot import gait
 from vkhex.sim import env as env_lib
-from vkhex.sim import rollout
+from vkhex.sim import rewards, rollout
 
 SPEEDS = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
-DUTIES = (0.15, 1 / 6, 0.25, 1 / 3, 0.42, 0.5, 0.55)
-STEP_FACTORS = (0.9, 1.0, 1.1, 1.2)
+DUTIES = (0.15, 1 / 6, 0.25, 1 / 3, 0.42, 0.5)
+STEP_FACTORS = (1.0, 1.15)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -52,13 +58,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--speeds", type=float, nargs="+", default=list(SPEEDS))
     p.add_argument("--duties", type=float, nargs="+", default=list(DUTIES))
     p.add_argument("--step_factors", type=float, nargs="+", default=list(STEP_FACTORS))
-    p.add_argument("--random_patterns", type=int, default=3)
+    p.add_argument("--random_patterns", type=int, default=1)
     p.add_argument("--pattern_seed", type=int, default=0)
-    p.add_argument("--seeds", type=int, default=8, help="randomized models per action")
+    p.add_argument("--seeds", type=int, default=4, help="randomized models per action")
     p.add_argument("--nominal", action="store_true", help="no randomization, noise, pushes")
-    p.add_argument("--batch", type=int, default=4096, help="rollouts per compiled call")
+    p.add_argument("--batch", type=int, default=512, help="rollouts per compiled call")
     p.add_argument("--quick", action="store_true", help="a tiny grid and 2 decisions (tests, CPU)")
     p.add_argument("--episode_steps", type=int, default=None, help="decisions (default env's)")
+    p.add_argument(
+        "--decision_cycles",
+        type=float,
+        default=None,
+        help="gait cycles per decision (default: the env's decision.cycles)",
+    )
     return p.parse_args(argv)
 
 
@@ -104,8 +116,9 @@ def grid(args: argparse.Namespace, params: gait.GaitParams) -> list[dict[str, An
 
 
 def make_run(env: env_lib.VkHexEnv, num_steps: int, randomize: bool):
-    """jitted (keys [B, 2], commands [B, 3], actions [B, 7]) -> per-rollout sums over the
-    decisions up to and including a fall: return, speed, power, decisions alive, fell."""
+    """jitted (keys [B, 2], commands [B, 3], actions [B, 7]) -> [B, 5 + len(TERMS)]
+    per-rollout sums over the decisions up to and including a fall: return, speed, power,
+    decisions alive, fell, and the return of each reward term (``rewards.TERMS`` order)."""
 
     def one(key, command, action):
         state = env.set_command(env.reset(key), command)
@@ -114,11 +127,15 @@ def make_run(env: env_lib.VkHexEnv, num_steps: int, randomize: bool):
             state, alive = carry
             nxt = env.step(state, action)
             w = alive.astype(jp.float32)
-            out = jp.stack([w * nxt.reward, w * nxt.metrics["speed"], w * nxt.metrics["power"], w])
+            terms = [nxt.metrics[f"reward/{k}"] for k in rewards.TERMS]
+            out = w * jp.stack(
+                [nxt.reward, nxt.metrics["speed"], nxt.metrics["power"], jp.ones(()), *terms]
+            )
             return (nxt, alive & (nxt.done < 0.5)), out
 
         (_, alive), sums = jax.lax.scan(body, (state, jp.ones((), bool)), None, num_steps)
-        return jp.concatenate([jp.sum(sums, axis=0), (~alive).astype(jp.float32)[None]])
+        sums = jp.sum(sums, axis=0)
+        return jp.concatenate([sums[:4], (~alive).astype(jp.float32)[None], sums[4:]])
 
     if not randomize:
         return jax.jit(jax.vmap(one))
@@ -166,6 +183,7 @@ def summarize_speed(rows: list[dict[str, Any]], speed: float) -> dict[str, Any]:
             "mean_speed": r["mean_speed"],
             "cot": r["cot"],
             "fell_fraction": r["fell_fraction"],
+            "terms_per_decision": r["terms_per_decision"],
             "below_best": diff,
             "below_best_se": se,
         }
@@ -193,6 +211,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     cfg = env_lib.default_config()
     cfg.initial_gait = "action"
     cfg.command.resample_seconds = None
+    if args.decision_cycles is not None:
+        cfg.decision.cycles = args.decision_cycles
     randomize = not args.nominal
     cfg.noise.enabled = cfg.push.enabled = cfg.randomization.enabled = randomize
     env = env_lib.VkHexEnv(cfg)
@@ -226,10 +246,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         res = np.asarray(run_fn(k, c, a))
         out.append(res[: batch - pad])
         print(f"  {min(start + batch, n)}/{n} rollouts, {time.time() - t0:.0f} s", flush=True)
-    res = np.concatenate(out).reshape(len(rows), n_seeds, 5)
+    res = np.concatenate(out).reshape(len(rows), n_seeds, 5 + len(rewards.TERMS))
     mass = float(np.sum(env.mj_model.body_mass))
     for r, per in zip(rows, res, strict=True):
-        ret, speed_sum, power_sum, alive, fell = per.T
+        ret, speed_sum, power_sum, alive, fell = per.T[:5]
+        r["terms_per_decision"] = {
+            k: float(np.mean(per[:, 5 + i]) / num_steps) for i, k in enumerate(rewards.TERMS)
+        }
         per_decision = ret / num_steps
         alive = np.maximum(alive, 1.0)
         v = speed_sum / alive
