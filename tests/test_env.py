@@ -356,3 +356,38 @@ def test_step_residual_reads_the_commanded_speed():
     duty, _ = gait_lib.RHYTHMIC_GAITS["tripod"]
     want = 0.5 * v * (1.0 - duty) * cfg.gait.cycle_time
     np.testing.assert_allclose(np.asarray(gs.touchdown)[:, 0], want, rtol=1e-4)
+
+
+def test_env_step_holds_non_finite_actions(wrapped, random_rollout):
+    """Property test (hypothesis) over wide and non-finite actions on the compiled,
+    randomized, batched step: the state, observation and reward stay finite, a NaN or
+    infinite entry is held at the previous action (fault/action counts it) and a huge
+    finite one is clipped to [-1, 1]."""
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    _, _, step = wrapped
+    state = random_rollout[0][-1]
+    entry = st.one_of(
+        st.sampled_from([np.nan, np.inf, -np.inf, 1e30, -1e30]),
+        st.floats(-3.0, 3.0, allow_nan=False),
+    )
+
+    @settings(max_examples=8, deadline=None, suppress_health_check=list(HealthCheck))
+    @given(st.lists(entry, min_size=BATCH * 7, max_size=BATCH * 7))
+    def run(values):
+        action = np.asarray(values, np.float32).reshape(BATCH, 7)
+        out = step(state, jp.asarray(action))
+        sim = out.pipeline_state
+        for leaf in jax.tree.leaves((sim.gait, sim.ctrl, sim.q_des, sim.last_action, out.obs)):
+            assert np.all(np.isfinite(np.asarray(leaf, float)))
+        assert np.all(np.isfinite(np.asarray(out.reward)))
+        bad = ~np.all(np.isfinite(action), axis=1)
+        np.testing.assert_array_equal(np.asarray(out.metrics["fault/action"]), bad)
+        prev = np.asarray(state.pipeline_state.last_action)
+        want = np.clip(np.where(np.isfinite(action), action, prev), -1.0, 1.0)
+        # An episode that ended on this step restarts (auto-reset) with the reset action.
+        live = np.asarray(out.done) == 0
+        np.testing.assert_allclose(np.asarray(sim.last_action)[live], want[live], atol=1e-6)
+
+    run()

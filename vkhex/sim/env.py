@@ -233,6 +233,7 @@ METRIC_KEYS: tuple[str, ...] = (
     "cot",
     "power",
     "joint_rmse",
+    "fault/action",
 )
 
 _TERMINATIONS = ("roll_pitch", "height", "link_ground", "self_collision")
@@ -471,7 +472,12 @@ class VkHexEnv(Env):
         # command.resample_seconds, unless set_command locked them.
         draw = self._draws_command(sim.step) & ~sim.command_locked
         final = jp.where(draw, self._sample_command(k_cmd), sim.command_final)
-        action = jp.clip(action, -1.0, 1.0)
+        # A non-finite action entry is held at the previous decision's value (counted in
+        # fault/action), so no NaN reaches the planner; the robot runtime does the same
+        # (vkhex.deploy.faults).
+        finite = jp.isfinite(action)
+        action_fault = ~jp.all(finite)
+        action = jp.clip(jp.where(finite, action, sim.last_action), -1.0, 1.0)
         if self._fixed_action is not None:
             action = action.at[:-1].set(self._fixed_action)
         first = sim.step == 0
@@ -551,6 +557,7 @@ class VkHexEnv(Env):
         metrics.update({f"term/{k}": v.astype(jp.float32) for k, v in terms.items()})
         metrics["term/fell"] = fell.astype(jp.float32)
         metrics["term/nan"] = nan.astype(jp.float32)
+        metrics["fault/action"] = action_fault.astype(jp.float32)
         metrics["speed"] = jp.dot(v_mean[:2], gait.heading(command))
         metrics["speed_error"] = jp.linalg.norm(command - v_mean)
         metrics["cot"] = rewards.cost_of_transport(power, mass, speed, _GRAVITY, rc.cot_speed_guard)
