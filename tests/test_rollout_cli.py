@@ -318,6 +318,22 @@ def test_decision_rewards_sit_on_the_last_or_fall_tick():
     assert rows[1]["return/a"] + rows[1]["return/b"] == pytest.approx(30.0)
 
 
+def test_nan_action_rows_are_policy_rollouts():
+    """With a policy, a NaN row of ``actions`` runs the policy and a finite row its fixed
+    action, in one batch."""
+    env = _ToyEnv()
+    run = rollout.make_rollout(env, lambda obs: jp.full(7, 0.25) + obs[0], 2)
+    commands = jp.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    actions = jp.array([[jp.nan] * 7, [jp.nan] * 7, [-0.5] * 7])
+    traj = jax.tree.map(np.asarray, run(rollout.rollout_keys(0, 3), commands, actions))
+    np.testing.assert_allclose(traj["action"][:, 0], 0.25)
+    np.testing.assert_allclose(traj["action"][:, 1], 1.25)
+    np.testing.assert_allclose(traj["action"][:, 2], -0.5)
+    fixed_only = rollout.make_rollout(env, None, 2)
+    with pytest.raises(ValueError):
+        fixed_only(rollout.rollout_keys(0, 3), commands)
+
+
 def test_make_rollout_matches_a_loop_over_step_trace():
     """make_rollout's tick trajectory = a plain Python loop of the jitted env.step_trace from
     the same keys: the same keys, per-tick fields equal, each decision's reward on its

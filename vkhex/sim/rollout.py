@@ -14,7 +14,7 @@ the action held, ``env.dt`` s); a rollout is a whole number of decisions
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import jax
@@ -106,7 +106,9 @@ def make_rollout(
 
     actions: optional [B, 7] fixed open-loop action per rollout; when given it
     replaces ``policy`` (which may then be None), so one compiled function serves
-    a whole speed sweep. randomize: each rollout runs on its own Table 3 model
+    a whole speed sweep. With a policy, a row of NaN in ``actions`` is a rollout of the
+    policy: the policy and fixed gaits then share one batch and one compilation
+    (``sweep_many``). randomize: each rollout runs on its own Table 3 model
     drawn by ``env.randomization_fn`` from its key (Brax's
     ``DomainRandomizationVmapWrapper`` pattern: the env's step reads ``env.sys``,
     which is swapped for the per-rollout model while tracing). The env's config
@@ -118,9 +120,12 @@ def make_rollout(
     ticks = env.ticks_per_step
 
     def act(obs: jax.Array, fixed: jax.Array | None, params: Any) -> jax.Array:
-        if fixed is not None:
+        if fixed is not None and policy is None:
             return fixed
-        return policy(obs) if params is None else policy(params, obs)
+        learned = policy(obs) if params is None else policy(params, obs)
+        if fixed is None:
+            return learned
+        return jp.where(jp.any(jp.isnan(fixed)), learned, fixed)
 
     def one(key: jax.Array, command: jax.Array, fixed: jax.Array | None, params: Any):
         state = env.set_command(env.reset(key), command)
@@ -381,31 +386,68 @@ def sweep_actions(
     speed's index, so adding a speed does not change the others). Returns one row
     per speed: cmd (m/s) plus ``aggregate`` figures over its seeds.
     """
-    rows: list[dict[str, Any]] = []
+    rows = sweep_many(
+        env, run, speeds, {"actions": action_for}, seeds=seeds, warmup_seconds=warmup_seconds
+    )
+    return rows["actions"]
+
+
+def sweep_many(
+    env: VkHexEnv,
+    run: Rollout,
+    speeds: Sequence[float],
+    entries: Mapping[str, Callable[[float], jax.Array] | None],
+    *,
+    seeds: Sequence[int] = (0,),
+    warmup_seconds: float = 2.0,
+    params: Any = None,
+) -> dict[str, list[dict[str, Any]]]:
+    """Several fixed gaits and / or the policy at many commanded speeds (+x), all in one
+    ``run`` call (one compilation for all of them).
+
+    entries: name -> action_for(v), the [7] fixed action at speed v (a ValueError skips
+    the speed: its row says why under ``skipped``), or None for the policy of ``run``
+    (then ``make_rollout(env, policy, ...)``; its rollouts get NaN rows of ``actions``).
+    Rollout (speed i, seed s) of every entry gets the key ``PRNGKey(s)`` folded with i,
+    so with ``randomize`` every entry meets the same model at a given speed and seed,
+    and adding a speed does not change the others. params: passed to ``run`` (see
+    ``make_rollout``). Returns {name: one row per speed}: cmd (m/s), num_rollouts and
+    ``aggregate`` figures over its seeds.
+    """
+    out: dict[str, list[dict[str, Any]]] = {}
     keys, commands, actions, owner = [], [], [], []
-    for i, v in enumerate(speeds):
-        try:
-            action = action_for(float(v))
-        except ValueError as e:
-            rows.append({"cmd": float(v), "skipped": str(e)})
-            continue
-        rows.append({"cmd": float(v)})
-        for s in seeds:
-            keys.append(jax.random.fold_in(jax.random.PRNGKey(s), i))
-            commands.append(jp.array([v, 0.0, 0.0], jp.float32))
-            actions.append(jp.asarray(action, jp.float32))
-            owner.append(len(rows) - 1)
+    any_fixed = False
+    for name, action_for in entries.items():
+        rows = out[name] = []
+        for i, v in enumerate(speeds):
+            if action_for is None:
+                action = jp.full((env.action_size,), jp.nan, jp.float32)
+            else:
+                try:
+                    action = jp.asarray(action_for(float(v)), jp.float32)
+                except ValueError as e:
+                    rows.append({"cmd": float(v), "skipped": str(e)})
+                    continue
+                any_fixed = True
+            rows.append({"cmd": float(v)})
+            for s in seeds:
+                keys.append(jax.random.fold_in(jax.random.PRNGKey(s), i))
+                commands.append(jp.array([v, 0.0, 0.0], jp.float32))
+                actions.append(action)
+                owner.append((name, len(rows) - 1))
     if not keys:
-        return rows
-    traj = jax.tree.map(np.asarray, run(jp.stack(keys), jp.stack(commands), jp.stack(actions)))
+        return out
+    fixed = jp.stack(actions) if any_fixed else None
+    traj = jax.tree.map(np.asarray, run(jp.stack(keys), jp.stack(commands), fixed, params=params))
     warmup = warmup_ticks(env, warmup_seconds, traj["done"].shape[0])
     per = summarize(traj, float(np.sum(env.mj_model.body_mass)), env.tick_dt, warmup)
-    for r, row in enumerate(rows):
-        mine = [p for p, o in zip(per, owner, strict=True) if o == r]
-        if mine:
-            row.update(aggregate(mine))
-            row["num_rollouts"] = len(mine)
-    return rows
+    for name, rows in out.items():
+        for r, row in enumerate(rows):
+            mine = [p for p, o in zip(per, owner, strict=True) if o == (name, r)]
+            if mine:
+                row.update(aggregate(mine))
+                row["num_rollouts"] = len(mine)
+    return out
 
 
 def tracks(row: dict[str, Any], tolerance: float) -> bool:
@@ -449,18 +491,16 @@ def sweep_policy(
     params: passed to ``run`` (see ``make_rollout``). Returns one row per speed: cmd
     (m/s), num_rollouts and ``aggregate`` figures.
     """
-    keys = [jax.random.fold_in(jax.random.PRNGKey(s), i) for i in range(len(speeds)) for s in seeds]
-    commands = [jp.array([v, 0.0, 0.0], jp.float32) for v in speeds for _ in seeds]
-    traj = jax.tree.map(np.asarray, run(jp.stack(keys), jp.stack(commands), params=params))
-    warmup = warmup_ticks(env, warmup_seconds, traj["done"].shape[0])
-    per = summarize(traj, float(np.sum(env.mj_model.body_mass)), env.tick_dt, warmup)
-    n = len(seeds)
-    rows = []
-    for i, v in enumerate(speeds):
-        row: dict[str, Any] = {"cmd": float(v), **aggregate(per[i * n : (i + 1) * n])}
-        row["num_rollouts"] = n
-        rows.append(row)
-    return rows
+    rows = sweep_many(
+        env,
+        run,
+        speeds,
+        {"policy": None},
+        seeds=seeds,
+        warmup_seconds=warmup_seconds,
+        params=params,
+    )
+    return rows["policy"]
 
 
 def speed_status(row: dict[str, Any], tolerance: float = 0.15) -> str:
