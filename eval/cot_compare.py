@@ -165,6 +165,57 @@ def lowest_cot(results: dict[str, list[dict[str, Any]]], speeds: Sequence[float]
     return out
 
 
+def _row_at(rows: Sequence[dict[str, Any]], v: float) -> dict[str, Any] | None:
+    return next((r for r in rows if abs(r["cmd"] - v) < 1e-9), None)
+
+
+def policy_vs_gaits(
+    results: dict[str, list[dict[str, Any]]], speeds: Sequence[float], policy: str = POLICY
+) -> list[dict[str, Any]]:
+    """Per speed: the policy's CoT against every rhythmic gait's (issue 12 item 4's test).
+
+    results: {name: sweep rows with "status"} (``run_one``'s rows), ``policy`` among them.
+    Per speed v: cmd; entries {name: {cot, cot_sd, mean_speed, status}}; tracking, the
+    rhythmic gaits with status "ok" and a CoT; best_gait and best_cot, the lowest of
+    them (None if none tracks); ratio, the policy's mean CoT over best_cot; at_or_below:
+    the policy tracks (status "ok") and its mean CoT is at or below the mean CoT of
+    every rhythmic gait that tracks (True when it tracks and no rhythmic gait does).
+    """
+    out = []
+    for v in speeds:
+        entries = {}
+        for name, rows in results.items():
+            r = _row_at(rows, v)
+            if r is None:
+                continue
+            entries[name] = {
+                "cot": r.get("cot"),
+                "cot_sd": r.get("cot_sd"),
+                "mean_speed": r.get("mean_speed"),
+                "status": r["status"],
+            }
+        mine = entries.get(policy, {"cot": None, "status": "not_run"})
+        tracking = {
+            n: e["cot"]
+            for n, e in entries.items()
+            if n != policy and e["status"] == "ok" and e["cot"] is not None
+        }
+        best = min(tracking, key=tracking.get) if tracking else None
+        ok = mine["status"] == "ok" and mine["cot"] is not None
+        out.append(
+            {
+                "cmd": float(v),
+                "entries": entries,
+                "tracking": sorted(tracking),
+                "best_gait": best,
+                "best_cot": tracking.get(best),
+                "ratio": mine["cot"] / tracking[best] if ok and best else None,
+                "at_or_below": ok and all(mine["cot"] <= c for c in tracking.values()),
+            }
+        )
+    return out
+
+
 def plot(results: dict[str, list[dict[str, Any]]], path: str | pathlib.Path, title: str) -> None:
     """(a) mean CoT ± S.D. and (b) its S.D. vs commanded speed; "ok" speeds only."""
     import matplotlib

@@ -77,12 +77,14 @@ def ramp_config(
     top: float,
     ramp_seconds: float,
     randomize: bool,
+    initial_gait: str | None = None,
 ) -> ml_collections.ConfigDict:
-    """A run's env config with a vx ramp start -> top m/s over ramp_seconds, vy = 0."""
+    """A run's env config with a vx ramp start -> top m/s over ramp_seconds, vy = 0
+    (initial_gait: see ``vkhex.sim.rollout.eval_config``; default the run's)."""
     if isinstance(env_config, ml_collections.ConfigDict):
         env_config = env_config.to_dict()
     base = ml_collections.ConfigDict(env_config)
-    cfg = rollout.eval_config(randomize, base=base)
+    cfg = rollout.eval_config(randomize, initial_gait=initial_gait, base=base)
     cfg.command.mode = "ramp"
     cfg.command.vx_range = type(cfg.command.vx_range)((start, top))
     cfg.command.vy_range = type(cfg.command.vy_range)((0.0, 0.0))

@@ -164,6 +164,17 @@ def decision_seconds(record: dict[str, Any]) -> float | None:
     return env_lib.decision_ticks(env) * float(env["ctrl_dt"])
 
 
+def priors(record: dict[str, Any]) -> list[str]:
+    """The hand-gait priors a run's config record uses (empty: learned from scratch):
+    ``env.gait.offset_prior``, ``env.gait.step_residual``, ``agent.actor_prior_weight``."""
+    gait_cfg = (record.get("env") or {}).get("gait") or {}
+    agent = record.get("agent") or {}
+    out = [f"gait.{k}" for k in ("offset_prior", "step_residual") if gait_cfg.get(k) is not None]
+    if (agent.get("actor_prior_weight") or 0.0) > 0.0:
+        out.append("agent.actor_prior_weight")
+    return out
+
+
 def load_run(run_dir: str | pathlib.Path, percent: float, final_window: int) -> dict[str, Any]:
     """Curve and summary of one run directory, labelled "algorithm (preset)"; with the
     run's env config, episode lengths also in seconds (``curve["episode_seconds"]``)."""
@@ -176,11 +187,137 @@ def load_run(run_dir: str | pathlib.Path, percent: float, final_window: int) -> 
         "run_dir": str(run_dir),
         "algorithm": record.get("algorithm"),
         "preset": record.get("preset"),
+        "seed": (record.get("agent") or {}).get("seed"),
+        "priors": priors(record),
         "decision_seconds": step_s,
         "label": f"{record.get('algorithm', '?')} ({record.get('preset', '?')})",
         "curve": c,
         "summary": summarize_curve(c, percent, final_window),
     }
+
+
+def mean_band(
+    xs: Sequence[Sequence[float]], ys: Sequence[Sequence[float]]
+) -> dict[str, list[float]]:
+    """Mean and S.D. over runs of curves y(x) sampled at different x.
+
+    The grid is every run's x inside the range all runs cover, [max of the first x, min
+    of the last x]; each curve is linearly interpolated onto it. S.D. is the sample one
+    (ddof = 1; 0 for a single run). Returns {x, mean, sd} (empty lists when the ranges do
+    not overlap or a run has no point).
+    """
+    pairs = zip(xs, ys, strict=True)
+    curves = [(np.asarray(x, np.float64), np.asarray(y, np.float64)) for x, y in pairs]
+    if not curves or any(x.size == 0 for x, _ in curves):
+        return {"x": [], "mean": [], "sd": []}
+    lo, hi = max(x[0] for x, _ in curves), min(x[-1] for x, _ in curves)
+    grid = np.unique(np.concatenate([x[(x >= lo) & (x <= hi)] for x, _ in curves]))
+    if grid.size == 0:
+        return {"x": [], "mean": [], "sd": []}
+    at = np.stack([np.interp(grid, x, y) for x, y in curves])
+    sd = np.std(at, axis=0, ddof=1) if len(curves) > 1 else np.zeros(grid.size)
+    return {"x": grid.tolist(), "mean": np.mean(at, axis=0).tolist(), "sd": sd.tolist()}
+
+
+def _mean_sd(values: Sequence[float]) -> dict[str, float | None]:
+    v = np.asarray([x for x in values if x is not None], np.float64)
+    if v.size == 0:
+        return {"mean": None, "sd": None, "n": 0}
+    sd = float(np.std(v, ddof=1)) if v.size > 1 else 0.0
+    return {"mean": float(np.mean(v)), "sd": sd, "n": int(v.size)}
+
+
+def group_by_algorithm(
+    runs: Sequence[dict[str, Any]],
+    algorithms: Sequence[str] = experiment.ALGORITHMS,
+    num_seeds: int = 3,
+) -> dict[str, Any]:
+    """``load_run`` results grouped by algorithm: Fig. 8 as mean +- S.D. over seeds.
+
+    Per algorithm: run_dirs, seeds (distinct, from each run's agent config), presets,
+    priors (``priors``, union over its runs), by_steps and by_wall (``mean_band`` of the
+    evaluation return vs env steps and vs training wall seconds; by_wall over the runs
+    whose wall time is known), first_return / final_return / final_step /
+    final_wall_seconds as {mean, sd, n} over runs, improved (mean final return above
+    mean first return). missing: the wanted ``algorithms`` with no run, and
+    {algorithm: seeds short of ``num_seeds``}.
+    """
+    groups: dict[str, Any] = {}
+    for algo in dict.fromkeys(r["algorithm"] for r in runs):
+        mine = [r for r in runs if r["algorithm"] == algo]
+        steps = [r["curve"]["steps"] for r in mine]
+        ret = [r["curve"]["episode_reward"] for r in mine]
+        timed = [r for r in mine if r["curve"]["steps"] and None not in r["curve"]["wall_seconds"]]
+        summaries = [r["summary"] for r in mine]
+        first = _mean_sd([s["first_return"] for s in summaries])
+        final = _mean_sd([s["final_return"] for s in summaries])
+        groups[algo] = {
+            "run_dirs": [r["run_dir"] for r in mine],
+            "seeds": sorted({r.get("seed") for r in mine if r.get("seed") is not None}),
+            "presets": sorted({str(r.get("preset")) for r in mine}),
+            "priors": sorted({p for r in mine for p in r.get("priors", [])}),
+            "by_steps": mean_band(steps, ret),
+            "by_wall": mean_band(
+                [r["curve"]["wall_seconds"] for r in timed],
+                [r["curve"]["episode_reward"] for r in timed],
+            ),
+            "num_timed": len(timed),
+            "first_return": first,
+            "final_return": final,
+            "final_step": _mean_sd([s["final_step"] for s in summaries]),
+            "final_wall_seconds": _mean_sd([s["final_wall_seconds"] for s in summaries]),
+            "improved": bool(
+                first["mean"] is not None
+                and final["mean"] is not None
+                and final["mean"] > first["mean"]
+            ),
+        }
+    short = {
+        a: num_seeds - len(g["seeds"] or g["run_dirs"])
+        for a, g in groups.items()
+        if len(g["seeds"] or g["run_dirs"]) < num_seeds
+    }
+    short.update({a: num_seeds for a in algorithms if a not in groups})
+    return {
+        "num_seeds": num_seeds,
+        "algorithms": groups,
+        "missing": {
+            "algorithms": [a for a in algorithms if a not in groups],
+            "seeds": short,
+        },
+    }
+
+
+def plot_groups(grouped: dict[str, Any], path: str | pathlib.Path, title: str = "") -> None:
+    """Fig. 8 per algorithm: mean evaluation return +- S.D. over seeds vs env steps (a) and
+    vs training wall seconds (b)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_s, ax_w) = plt.subplots(1, 2, figsize=(11.0, 4.0), dpi=100)
+    for algo, g in grouped["algorithms"].items():
+        label = f"{algo} ({len(g['seeds'] or g['run_dirs'])} seeds)"
+        color = None
+        for ax, key in ((ax_s, "by_steps"), (ax_w, "by_wall")):
+            band = g[key]
+            if not band["x"]:
+                continue
+            x, m, sd = (np.asarray(band[k]) for k in ("x", "mean", "sd"))
+            (line,) = ax.plot(x, m, "-", color=color, label=label)
+            color = line.get_color()
+            ax.fill_between(x, m - sd, m + sd, color=color, alpha=0.2)
+    ax_s.set_xlabel("env steps")
+    ax_w.set_xlabel("training wall time (s)")
+    for ax in (ax_s, ax_w):
+        ax.set_ylabel("evaluation return (mean +- S.D. over seeds)")
+    ax_s.legend(fontsize="small")
+    ax_s.set_title(("(a) " + title).strip(), fontsize="medium")
+    ax_w.set_title("(b) vs wall time", fontsize="medium")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
 
 
 def _unique_labels(runs: list[dict[str, Any]]) -> None:

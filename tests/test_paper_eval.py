@@ -185,6 +185,36 @@ def test_learning_curves_synthetic(tmp_path):
     assert c["summary"]["num_evals"] == 1 and c["summary"]["steps_to_percent"] is None
 
 
+def test_mean_band_and_groups(tmp_path):
+    band = learning_curves.mean_band([[0, 10, 20], [5, 15, 30]], [[0, 10, 20], [1, 2, 3]])
+    # The range both runs cover, at every x of either run inside it.
+    assert band["x"] == [5, 10, 15, 20]
+    a, b = np.array([5, 10, 15, 20.0]), np.interp([5, 10, 15, 20], [5, 15, 30], [1, 2, 3])
+    np.testing.assert_allclose(band["mean"], (a + b) / 2)
+    np.testing.assert_allclose(band["sd"], np.std([a, b], axis=0, ddof=1))
+    assert learning_curves.mean_band([[0, 1]], [[2, 4]])["sd"] == [0.0, 0.0]
+    assert learning_curves.mean_band([[0, 1], [2, 3]], [[0, 0], [0, 0]])["x"] == []
+    for seed in (0, 1):
+        d = tmp_path / f"sac{seed}"
+        _write_run(d, "sac", OFFPOLICY_ROWS)
+        record = json.loads((d / "config.json").read_text())
+        record["agent"] = {"seed": seed, "actor_prior_weight": 0.5 * seed}
+        (d / "config.json").write_text(json.dumps(record))
+    runs = [learning_curves.load_run(tmp_path / f"sac{s}", 90.0, 3) for s in (0, 1)]
+    assert [r["seed"] for r in runs] == [0, 1]
+    assert runs[0]["priors"] == [] and runs[1]["priors"] == ["agent.actor_prior_weight"]
+    g = learning_curves.group_by_algorithm(runs, ("sac", "ppo"), num_seeds=3)
+    sac = g["algorithms"]["sac"]
+    assert sac["seeds"] == [0, 1] and sac["priors"] == ["agent.actor_prior_weight"]
+    assert sac["by_steps"]["x"] == [0, 1000, 2000, 3000, 4000]
+    assert sac["by_steps"]["sd"] == [0.0] * 5 and sac["improved"]
+    assert sac["final_return"]["mean"] == pytest.approx(np.mean([30.0, 40.0, 44.0]))
+    assert sac["num_timed"] == 2 and sac["by_wall"]["x"][-1] == pytest.approx(7.5)
+    assert g["missing"] == {"algorithms": ["ppo"], "seeds": {"sac": 1, "ppo": 3}}
+    learning_curves.plot_groups(g, tmp_path / "g.png")
+    assert (tmp_path / "g.png").stat().st_size > 10_000
+
+
 def test_learning_curves_train_mode(tmp_path, monkeypatch):
     calls = []
 
@@ -234,6 +264,27 @@ def test_parse_speeds_and_lowest():
     }
     best = cot_compare.lowest_cot(results, [0.1, 0.2])
     assert [(b["gait"], b["cot"]) for b in best] == [("rl", 1.0), ("tripod", 3.0)]
+
+
+def test_policy_vs_gaits():
+    def row(cmd, cot, status):
+        return {"cmd": cmd, "cot": cot, "cot_sd": 0.1, "mean_speed": cmd, "status": status}
+
+    results = {
+        "rl": [row(0.1, 2.0, "ok"), row(0.2, 2.0, "ok"), row(0.3, 1.0, "fell")],
+        "tripod": [row(0.1, 3.0, "ok"), row(0.2, 1.5, "ok"), row(0.3, 2.0, "ok")],
+        "wave": [row(0.1, 1.0, "speed_error"), row(0.2, 2.5, "ok"), row(0.3, 3.0, "ok")],
+        "quadruped": [row(0.1, None, "step_too_long"), row(0.2, 1.0, "fell")],
+    }
+    got = cot_compare.policy_vs_gaits(results, [0.1, 0.2, 0.3, 0.4])
+    assert [g["at_or_below"] for g in got] == [True, False, False, False]
+    assert [g["best_gait"] for g in got] == ["tripod", "tripod", "tripod", None]
+    assert got[0]["tracking"] == ["tripod"] and got[1]["tracking"] == ["tripod", "wave"]
+    assert got[0]["ratio"] == pytest.approx(2.0 / 3.0) and got[2]["ratio"] is None
+    assert got[3]["entries"] == {} and got[0]["entries"]["wave"]["status"] == "speed_error"
+    # The policy alone tracks: at or below every rhythmic gait that tracks (none).
+    alone = cot_compare.policy_vs_gaits({"rl": [row(0.1, 9.0, "ok")]}, [0.1])
+    assert alone[0]["at_or_below"] is True and alone[0]["best_gait"] is None
 
 
 def test_speed_status():
@@ -346,6 +397,9 @@ def test_ramp_config_keeps_run_config():
     assert run_cfg.command.mode == "constant"  # the run's config is not modified
     rand = gait_transition.ramp_config(run_cfg, 0.05, 0.6, 6.0, randomize=True)
     assert rand.noise.enabled and rand.push.enabled and rand.randomization.enabled
+    assert rand.initial_gait == run_cfg.initial_gait
+    acting = gait_transition.ramp_config(run_cfg, 0.0, 0.6, 6.0, False, initial_gait="action")
+    assert acting.initial_gait == "action"
 
 
 @pytest.mark.parametrize("cli", [learning_curves, cot_compare, gait_transition])

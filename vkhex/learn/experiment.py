@@ -254,7 +254,8 @@ def apply_overrides(
 
 
 # --------------------------------------------------------------------- run directory
-def _git_commit() -> str | None:
+def git_commit() -> str | None:
+    """HEAD of the source tree's git checkout (None outside one)."""
     try:
         out = subprocess.run(
             ["git", "rev-parse", "HEAD"],
@@ -268,7 +269,8 @@ def _git_commit() -> str | None:
         return None
 
 
-def _versions() -> dict[str, str]:
+def versions() -> dict[str, str]:
+    """Library versions, Python and the first JAX device's kind."""
     import brax
     import flax
     import jax
@@ -294,7 +296,7 @@ def default_run_dir(algorithm: str) -> pathlib.Path:
 def write_config(run_dir: pathlib.Path, record: dict[str, Any]) -> None:
     """RUN_DIR/config.json (written atomically) with the library versions and git commit."""
     run_dir.mkdir(parents=True, exist_ok=True)
-    record = {**record, "versions": _versions(), "git_commit": _git_commit()}
+    record = {**record, "versions": versions(), "git_commit": git_commit()}
     rundir.write_json_atomic(run_dir / "config.json", record)
 
 
