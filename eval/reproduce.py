@@ -146,8 +146,10 @@ def condition_config(env_config: dict[str, Any], name: str) -> Any:
     """The run's env config under condition ``name``, constant command, initial gait "action"."""
     import ml_collections
 
+    from vkhex.sim import env as env_lib
+
     c = CONDITIONS[name]
-    base = ml_collections.ConfigDict(env_config)
+    base = env_lib.complete_config(ml_collections.ConfigDict(env_config))
     base.command.mode = "constant"
     cfg = rollout.eval_config(False, initial_gait="action", base=base)
     cfg.randomization.enabled = c.randomization
@@ -200,6 +202,8 @@ def measure_condition(
         "push_max_force": float(cfg.push.max_force),
         "warmup_seconds": warmup * env.tick_dt,
         "window_seconds": (ticks - warmup) * env.tick_dt,
+        "cycle_time": float(env.config.gait.cycle_time),
+        "decision_seconds": env.dt,
         "rows": rows,
         "wall_seconds": time.perf_counter() - t0,
     }
@@ -348,7 +352,8 @@ def measure(
             "seeds": list(range(s.repeats)),
             "gaits": list(GAITS),
             "rhythmic_duty": {g: gait.RHYTHMIC_GAITS[g][0] for g in GAITS},
-            "cycle_time": float(record["env"]["gait"]["cycle_time"]),
+            "cycle_time": first["cycle_time"],
+            "decision_seconds": first["decision_seconds"],
             "warmup_seconds_actual": first["warmup_seconds"],
             "window_seconds": first["window_seconds"],
         },
@@ -555,7 +560,8 @@ def plot_duty(results: dict[str, Any], path: pathlib.Path) -> None:
         ax.axhline(p, color=colors.get(g, "grey"), ls="--", lw=0.8, label=f"{g} ({p:.2f})")
     const = [d for d in duty["constant"] if d["duty"] is not None]
     if const:
-        ax.plot([d["cmd"] for d in const], [d["duty"] for d in const], "ko-", label="constant")
+        x, y = [d["cmd"] for d in const], [d["duty"] for d in const]
+        ax.plot(x, y, "ko-", label="constant command, nominal")
     for g in GAITS:
         mine = [d for d in duty["ramp"] if d["nearest_gait"] == g]
         if mine:
@@ -593,7 +599,8 @@ def write_figures(results: dict[str, Any], out: pathlib.Path) -> dict[str, str]:
         cot_compare.plot(with_status, out / FIGURES[key], title)
         figures[key] = FIGURES[key]
     if results["learning"]["algorithms"]:
-        learning_curves.plot_groups(results["learning"], out / FIGURES["learning_curves"])
+        path = out / FIGURES["learning_curves"]
+        learning_curves.plot_groups(results["learning"], path, "Fig. 8, vs env steps")
         figures["learning_curves"] = FIGURES["learning_curves"]
     return figures
 
@@ -690,8 +697,8 @@ def _tracking(r: dict[str, Any]) -> list[str]:
         f"Policy at a constant command (+x), {s['repeats']} repeat(s) per speed (seeds "
         f"{_speeds(s['seeds'])}); speed, duty and CoT over {_f(s['window_seconds'], '.2f')} s "
         f"({s['periods']} gait cycles) after a {_f(s['warmup_seconds_actual'], '.2f')} s "
-        f"warm-up. Tracks: mean speed within {_f(s['tolerance'] * 100, 'g')} % of the command "
-        "and no repeat fell.",
+        f"warm-up; the policy decides every {_f(s['decision_seconds'], 'g')} s. Tracks: mean "
+        f"speed within {_f(s['tolerance'] * 100, 'g')} % of the command and no repeat fell.",
     ]
     for mode, t in r["tracking"].items():
         out += [
@@ -891,12 +898,21 @@ def _learning(r: dict[str, Any]) -> list[str]:
 def render(results: dict[str, Any]) -> str:
     """report.md from results.json's content (no other source of numbers)."""
     run, m, w = results["run"], results["machine"], results["wall_seconds"]
+    curves = results["learning_curves"]["runs"]
+    trained = next((x["summary"] for x in curves if x["run_dir"] == run["run_dir"]), None)
     lines = [
         "# vkhex reproduction report",
         "",
         f"Policy `{run['run_dir']}`: {run['algorithm']}, preset {run['preset']}, seed "
-        f"{run['seed']}, checkpoint step {run['checkpoint_step']}, hand-gait priors: "
-        f"{', '.join(run['priors']) or 'none'}; trained on {run['trained_on'] or 'unknown'}.",
+        f"{run['seed']}, {run['num_envs']} envs, checkpoint step {run['checkpoint_step']}, "
+        f"hand-gait priors: {', '.join(run['priors']) or 'none'}; trained on "
+        f"{run['trained_on'] or 'unknown'}"
+        + (
+            f" (metrics: {trained['final_step']} env steps in "
+            f"{_f(trained['final_wall_seconds'], '.0f')} s of training)."
+            if trained
+            else "."
+        ),
     ]
     if results["quick"]:
         lines += [
@@ -914,8 +930,8 @@ def render(results: dict[str, Any]) -> str:
         f"({m['num_devices']} device(s)), {m['cpu_count']} CPUs, {m['platform']}; jax "
         f"{m['versions']['jax']}, mujoco {m['versions']['mujoco']}; source "
         f"{m['git_commit'] or 'unknown'}",
-        "- wall times (s, compilation included): "
-        + ", ".join(f"{k} {_f(v, '.0f')}" for k, v in w.items()),
+        f"- wall times (s, compilation included; {results['jobs']} section(s) at a time, so "
+        "they overlap): " + ", ".join(f"{k} {_f(v, '.0f')}" for k, v in w.items()),
     ]
     sections = (
         ("Tracking (issue 12 item 3)", _tracking),
