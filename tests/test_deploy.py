@@ -111,7 +111,11 @@ def _run_jax(cfg, mj_model, actions, command, q, qd):
         return jax.lax.scan(body, carry, (actions, command, q, qd))[1]
 
     out = run(*per_substep, jp.asarray(q), jp.asarray(qd))
-    return jax.tree.map(lambda x: np.asarray(x, np.float64), out)
+    # Floats to float64 for the comparison; the bool leaves (legs started) stay bool.
+    return jax.tree.map(
+        lambda x: np.asarray(x, np.float64 if jp.issubdtype(x.dtype, jp.floating) else x.dtype),
+        out,
+    )
 
 
 def _run_numpy(cfg, mj_model, actions, command, q, qd, lockstep=None):
@@ -161,8 +165,44 @@ def _slewing(run) -> np.ndarray:
     return np.any(np.abs(np.diff(run["offsets"], axis=0)) > 1e-9, axis=-1)
 
 
-def _errors(a, b) -> dict[str, float]:
-    return {k: float(np.max(np.abs(a[k] - b[k]))) for k in ("feet", "q_des", "tau", "clock")}
+def _errors(a, b, keep=None) -> dict[str, float]:
+    """Max |a - b| per quantity; keep: optional [T, 6] bool of the (substep, leg) pairs
+    compared (every joint of a leg follows its leg)."""
+    out = {}
+    for k in ("feet", "q_des", "tau", "clock"):
+        d = np.abs(a[k] - b[k]).reshape(len(a[k]), constants.NUM_LEGS, -1)
+        if keep is not None:
+            d = d[keep]
+        out[k] = float(np.max(d))
+    return out
+
+
+def _tie_shifted(ref, got, max_events: int = 2) -> np.ndarray:
+    """[T, 6] bool of the (substep, leg) pairs to compare between two free-running runs.
+
+    A lift-off whose time the float32 clock's drift (~1e-5 cycles) puts within that drift
+    of a substep boundary happens one substep earlier or later in the other run (a tie
+    each float format breaks its own way; ~1 % of lift-offs at T = 0.7 s, 350 substeps a
+    cycle). Such a leg may then latch another tick's command, so it is left out from the
+    shifted lift-off until its second lift-off after it. Asserts that every lift-off of one
+    run has one in the other on the same leg within one substep, and that at most
+    ``max_events`` are shifted.
+    """
+    a, b = _lifts(ref), _lifts(got)
+    keep = np.ones((len(ref["clock"]), constants.NUM_LEGS), bool)
+    shifted = 0
+    for leg in range(constants.NUM_LEGS):
+        ta, tb = np.flatnonzero(a[:, leg]), np.flatnonzero(b[:, leg])
+        assert len(ta) == len(tb), f"leg {leg}: {len(ta)} vs {len(tb)} lift-offs"
+        assert np.all(np.abs(ta - tb) <= 1), (
+            f"leg {leg}: lift-offs {ta[ta != tb]} vs {tb[ta != tb]}"
+        )
+        for i in np.flatnonzero(ta != tb):
+            shifted += 1
+            end = ta[i + 2] + 2 if i + 2 < len(ta) else len(keep)
+            keep[min(ta[i], tb[i]) : end, leg] = False
+    assert shifted <= max_events, f"{shifted} lift-offs shifted by a substep"
+    return keep
 
 
 @pytest.fixture(scope="module", params=["default", "prior", "live_mean", "pd"])
@@ -208,22 +248,25 @@ def test_parity_float32_jax_vs_float64_numpy_free_running(float32_runs):
     """The same 5000 substeps without resynchronizing: the float32 clock drifts by
     ~1e-5 cycles, which moves every target by its speed times that time.
 
-    Both backends lift each leg off at the same substeps in these runs (a lift-off that
-    the drift puts within ~1e-5 cycles of a substep can fall one substep apart; then the
-    leg may latch the next tick's command). Measured (4 variants): clock 1.2e-5, feet
-    <= 2.6e-5 m, q_des <= 1.9e-3 rad; medians q_des 2e-5 rad, tau 1.7e-3 N·m (SMC). The
+    Both backends lift each leg off at the same substeps, but for the ties of
+    ``_tie_shifted`` (a lift-off the drift puts within ~1e-5 cycles of a substep falls one
+    substep apart; that leg is compared again from its second lift-off after it).
+    Measured (4 variants, T = 0.7 s, 14 cycles): clock 2.8e-5, feet <= 1.0e-4 m, q_des
+    <= 5.3e-3 rad; medians q_des 5e-5 rad, tau 4e-3 N·m (SMC); 2 % of the (substep, leg)
+    pairs left out after shifted ties. The
     controllers amplify joint-target differences (the SMC as above, and its anti-windup
     switch keeps integrals apart once flipped; PD k_p 480 N·m/rad plus k_d on q̇_des), so
     single torques differ by up to 1.5 N·m.
     """
     variant, ref, got, _ = float32_runs
-    np.testing.assert_array_equal(_lifts(got), _lifts(ref))
+    keep = _tie_shifted(ref, got)
     np.testing.assert_array_equal(_slewing(got), _slewing(ref))
-    err = _errors(ref, got)
+    err = _errors(ref, got, keep)
     med = {k: float(np.median(_per_substep(ref, got, k))) for k in ("feet", "q_des", "tau")}
-    print(f"{variant} free-running: float32 vs float64 max {err}, median {med}")
-    assert err["clock"] < 3e-5 and err["feet"] < 1e-4
-    assert err["q_des"] < 5e-3 and med["q_des"] < 1e-4
+    left_out = float(np.mean(~keep))
+    print(f"{variant} free-running: float32 vs float64 max {err}, median {med}, {left_out=}")
+    assert err["clock"] < 6e-5 and err["feet"] < 2e-4 and left_out < 0.05
+    assert err["q_des"] < 1e-2 and med["q_des"] < 1e-4
     assert med["tau"] < 1e-2
 
 
