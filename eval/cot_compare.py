@@ -172,7 +172,7 @@ def _row_at(rows: Sequence[dict[str, Any]], v: float) -> dict[str, Any] | None:
 def policy_vs_gaits(
     results: dict[str, list[dict[str, Any]]], speeds: Sequence[float], policy: str = POLICY
 ) -> list[dict[str, Any]]:
-    """Per speed: the policy's CoT against every rhythmic gait's (issue 12 item 4's test).
+    """Per speed: the policy's CoT against every rhythmic gait's (the report's CoT criterion).
 
     results: {name: sweep rows with "status"} (``run_one``'s rows), ``policy`` among them.
     Per speed v: cmd; entries {name: {cot, cot_sd, mean_speed, status}}; tracking, the

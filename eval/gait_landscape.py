@@ -1,5 +1,5 @@
 """The fixed-gait landscape of the training task: which fixed action the reward ranks best
-at each commanded speed, before any learning (issue 12, item 1).
+at each commanded speed, before any learning.
 
     python -m eval.gait_landscape [--json eval/results/gait_landscape.json]
                                   [--plot eval/results/gait_landscape.png] [--quick]

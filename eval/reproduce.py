@@ -1,4 +1,4 @@
-"""One report of a trained policy against the paper's claims (issue 12, Deliver item 6).
+"""One report of a trained policy against the paper's claims.
 
     python -m eval.reproduce RUN_DIR [RUN_DIR ...] --out DIR [--quick] [--curves RUN_DIR ...]
 
@@ -28,12 +28,12 @@ Every RUN_DIR and every ``--curves`` RUN_DIR is a learning curve of Fig. 8.
   (all three gaits, nominal and randomized), qpos, power, speed and falls are
   bit-identical; only the duty the planner holds before each leg's first lift-off and
   the first decision's action-rate reward differ.
-- Tracking (issue 12 item 3): per speed, the mean speed along the command within
+- Tracking: per speed, the mean speed along the command within
   ``tolerance`` of it and no fall in any repeat (``vkhex.sim.rollout.tracks``).
 - Ramp (Figs. 9-10): the command ramps ``ramp_start`` -> ``ramp_top`` m/s over
   ``ramp_seconds`` on the nominal model (``eval.gait_transition``); per gait cycle the
   duty, offsets and nearest rhythmic gait (``vkhex.sim.rollout.gait_cycles``).
-- CoT (Fig. 11, issue 12 item 4): per speed of ``cot_speeds``, the policy is counted
+- CoT (Fig. 11): per speed of ``cot_speeds``, the policy is counted
   when it tracks and its mean CoT is at or below that of every rhythmic gait that
   tracks (``eval.cot_compare.policy_vs_gaits``); the claim needs ``cot_fraction`` of
   the speeds (4 of 5), nominal and randomized.
@@ -512,11 +512,11 @@ def derive(results: dict[str, Any]) -> dict[str, Any]:
             "changes_with_speed": bool(ramp["monotone"] and ramp["num_gaits"] >= 2),
         },
         "cot": {
-            "claim": "CoT at or below every rhythmic gait that tracks (Fig. 11, issue 12 item 4)",
+            "claim": "CoT at or below every rhythmic gait that tracks (Fig. 11)",
             "reproduces": bool(cot) and all(c["pass"] for c in cot.values()),
         },
         "tracking": {
-            "claim": "walks every speed within the tolerance, no falls (issue 12 item 3)",
+            "claim": "walks every speed within the tolerance, no falls",
             "reproduces": bool(tracking) and all(t["walks"] for t in tracking.values()),
         },
         "learning_curves": {
@@ -665,7 +665,7 @@ def _claims(r: dict[str, Any]) -> list[str]:
             v["cot"]["reproduces"],
         ),
         (
-            "Walks at every commanded speed (issue 12 item 3)",
+            "Walks at every commanded speed",
             f"{_speeds(s['speeds'])} m/s within {_f(s['tolerance'] * 100, 'g')} %, no fall, "
             "nominal and randomized",
             f"speeds tracked: {track}",
@@ -934,7 +934,7 @@ def render(results: dict[str, Any]) -> str:
         "they overlap): " + ", ".join(f"{k} {_f(v, '.0f')}" for k, v in w.items()),
     ]
     sections = (
-        ("Tracking (issue 12 item 3)", _tracking),
+        ("Tracking", _tracking),
         ("Speed ramp (Figs. 9-10)", _ramp),
         ("Duty factor vs speed", _duty),
         ("Cost of transport vs the rhythmic gaits (Fig. 11)", _cot),
