@@ -80,6 +80,16 @@ def test_env_overrides_parse_and_reject_typos():
     assert cfg.push.enabled is False
     with pytest.raises(experiment.UsageError, match="did you mean 'vel_k'"):
         experiment.apply_overrides(vkenv.default_config(), (("reward.vel_kk", 1.0),))
+    # None is a setting for the keys whose None means something (the paper's per-tick
+    # decisions), and refused for a plain number.
+    cfg = experiment.apply_overrides(vkenv.default_config(), (("decision.cycles", None),))
+    assert cfg.decision.cycles is None and vkenv.decision_ticks(cfg) == 1
+    with pytest.raises(experiment.UsageError, match="expected a number"):
+        experiment.apply_overrides(vkenv.default_config(), (("reward.vel_sigma", None),))
+    paper = experiment.apply_overrides(
+        vkenv.default_config(), experiment.preset_env_overrides("paper")
+    )
+    assert paper.reward.vel_kernel == "gauss" and paper.obs.planner_state is False
 
 
 def _train(algo, out, *extra):

@@ -220,6 +220,12 @@ def resolve_preset(preset: str) -> str:
     return "cpu" if jax.default_backend() == "cpu" else "fast"
 
 
+# Env keys whose None is a setting, not a missing value (their defaults are numbers):
+# decision.cycles None = a decision every tick (the paper's MDP), command.resample_seconds
+# None = one command per episode.
+NULLABLE_ENV_KEYS = ("decision.cycles", "command.resample_seconds")
+
+
 def apply_overrides(
     cfg: ml_collections.ConfigDict, overrides: Sequence[tuple[str, Any]]
 ) -> ml_collections.ConfigDict:
@@ -245,7 +251,7 @@ def apply_overrides(
         old = node[leaf]
         if isinstance(old, ml_collections.ConfigDict):
             raise UsageError(f"{flag}: is a section, not a value (set one of its keys)")
-        value = validate.coerce_like(value, old, flag)
+        value = validate.coerce_like(value, old, flag, nullable=path in NULLABLE_ENV_KEYS)
         try:
             node[leaf] = value
         except (TypeError, ValueError) as e:

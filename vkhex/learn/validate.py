@@ -80,12 +80,13 @@ def _type_name(value: Any) -> str:
     return f"{value!r} ({type(value).__name__})"
 
 
-def coerce_like(value: Any, old: Any, flag: str) -> Any:
-    """``value`` as the type of the key's current value ``old`` (int -> float, list -> tuple).
+def coerce_like(value: Any, old: Any, flag: str, nullable: bool = False) -> Any:
+    """``value`` as the type of the key's current value ``old`` (int -> float, list -> tuple);
+    None passes for a ``nullable`` key (one whose None means something, e.g. "never").
 
     Raises UsageError when the types do not match (a bool is not a number here).
     """
-    if old is None:
+    if old is None or (nullable and value is None):
         return value
     if isinstance(old, bool):
         if isinstance(value, bool):
