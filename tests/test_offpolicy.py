@@ -406,7 +406,10 @@ def test_presets_and_algorithm_settings():
     assert paper.critic_hidden_sizes == (400, 300)
     assert paper.grad_updates_per_step == 1 and paper.utd == 1.0
     fast = PRESETS["fast"]
-    assert fast.alpha is None and fast.replay_ratio == 16.0
+    assert fast.alpha is None and fast.replay_ratio == 64.0
+    # From scratch: standard initialisation, no pull toward any gait.
+    for name in ("cpu", "fast"):
+        assert PRESETS[name].actor_init_scale == 1.0 and PRESETS[name].actor_prior_weight == 0
     td3 = make_config("paper", "td3")
     assert (td3.num_critics, td3.policy_delay, td3.target_noise) == (2, 2, 0.2)
     ddpg = make_config("fast", "ddpg", batch_size=64)
