@@ -253,15 +253,17 @@ def test_ppo_prior_loss_adds_the_pull_and_is_swapped_in_only_while_training():
 
 @pytest.mark.slow
 def test_track_and_gait_returns_on_a_tiny_run(tmp_path):
-    """eval.track --all-steps --zero-action on a tiny cpu-preset run: one row per kept
-    checkpoint with its logged wall time, and the gait prior's zero action (a tripod at
-    the commanded speed) walks within 15 % where the tiny policy need not. Then
+    """eval.track --all-steps --zero-action on a tiny cpu-preset run with the gait prior
+    option (off by default since issue 12): one row per kept checkpoint with its logged
+    wall time, and the prior's zero action (a tripod at the commanded speed) walks within
+    15 % where the tiny policy need not. Then
     eval.gait_returns on the same run (one trainer compile for both)."""
     from eval import track
     from vkhex.learn import checkpoint as ckpt
 
     run = tmp_path / "sac"
-    _train("sac", run, "--preset", "cpu", "--keep_checkpoints", "5")
+    prior = ["--env.gait.step_residual=0.05", "--env.gait.offset_prior=tripod"]
+    _train("sac", run, "--preset", "cpu", "--keep_checkpoints", "5", *prior)
     checkpointer = ckpt.Checkpointer(run)
     kept = checkpointer.steps()
     checkpointer.close()
