@@ -140,19 +140,7 @@ def make_run(env: env_lib.VkHexEnv, num_steps: int, randomize: bool):
     if not randomize:
         return jax.jit(jax.vmap(one))
 
-    def batched(keys, commands, actions):
-        k_sys, k_env = jax.vmap(lambda k: tuple(jax.random.split(k)))(keys)
-        sys_v, in_axes = env.randomization_fn(env.sys, k_sys)
-
-        def with_sys(sys, key, command, action):
-            nominal = env.sys
-            env.sys = sys
-            try:
-                return one(key, command, action)
-            finally:
-                env.sys = nominal
-
-        return jax.vmap(with_sys, in_axes=(in_axes, 0, 0, 0))(sys_v, k_env, commands, actions)
+    batched = rollout.vmap_over_models(env, one)
 
     return jax.jit(batched)
 

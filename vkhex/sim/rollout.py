@@ -78,6 +78,31 @@ def warmup_ticks(env: VkHexEnv, seconds: float, num_ticks: int) -> int:
     return min(int(round(float(seconds) / env.tick_dt)), num_ticks // 2)
 
 
+def vmap_over_models(env: VkHexEnv, fn: Callable[..., Any], out_axes: int = 0):
+    """``fn(key, *args)`` of one rollout, vmapped over rollouts that each run on their own
+    Table 3 model: returns ``batched(keys [B, 2], *args [B, ...])``. Each key is split into
+    the model's draw (``env.randomization_fn``) and the rollout's own key; ``env.sys`` is
+    swapped for the rollout's model while ``fn`` traces (Brax's
+    ``DomainRandomizationVmapWrapper`` pattern)."""
+
+    def batched(keys, *args):
+        k_sys, k_env = jax.vmap(lambda k: tuple(jax.random.split(k)))(keys)
+        sys_v, in_axes = env.randomization_fn(env.sys, k_sys)
+
+        def with_sys(sys, key, *rest):
+            nominal = env.sys
+            env.sys = sys
+            try:
+                return fn(key, *rest)
+            finally:
+                env.sys = nominal
+
+        axes = (in_axes, 0, *(0 for _ in args))
+        return jax.vmap(with_sys, in_axes=axes, out_axes=out_axes)(sys_v, k_env, *args)
+
+    return batched
+
+
 def make_rollout(
     env: VkHexEnv, policy: Policy | None, num_decisions: int, *, randomize: bool = False
 ) -> Rollout:
@@ -158,20 +183,8 @@ def make_rollout(
     if randomize:
 
         def batched(keys, commands, actions, params):
-            k_sys, k_env = jax.vmap(lambda k: tuple(jax.random.split(k)))(keys)
-            sys_v, in_axes = env.randomization_fn(env.sys, k_sys)
-
-            def with_sys(sys, key, command, fixed):
-                nominal = env.sys
-                env.sys = sys
-                try:
-                    return one(key, command, fixed, params)
-                finally:
-                    env.sys = nominal
-
-            return jax.vmap(with_sys, in_axes=(in_axes, 0, 0, 0), out_axes=1)(
-                sys_v, k_env, commands, actions
-            )
+            one_model = lambda k, c, a: one(k, c, a, params)  # noqa: E731
+            return vmap_over_models(env, one_model, out_axes=1)(keys, commands, actions)
 
     else:
 
