@@ -11,6 +11,9 @@
 # MODE=parallel shares one GPU between the jobs (each gets 1/n of its memory):
 # their wall times then carry that caveat; MODE=sequential gives clean timings.
 # Writes $OUT/<job>.log and $OUT/<job>.tgz (config, metrics, policy checkpoints).
+# EXTRA_ARGS (flags added to every job's command) and RUNS (run directories' parent,
+# default /tmp/runs) let two invocations run variants side by side; MEM_FRACTION then
+# sets each one's share of GPU memory.
 set -u
 OUT=${OUT:-out/gpu}
 mkdir -p "$OUT"
@@ -19,7 +22,11 @@ budget=${SECONDS_EACH:-450}
 mode=${MODE:-parallel}
 jobs_list=${JOBS:-"ppo sac"}
 n=$(echo "$jobs_list" | wc -w)
-if [ "$mode" = parallel ]; then
+runs=${RUNS:-/tmp/runs}
+extra=${EXTRA_ARGS:-}
+if [ -n "${MEM_FRACTION:-}" ]; then
+  export XLA_PYTHON_CLIENT_MEM_FRACTION=$MEM_FRACTION
+elif [ "$mode" = parallel ]; then
   export XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9 / $n, 2))")
 fi
 # PPO evaluates (and keeps a checkpoint) every NUM_TIMESTEPS / num_evals steps: a
@@ -44,14 +51,14 @@ cmd_for() {
 run_job() {
   local job=$1 cmd
   cmd=$(cmd_for "$job") || return
-  echo "[$job] $cmd ${common[*]}" > "$OUT/$job.log"
+  echo "[$job] $cmd $extra ${common[*]}" > "$OUT/$job.log"
   # SIGINT: the trainers write a final checkpoint on Ctrl-C.
-  timeout -s INT -k 30 "$budget" $cmd "${common[@]}" --out "/tmp/runs/$job" >> "$OUT/$job.log" 2>&1
-  (cd /tmp/runs && tar czf "$OUT/$job.tgz" --exclude='*/state' "$job/config.json" \
+  timeout -s INT -k 30 "$budget" $cmd $extra "${common[@]}" --out "$runs/$job" >> "$OUT/$job.log" 2>&1
+  (cd "$runs" && tar czf "$OUT/$job.tgz" --exclude='*/state' "$job/config.json" \
       "$job/metrics.jsonl" "$job/checkpoints")
 }
 nvidia-smi -L || true
-mkdir -p /tmp/runs
+mkdir -p "$runs"
 if [ "$mode" = parallel ]; then
   for job in $jobs_list; do run_job "$job" & done
   wait

@@ -6,7 +6,9 @@ at each commanded speed, before any learning.
 
 A grid of fixed actions: duty factor (P_swing) x phase-offset pattern (the three rhythmic
 gaits' and ``--random_patterns`` random ones, drawn once from ``--pattern_seed``) x step
-length (``--step_factors`` times the step s = v (1 - P) T that walks at the command).
+length (``--step_factors`` times the step s = v (1 - P) T that walks at the command),
+and the three rhythmic gaits at ``--slow_factors`` of that step (0: stepping in place) to
+show that the reward ranks walking at the command above walking slower or not at all.
 Every action runs at every commanded speed for one training episode (env
 ``episode_seconds``, decisions of the env's default config, a command held for the whole
 episode) on ``--seeds`` models with Table 3 randomization, Table 4 noise and pushes, as
@@ -47,6 +49,7 @@ from vkhex.sim import rewards, rollout
 SPEEDS = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
 DUTIES = (0.15, 1 / 6, 0.25, 1 / 3, 0.42, 0.5)
 STEP_FACTORS = (1.0, 1.15)
+SLOW_FACTORS = (0.0, 0.5)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -58,6 +61,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--speeds", type=float, nargs="+", default=list(SPEEDS))
     p.add_argument("--duties", type=float, nargs="+", default=list(DUTIES))
     p.add_argument("--step_factors", type=float, nargs="+", default=list(STEP_FACTORS))
+    p.add_argument(
+        "--slow_factors",
+        type=float,
+        nargs="*",
+        default=list(SLOW_FACTORS),
+        help="step factors below 1 of the rhythmic gaits (under-speed rows)",
+    )
     p.add_argument("--random_patterns", type=int, default=1)
     p.add_argument("--pattern_seed", type=int, default=0)
     p.add_argument("--seeds", type=int, default=4, help="randomized models per action")
@@ -87,31 +97,41 @@ def grid(args: argparse.Namespace, params: gait.GaitParams) -> list[dict[str, An
     """The fixed actions per speed: dicts of speed, duty, pattern, offsets, step factor,
     step (m) and the [7] action; steps over ``step_length_max`` are left out."""
     rows = []
+    slow = getattr(args, "slow_factors", ())
     for v in args.speeds:
-        for name, offsets in patterns(args.random_patterns, args.pattern_seed).items():
-            for duty in args.duties:
-                for f in args.step_factors:
-                    step = f * float(gait.feedforward_step(v, duty, params))
-                    if step > params.step_length_max + 1e-9:
-                        continue
-                    cmd = gait.GaitCommand(
-                        duty=np.float64(duty),
-                        offsets=np.asarray(offsets, np.float64),
-                        step_length=np.float64(step),
-                        heading=np.array([1.0, 0.0]),
-                    )
-                    action = gait.command_to_action(cmd, params)
-                    rows.append(
-                        dict(
-                            speed=float(v),
-                            duty=float(duty),
-                            pattern=name,
-                            offsets=[float(o) for o in offsets],
-                            step_factor=float(f),
-                            step=step,
-                            action=[float(a) for a in action],
-                        )
-                    )
+        cells = [
+            (name, offsets, duty, f)
+            for name, offsets in patterns(args.random_patterns, args.pattern_seed).items()
+            for duty in args.duties
+            for f in args.step_factors
+        ]
+        cells += [
+            (name, offsets, duty, f)
+            for name, (duty, offsets) in gait.RHYTHMIC_GAITS.items()
+            for f in slow
+        ]
+        for name, offsets, duty, f in cells:
+            step = f * float(gait.feedforward_step(v, duty, params))
+            if step > params.step_length_max + 1e-9:
+                continue
+            cmd = gait.GaitCommand(
+                duty=np.float64(duty),
+                offsets=np.asarray(offsets, np.float64),
+                step_length=np.float64(step),
+                heading=np.array([1.0, 0.0]),
+            )
+            action = gait.command_to_action(cmd, params)
+            rows.append(
+                dict(
+                    speed=float(v),
+                    duty=float(duty),
+                    pattern=name,
+                    offsets=[float(o) for o in offsets],
+                    step_factor=float(f),
+                    step=step,
+                    action=[float(a) for a in action],
+                )
+            )
     return rows
 
 
@@ -156,6 +176,18 @@ def summarize_speed(rows: list[dict[str, Any]], speed: float) -> dict[str, Any]:
     """Best action overall and per family at one speed (see module docstring)."""
     mine = [r for r in rows if r["speed"] == speed]
     best = max(mine, key=lambda r: r["return_per_decision"])
+    tracking = [r for r in mine if r["step_factor"] >= 1.0]
+    slower = [r for r in mine if r["step_factor"] < 1.0]
+    under = None
+    if tracking and slower:
+        t = max(tracking, key=lambda r: r["return_per_decision"])
+        u = max(slower, key=lambda r: r["return_per_decision"])
+        diff, diff_se = _paired(np.asarray(t["per_seed"]), np.asarray(u["per_seed"]))
+        under = {
+            "best_slower": {k: u[k] for k in ("duty", "pattern", "step_factor", "mean_speed")},
+            "margin": diff,
+            "margin_se": diff_se,
+        }
     families: dict[str, Any] = {}
     for r in mine:
         fam = r["family"]
@@ -192,6 +224,8 @@ def summarize_speed(rows: list[dict[str, Any]], speed: float) -> dict[str, Any]:
         "family_margin_se": se,
         "family_margin_over_2se": (margin > 2 * se) if margin is not None else None,
         "families": fam_rows,
+        # Best action at >= the command's step minus the best slower one (paired).
+        "over_slower": under,
     }
 
 
@@ -265,6 +299,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "reward": cfg.reward.to_dict(),
             "duties": list(args.duties),
             "step_factors": list(args.step_factors),
+            "slow_factors": list(getattr(args, "slow_factors", ())),
             "patterns": patterns(args.random_patterns, args.pattern_seed),
             "device": jax.devices()[0].device_kind,
             "wall_seconds": time.time() - t0,
@@ -277,8 +312,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 def table(result: dict[str, Any]) -> str:
     """Plain-text table: per speed the best family, its margin, each family's best."""
     fams = sorted(gait.RHYTHMIC_GAITS)
-    head = "speed  best (duty, pattern, f)        margin +- se   " + "  ".join(
-        f"{f:>16}" for f in fams
+    head = (
+        "speed  best (duty, pattern, f)        margin +- se   "
+        + "  ".join(f"{f:>16}" for f in fams)
+        + "   over slower +- se"
     )
     lines = [head]
     for s in result["summary"]:
@@ -293,9 +330,11 @@ def table(result: dict[str, Any]) -> str:
                 if r is None
                 else f"{r['return_per_decision']:7.3f} ({r['mean_speed']:.2f})".rjust(16)
             )
+        under = s.get("over_slower")
+        u = "" if under is None else f"   {under['margin']:6.3f} +- {under['margin_se']:.3f}"
         lines.append(
             f"{s['speed']:.2f}   {b['family']:>9} {b['duty']:.2f} {b['pattern']:>9} "
-            f"{b['step_factor']:.1f}  {m}   " + "  ".join(cells)
+            f"{b['step_factor']:.1f}  {m}   " + "  ".join(cells) + u
         )
     return "\n".join(lines)
 
@@ -339,6 +378,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     if args.quick:
         args.speeds, args.duties, args.step_factors = [0.1, 0.5], [1 / 6, 0.5], [1.0]
+        args.slow_factors = [0.0]
         args.random_patterns, args.seeds = 0, 2
         args.episode_steps = args.episode_steps or 2
     result = run(args)

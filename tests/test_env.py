@@ -132,7 +132,7 @@ def test_living_never_pays_less_than_falling(env, wrapped, random_rollout):
 
 def test_penalty_bound_follows_the_scales():
     rc = rewards.default_config()
-    bound = 2.0 + 0.3 * rc.cot_clip + 0.1 * 2 + 0.35 + 0.25 * 4
+    bound = 3.0 + 0.3 * rc.cot_clip + 0.1 * 2 + 0.35 + 0.25 * 4
     assert rewards.penalty_bound(rc) == pytest.approx(bound)
     rc.scales.vel = -0.1
     rc.scales.action_rate = 0.0

@@ -167,6 +167,46 @@ def test_step_residual_is_a_correction_on_the_speed_matched_step():
         gait.GaitParams.from_config(cfg)
 
 
+def test_planned_speed_maps_the_last_entry_onto_a_body_speed():
+    """gait.planned_speed_max v_max: a -> v in [0, v_max], s = v (1 - P) T for the action's
+    duty (clipped to step_length_max); the inverse gives the action back; the command
+    plays no part."""
+    cfg = gait.default_config()
+    cfg.planned_speed_max = 0.8
+    gp = gait.GaitParams.from_config(cfg)
+    heading = jp.array([1.0, 0.0])
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        a = rng.uniform(-1.0, 1.0, gait.ACTION_SIZE).astype(np.float32)
+        cmd = gait.action_to_command(jp.asarray(a), heading, gp, float(rng.uniform(0, 0.6)))
+        v = 0.5 * (a[-1] + 1.0) * 0.8
+        want = v * (1.0 - float(cmd.duty)) * gp.cycle_time
+        np.testing.assert_allclose(
+            float(cmd.step_length), min(want, gp.step_length_max), rtol=1e-5, atol=1e-7
+        )
+        if want <= gp.step_length_max:
+            np.testing.assert_allclose(np.asarray(gait.command_to_action(cmd, gp)), a, atol=2e-5)
+    # A duty change at a fixed action keeps the planned speed: the step follows the duty.
+    a = np.zeros(gait.ACTION_SIZE, np.float32)
+    lo, hi = a.copy(), a.copy()
+    lo[0], hi[0] = -0.9, 0.75
+    s_lo = float(gait.action_to_command(jp.asarray(lo), heading, gp).step_length)
+    s_hi = float(gait.action_to_command(jp.asarray(hi), heading, gp).step_length)
+    d_lo, d_hi = (gp.duty_min + 0.5 * (x + 1) * (gp.duty_max - gp.duty_min) for x in (-0.9, 0.75))
+    assert s_lo / ((1 - d_lo) * gp.cycle_time) == pytest.approx(0.4, rel=1e-5)
+    assert s_hi / ((1 - d_hi) * gp.cycle_time) == pytest.approx(0.4, rel=1e-5)
+    for name in gait.RHYTHMIC_GAITS:
+        act = gait.rhythmic_action(name, 0.2, gp, np)
+        assert act[-1] == pytest.approx(2.0 * 0.2 / 0.8 - 1.0, abs=1e-9)
+    with pytest.raises(ValueError, match="exclusive"):
+        cfg.step_residual = 0.05
+        gait.GaitParams.from_config(cfg)
+    with pytest.raises(ValueError, match="planned_speed_max"):
+        cfg.step_residual = None
+        cfg.planned_speed_max = 0.0
+        gait.GaitParams.from_config(cfg)
+
+
 def test_offset_prior_centres_the_action_on_a_rhythmic_gait():
     """gait.offset_prior: a = 0 is the gait's offsets; a in [-1, 1) still covers the circle."""
     cfg = gait.default_config()

@@ -134,6 +134,17 @@ def default_config() -> ml_collections.ConfigDict:
     # the budgets measured in issue 4 (only lift-off ticks move the step, see
     # live_support_speed), so the time-to-gait presets use it; the paper preset does not.
     cfg.step_residual = None
+    # Option (issue 12): what the action's last entry means. None (the paper): the step
+    # length, a in [-1, 1] onto [0, step_length_max]. A number v_max (m/s): the planned
+    # body speed, a onto [0, v_max], and the step is the planner's own s = v (1 - P) T for
+    # the action's duty P (clipped to [0, step_length_max]). Not tied to the command (the
+    # policy still chooses how fast to walk: no prior), it makes duty and speed separate
+    # controls. Why: under step lengths, a duty change at a fixed action changes the speed
+    # (v = s / ((1 - P) T)), so going from a wave to a tripod at one speed is a coordinated
+    # move of two entries. Measured (SAC from scratch, CPU, 40k decisions): duty saturated
+    # at duty_min (pre-tanh -2.1 to -2.7, tanh' 0.03) under both mappings; not shown to
+    # help yet, so off by default.
+    cfg.planned_speed_max = None
     # Standing start (vkhex; the paper does not say how a gait starts): every leg stands on
     # its foothold, foot down, until its own first lift-off, where it takes the command and
     # joins the gait. The start is then the same pose whatever the initial phase offsets,
@@ -173,6 +184,7 @@ class GaitParams:
     step_residual: float | None = None
     offset_prior: str | None = None
     standing_start: bool = False
+    planned_speed_max: float | None = None
 
     @property
     def offset_center(self) -> tuple[float, ...]:
@@ -196,6 +208,7 @@ class GaitParams:
             step_residual=_optional_float(cfg.get("step_residual", None)),
             offset_prior=cfg.get("offset_prior", None),
             standing_start=bool(cfg.get("standing_start", False)),
+            planned_speed_max=_optional_float(cfg.get("planned_speed_max", None)),
         )
         if params.offset_prior not in (None, *RHYTHMIC_GAITS):
             raise ValueError(
@@ -217,6 +230,13 @@ class GaitParams:
             raise ValueError(f"step_residual must be None or > 0 m, got {params.step_residual}")
         if params.step_length_max < 0.0:
             raise ValueError(f"step_length_max must be >= 0, got {params.step_length_max}")
+        if params.planned_speed_max is not None:
+            if params.planned_speed_max <= 0.0:
+                raise ValueError(
+                    f"planned_speed_max must be None or > 0 m/s, got {params.planned_speed_max}"
+                )
+            if params.step_residual is not None:
+                raise ValueError("step_residual and planned_speed_max are exclusive")
         return params
 
     @property
@@ -490,13 +510,17 @@ def action_to_command(
     Duty maps linearly onto [duty_min, duty_max], offsets to wrap(center + a / 2)
     (center = offset_seam + 1/2, so a = -1 and a = 1 both give offset_seam, or the
     ``offset_prior`` gait's), step length onto [0, step_length_max] m, or with
-    ``step_residual`` r to feedforward_step + a r.
+    ``step_residual`` r to feedforward_step + a r, or with ``planned_speed_max`` v_max
+    to the step of a planned speed in [0, v_max] (clipped to step_length_max).
     """
     xp = namespace(action, heading, speed)
     a = clip(xp.asarray(action), -1.0, 1.0, xp)
     u = 0.5 * (a + 1.0)
     duty = params.duty_min + u[0] * (params.duty_max - params.duty_min)
-    if params.step_residual is None:
+    if params.planned_speed_max is not None:
+        planned = feedforward_step(u[NUM_LEGS] * params.planned_speed_max, duty, params)
+        step_length = xp.minimum(planned, params.step_length_max)
+    elif params.step_residual is None:
         step_length = u[NUM_LEGS] * params.step_length_max
     else:
         step_length = feedforward_step(speed, duty, params) + a[NUM_LEGS] * params.step_residual
@@ -518,7 +542,10 @@ def command_to_action(cmd: GaitCommand, params: GaitParams, speed: Array | float
     duty_clipped = clip(cmd.duty, params.duty_min, params.duty_max, xp)
     duty = (duty_clipped - params.duty_min) / duty_span
     step = clip(cmd.step_length, 0.0, params.step_length_max, xp)
-    if params.step_residual is None:
+    if params.planned_speed_max is not None:
+        planned = step / ((1.0 - duty_clipped) * params.cycle_time)
+        length = clip(planned / params.planned_speed_max, 0.0, 1.0, xp)
+    elif params.step_residual is None:
         length = step / max(params.step_length_max, 1e-12)
     else:
         residual = (step - feedforward_step(speed, duty_clipped, params)) / params.step_residual

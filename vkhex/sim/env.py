@@ -170,6 +170,7 @@ LEGACY_DEFAULTS: dict[str, object] = {
     "reward.scales.action_rate": 0.0,
     "command.resample_seconds": None,
     "gait.standing_start": False,
+    "gait.planned_speed_max": None,
 }
 
 

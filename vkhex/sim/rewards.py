@@ -21,12 +21,19 @@ mechanical power, and r_joint, r_rp the window means of their per-tick values
 (``vkhex.sim.env``). Deviations of the defaults from eq. 15, each measured in issue 12
 (figures in docs/hierarchy.md's deviations table; ``--preset paper`` restores eq. 15):
 
-* ``vel_kernel = "laplace"``, ``vel_sigma = 0.1`` m/s, ``scales.vel = -2`` (paper: gauss,
+* ``vel_kernel = "laplace"``, ``vel_sigma = 0.3`` m/s, ``scales.vel = -3`` (paper: gauss,
   k = 1, w1 = -0.1). On the window mean the velocity is clean (per-decision S.D. 3-10 mm/s
-  for a fixed gait), so the kernel can be sharp; a Laplace kernel has slope 1/s at zero
-  error (precise tracking: the energy term cannot buy a slower walk) and still has a
-  slope at large errors (a standing robot commanded 0.6 m/s learns to walk off).
-  With the paper's k = 1 a 15 % error at 0.3 m/s costs 2e-4 per step.
+  for a fixed gait), so the kernel can have a kink at zero error: its slope there,
+  |w1| / s = 10 per m/s, makes precise tracking pay (the energy term, whose slope in speed
+  is ~0.3 dP/dv / (m g v_cmd) = 0.3-2.8 per m/s, cannot buy a slower walk). Its width s
+  keeps a slope at every error up to the top command: walking at half the command must
+  beat stepping in place. Measured with the first default s = 0.1 m/s, w1 = -2: the slope
+  at an error e is 20 exp(-e / 0.1), 1.0 per m/s at a standing robot commanded 0.3 and
+  0.05 at 0.6, below the energy term's; SAC from scratch (three 40k-decision CPU runs)
+  drifted to stepping in place (training speed 0.11 -> 0.02 m/s, vel term -1.67 = what
+  standing earns under commands uniform in 0-0.6) and its policies walked 0.04 / 0.005
+  m/s at 0.5 / 0.6 m/s commands. With the paper's k = 1 a 15 % error at 0.3 m/s costs
+  2e-4 per step.
 * ``energy_speed = "command"`` (paper: the actual speed). Divided by the actual speed,
   walking faster than commanded lowers the CoT term (measured on the tripod: -0.3 CoT
   from -1.44 at 0.1 m/s to -0.39 at 0.5), so the paper's optimum overshoots every command;
@@ -74,7 +81,7 @@ def default_config() -> ml_collections.ConfigDict:
     deviation named in the module docstring (``paper_overrides`` restores eq. 15)."""
     cfg = ml_collections.ConfigDict()
     cfg.scales = ml_collections.ConfigDict(
-        dict(balance=1.0, vel=-2.0, energy=-0.3, joint=-0.1, rp=-0.35, action_rate=-0.25)
+        dict(balance=1.0, vel=-3.0, energy=-0.3, joint=-0.1, rp=-0.35, action_rate=-0.25)
     )
     # Eq. 10: lambda, alpha are unspecified in the paper. None ("auto"): lambda =
     # penalty_bound(cfg), so a decision alive never earns less than 0 (module docstring);
@@ -85,7 +92,7 @@ def default_config() -> ml_collections.ConfigDict:
     # paper's k = 1), or "laplace" 1 - exp(-e / vel_sigma), e = ||v_cmd - v|| (m/s).
     cfg.vel_kernel = "laplace"
     cfg.vel_k = 1.0
-    cfg.vel_sigma = 0.1
+    cfg.vel_sigma = 0.3
     # Eq. 13 p = q = 1.5 (printed "m, n"), eq. 14 beta = 2 (printed "omega").
     cfg.joint_p = 1.5
     cfg.joint_q = 1.5

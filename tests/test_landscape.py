@@ -1,0 +1,66 @@
+"""eval.gait_landscape's grid and per-speed summary (no physics: synthetic returns)."""
+
+import numpy as np
+import pytest
+
+from eval import gait_landscape as gl
+from vkhex.robot import gait
+
+
+def _params():
+    return gait.GaitParams.from_config(gait.default_config())
+
+
+def test_grid_has_the_rhythmic_gaits_under_speed():
+    args = gl.parse_args(["--speeds", "0.3", "--random_patterns", "1"])
+    rows = gl.grid(args, _params())
+    tracking = [r for r in rows if r["step_factor"] >= 1.0]
+    slower = [r for r in rows if r["step_factor"] < 1.0]
+    # 4 patterns x 6 duties x 2 factors at 0.3 m/s (every step fits), 3 gaits x 2 slow.
+    assert len(tracking) == 4 * 6 * 2
+    assert sorted((r["pattern"], r["step_factor"]) for r in slower) == sorted(
+        (name, f) for name in gait.RHYTHMIC_GAITS for f in gl.SLOW_FACTORS
+    )
+    for r in slower:
+        duty, offsets = gait.RHYTHMIC_GAITS[r["pattern"]]
+        assert r["duty"] == pytest.approx(duty)
+        assert r["step"] == pytest.approx(r["step_factor"] * 0.3 * (1 - duty) * 0.7)
+    none = gl.grid(gl.parse_args(["--speeds", "0.3", "--slow_factors"]), _params())
+    assert all(r["step_factor"] >= 1.0 for r in none)
+
+
+def test_summary_ranks_walking_against_walking_slower():
+    def row(pattern, duty, f, per_seed):
+        return dict(
+            speed=0.3,
+            duty=duty,
+            pattern=pattern,
+            step_factor=f,
+            step=0.1,
+            mean_speed=0.3 * f,
+            cot=2.0,
+            fell_fraction=0.0,
+            terms_per_decision={},
+            per_seed=per_seed,
+            return_per_decision=float(np.mean(per_seed)),
+            se=0.0,
+            family="tripod" if pattern == "tripod" else "wave",
+        )
+
+    rows = [
+        row("tripod", 0.5, 1.0, [5.0, 5.2, 5.1]),
+        row("wave", 1 / 6, 1.0, [4.5, 4.6, 4.4]),
+        row("tripod", 0.5, 0.5, [4.0, 4.3, 4.1]),
+        row("tripod", 0.5, 0.0, [3.0, 3.1, 2.9]),
+    ]
+    s = gl.summarize_speed(rows, 0.3)
+    assert s["best_family"] == "tripod" and s["best"]["step_factor"] == 1.0
+    under = s["over_slower"]
+    assert under["best_slower"]["step_factor"] == 0.5
+    assert under["margin"] == pytest.approx(np.mean([1.0, 0.9, 1.0]))
+    assert under["margin_se"] == pytest.approx(np.std([1.0, 0.9, 1.0], ddof=1) / np.sqrt(3))
+    # A slower action that scores best is the best: nothing is filtered out.
+    rows[2]["per_seed"] = [6.0, 6.0, 6.0]
+    rows[2]["return_per_decision"] = 6.0
+    s = gl.summarize_speed(rows, 0.3)
+    assert s["best"]["step_factor"] == 0.5 and s["over_slower"]["margin"] < 0
