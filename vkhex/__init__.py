@@ -1,6 +1,7 @@
 """vkhex: adaptive hexapod gaits with RL on a hierarchical controller, in JAX + MuJoCo MJX.
 
     constants.py, layout.py  names, sizes, the observation / action layouts, rhythmic gaits
+    compile_cache.py         the persistent JAX compilation cache (on by default)
     robot/                   the stack below the policy, one source for NumPy and JAX
     sim/                     the MJX env, rewards, randomization, rollouts
     learn/                   agents, PPO, the experiment runner, checkpoints, export
@@ -15,7 +16,7 @@ but the entry points and evaluations (tests/test_layout.py checks it).
 import os
 import time
 
-from vkhex import quiet
+from vkhex import compile_cache, quiet
 
 # Wall-clock origin of "wall/seconds" in training logs: compile time included.
 IMPORTED_AT = time.time()
@@ -30,5 +31,9 @@ os.environ.setdefault("PJRT_NPROC", str(max(16, os.cpu_count() or 1)))
 
 # MJX prints "Failed to import warp" on import without the optional Warp backend.
 quiet.install()
+
+# The persistent JAX compilation cache, on unless VKHEX_COMPILE_CACHE=off (see
+# vkhex/compile_cache.py): a second start with the same shapes skips XLA's compile.
+compile_cache.install()
 
 __version__ = "0.1.0"

@@ -9,6 +9,7 @@ validate.py          every flag and config key checked before any compile or wri
 rundir.py            run-directory ownership (lock), fresh / resume / overwrite rules
 interrupt.py         Ctrl-C: stop at the next checkpoint, exit 130
 progress.py          the live progress display (compiling stage, ETA after compile)
+compiles.py          what JAX compiles now (jax.monitoring): the progress line, start-up logs
 checkpoint.py        Orbax checkpoints of a run (state and policy items, SHA-256, finite)
 policy.py            load_policy(run_dir): the deterministic policy of a checkpoint
 export.py            the deploy bundle (.npz) and the ONNX policy for vkhex.deploy

@@ -29,6 +29,7 @@ import dataclasses
 import datetime
 import json
 import math
+import os
 import pathlib
 import subprocess
 import sys
@@ -38,7 +39,8 @@ from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
 import vkhex
-from vkhex.learn import interrupt, rundir, validate
+from vkhex import compile_cache
+from vkhex.learn import compiles, interrupt, rundir, validate
 from vkhex.learn.progress import Progress
 from vkhex.learn.validate import UsageError
 
@@ -71,6 +73,7 @@ class RunArgs:
     checkpoint_buffer: bool = True
     keep_checkpoints: int = 3
     distributed: bool = False
+    compile_cache: bool = True
     env_overrides: tuple[tuple[str, Any], ...] = ()
     agent_overrides: tuple[tuple[str, Any], ...] = ()
 
@@ -170,6 +173,14 @@ def parse_args(
         help="multi-host: jax.distributed.initialize() from VKHEX_*/JAX_* env vars or the "
         "cluster (docs/multi_gpu.md)",
     )
+    p.add_argument(
+        "--no_compile_cache",
+        "--no-compile-cache",
+        dest="compile_cache",
+        action="store_false",
+        help="compile everything afresh: no persistent JAX compilation cache for this run "
+        "(default: on, in $VKHEX_COMPILE_CACHE or ~/.cache/vkhex/jax; see vkhex.compile_cache)",
+    )
     args, rest = p.parse_known_args(argv)
     env_ov, agent_ov = [], []
     i = 0
@@ -207,6 +218,7 @@ def parse_args(
         checkpoint_buffer=args.checkpoint_buffer,
         keep_checkpoints=args.keep_checkpoints,
         distributed=args.distributed,
+        compile_cache=args.compile_cache,
         env_overrides=tuple(env_ov),
         agent_overrides=tuple(agent_ov),
     )
@@ -383,6 +395,7 @@ class RunContext:
     lock: rundir.RunLock | None = None
     logger: Logger | None = None
     progress: Progress | None = None
+    compiles: compiles.CompileWatch | None = None
 
     def begin(self, total: int, start: int | None) -> None:
         """Opens the logs at the restored env step ``start`` (None: a fresh start): drops
@@ -400,6 +413,14 @@ class RunContext:
         self.logger = Logger(self.run_dir, wall_offset=wall, purge_step=purge)
         self.progress = Progress(total, self.args.algorithm, start or 0)
         self.progress.stage("compiling ...")
+        if self.compiles is not None:
+            self.compiles.on_change = self.progress.detail
+            self.compiles.on_done = self._compiled
+
+    def _compiled(self, c: compiles.Compile) -> None:
+        """A line for each function whose compile took a second or more."""
+        if self.progress is not None and c.seconds >= 1.0:
+            self.progress.note(f"compiled {compiles.describe(c)}")
 
     def tick(self, step: Any) -> None:
         """In-chunk progress (from a jax.debug.callback): training has moved on."""
@@ -512,6 +533,8 @@ def _prepare(
 ) -> RunContext | None:
     """Everything up to the first write: returns the context, or None for --print-config."""
     args = parse_args(algorithm, argv)
+    # Before the backend's import, so before anything compiles.
+    compile_cache.configure(compile_cache.resolve() if args.compile_cache else None)
     saved = _check_resume_target(algorithm, args.resume) if args.resume else None
     run_dir = pathlib.Path(args.resume or args.out or default_run_dir(algorithm))
     if saved is None and not args.print_config:
@@ -591,11 +614,15 @@ def run(
 
         from vkhex.learn import checkpoint as ckpt
 
+        cache = compile_cache.current()
         print(
             f"vkhex {algorithm}: preset {ctx.preset!r} on {jax.devices()[0].device_kind}, "
-            f"run dir {ctx.run_dir}",
+            f"run dir {ctx.run_dir}, compile cache {cache or 'off'}",
             flush=True,
         )
+        ctx.compiles = compiles.CompileWatch(
+            log_path=os.environ.get(compiles.LOG_ENV) or None
+        ).start()
         backend = backend_for(algorithm)
         try:
             backend.train(ctx)
@@ -620,7 +647,10 @@ def run(
 
 
 def _close(ctx: RunContext) -> None:
-    """Closes the progress display, logs and checkpointer (idempotent)."""
+    """Closes the compile watch, progress display, logs and checkpointer (idempotent)."""
+    if ctx.compiles is not None:
+        ctx.compiles.stop()
+        ctx.compiles = None
     if ctx.progress is not None:
         ctx.progress.close()
         ctx.progress = None

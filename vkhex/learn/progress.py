@@ -1,4 +1,5 @@
-"""The trainers' live progress display: a stage ("compiling ..."), steps, rate, ETA.
+"""The trainers' live progress display: a stage ("compiling ...", with what compiles), steps,
+rate, ETA.
 
 On a terminal it is one line redrawn four times a second by ``rich.live`` (elapsed
 seconds tick during a compile), cut to the terminal's width; elsewhere (a log file, CI)
@@ -37,14 +38,16 @@ def format_line(
     rate: float | None = None,
     extras: tuple[str, ...] = (),
     bar: bool = True,
+    detail: str | None = None,
 ) -> str:
     """One status line of at most ``width`` characters: label, bar (10-30 cells), count,
-    stage or rate and ETA, extras. Extras are dropped to make room for the bar; with no
-    room for a bar, it goes, and then extras until the line fits."""
+    stage (with its ``detail``, e.g. what is compiling) or rate and ETA, extras. Extras are
+    dropped to make room for the bar; with no room for a bar, it goes, and then extras
+    until the line fits; the detail is cut last."""
     frac = min(step / max(total, 1), 1.0)
     count = f"{step:,}/{total:,} ({100 * frac:.0f}%)"
     if stage is not None:
-        tail = [f"{stage} {stage_seconds:.0f} s"]
+        tail = [f"{stage} {stage_seconds:.0f} s" + (f": {detail}" if detail else "")]
     else:
         eta = max(total - step, 0) / rate if rate else float("inf")
         tail = [f"{rate:,.0f} steps/s" if rate else "- steps/s", f"ETA {fmt_seconds(eta)}"]
@@ -91,6 +94,7 @@ class Progress:
         self.step = start
         self.extras: tuple[str, ...] = ()
         self.stage_text: str | None = None
+        self.stage_detail: str | None = None
         self.stage_t0 = time.perf_counter()
         self._origin: tuple[float, int] | None = None  # (time, step) after the compile
         self._last_plain = 0.0
@@ -129,6 +133,7 @@ class Progress:
                 stage_seconds=time.perf_counter() - self.stage_t0,
                 rate=self.rate(),
                 extras=self.extras,
+                detail=self.stage_detail,
             )
 
     def _renderable(self):
@@ -151,12 +156,27 @@ class Progress:
         step past the start."""
         with self._lock:
             self.stage_text, self.stage_t0 = text, time.perf_counter()
+            self.stage_detail = None
         self._plain(force=True)
+
+    def detail(self, text: str | None) -> None:
+        """What the stage is doing now (e.g. "XLA jit(training_epoch)"), shown after it on
+        a terminal while the stage lasts; None clears it."""
+        with self._lock:
+            self.stage_detail = text
+
+    def note(self, text: str) -> None:
+        """A line of its own (kept above the live line on a terminal)."""
+        if self._live is not None:
+            self._live.console.print(text, markup=False, highlight=False)
+        else:
+            self.stream.write(text + "\n")
+            self.stream.flush()
 
     def _advance(self, step: int) -> None:
         with self._lock:
             if step > self.start and self.stage_text is not None:
-                self.stage_text = None
+                self.stage_text = self.stage_detail = None
             if step > self.start and self._origin is None:
                 self._origin = (time.perf_counter(), step)
             self.step = max(self.step, step)
