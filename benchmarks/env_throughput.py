@@ -1,7 +1,7 @@
 """Throughput of the batched VkHex env against a bare ``mjx.step`` of the same model.
 
     python -m benchmarks.env_throughput [--batch-sizes 1,8,32,128] [--steps N]
-        [--unroll 20] [--json PATH] [--randomize] [--per-tick]
+        [--unroll 20] [--json PATH] [--randomize] [--per-tick] [--go1]
 
 One env step is one policy decision: ``ticks_per_step`` 100 Hz ticks with the action
 held (the env's ``decision`` config, half a gait cycle by default; ``--per-tick`` sets
@@ -31,6 +31,21 @@ both, and the hierarchy overhead ratio = bare physics steps/s / env physics step
 Each jitted function is called twice before timing, and the benchmark asserts that
 its jit cache still holds one entry: a ``step`` state that differed from ``reset``'s
 in dtype or weak type would compile a second time and be missed by a one-call warm-up.
+
+``--go1`` (needs ``mujoco_playground``: ``bash benchmarks/go1_venv.sh``) also runs MuJoCo
+Playground's Go1JoystickFlatTerrain (MJX-JAX, its own 4 ms / Newton 1 / 5 / Euler
+settings, feet-only contacts) at each batch size, right after vkhex's rows, the same way:
+Playground's own Brax training wrap (``wrapper.wrap_for_brax_training``), a jitted
+``lax.scan`` of ``unroll`` ticks with fresh U[-1, 1]^12 actions, the same warm-up and
+timing. Go1's visual meshes are stripped from its XML beforehand (they are not in the
+wheel; contype = conaffinity = 0, so they take no part in the physics). Both envs
+report robot-seconds per wall-second = env steps/s x the seconds one env step covers
+(vkhex: its decision, ``env.dt``, 0.01 s with ``--per-tick``; Go1: ctrl_dt 0.02 s), and
+the row the ratio vkhex / Go1.
+
+The JSON records the persistent compilation cache directory (``vkhex.compile_cache``):
+with a warm cache the XLA part of "compile s" is a load; for cold compile figures run
+with ``VKHEX_COMPILE_CACHE=off``.
 """
 
 from __future__ import annotations
@@ -79,6 +94,7 @@ class Args:
     seed: int = 0
     json: str | None = None
     per_tick: bool = False  # decision.cycles = None: one 100 Hz tick per env step
+    go1: bool = False  # Playground's Go1 beside vkhex at each batch size
 
 
 @contextmanager
@@ -253,6 +269,53 @@ def bench_batch(env: vkenv.VkHexEnv, batch: int, args: Args) -> dict:
     }
 
 
+GO1_ENV = "Go1JoystickFlatTerrain"
+
+
+def load_go1():
+    """Playground's Go1 joystick env on flat ground (MJX-JAX) and its config; raises
+    SystemExit with the set-up command when mujoco_playground is missing."""
+    try:
+        from mujoco_playground import registry
+    except ImportError:
+        raise SystemExit(
+            "--go1 needs mujoco_playground: bash benchmarks/go1_venv.sh, then run this "
+            "benchmark with the python it prints"
+        ) from None
+    env = registry.load(GO1_ENV, config_overrides={"impl": "jax"})
+    return env, registry.get_default_config(GO1_ENV)
+
+
+def bench_go1(env, cfg, batch: int, args: Args) -> dict:
+    """Go1 at one batch size, timed as ``bench_batch`` times vkhex's env."""
+    from mujoco_playground import wrapper
+
+    wrapped = wrapper.wrap_for_brax_training(env, episode_length=int(cfg.episode_length))
+    calls = max(1, math.ceil(args.steps / args.unroll))
+    n_act = env.action_size
+
+    def run(state, key):
+        def tick(carry, _):
+            state, key = carry
+            key, k_act = jax.random.split(key)
+            action = jax.random.uniform(k_act, (batch, n_act), minval=-1.0, maxval=1.0)
+            return (wrapped.step(state, action), key), None
+
+        (state, key), _ = jax.lax.scan(tick, (state, key), None, length=args.unroll)
+        return state, key
+
+    reset, run = jax.jit(wrapped.reset), jax.jit(run)
+    k_reset, k_act = jax.random.split(jax.random.PRNGKey(args.seed))
+    state = jax.block_until_ready(reset(jax.random.split(k_reset, batch)))
+    step_args, info = _warm(run, lambda out: out, (state, k_act))
+    times = _time_loop(run, lambda out: out, step_args, calls)
+    substeps = int(round(cfg.ctrl_dt / cfg.sim_dt))
+    rates = _rates(times, batch, args.unroll, substeps)
+    rates["robot_seconds_per_s"] = rates["env_steps_per_s"] * float(cfg.ctrl_dt)
+    return {"batch": batch, **info, **rates, "ctrl_dt": float(cfg.ctrl_dt),
+            "sim_dt": float(cfg.sim_dt), "substeps": substeps}  # fmt: skip
+
+
 def machine_info() -> dict:
     dev = jax.devices()[0]
     cpu_model = platform.processor()
@@ -286,13 +349,17 @@ def run_benchmark(
     seed: int = Args.seed,
     log: Callable[[str], None] | None = None,
     per_tick: bool = Args.per_tick,
+    go1: bool = False,
 ) -> dict:
     """Runs every batch size; returns the JSON-able result (see ``format_table``)."""
-    args = Args(tuple(batch_sizes), steps, unroll, randomize, seed, per_tick=per_tick)
+    from vkhex import compile_cache
+
+    args = Args(tuple(batch_sizes), steps, unroll, randomize, seed, per_tick=per_tick, go1=go1)
     cfg = vkenv.default_config()
     if per_tick:
         cfg.decision.cycles = None
     env = vkenv.VkHexEnv(cfg)
+    go1_env = load_go1() if go1 else None
     if randomize and env.randomization_fn is None:
         raise ValueError("the env config has no randomization function")
     result = {
@@ -309,20 +376,47 @@ def run_benchmark(
             "action": "uniform [-1, 1]^7 per env per env step",
             "bare_ctrl": "zeros",
             "env_wrapping": "brax.envs.wrappers.training.wrap",
+            "physics_option": _option_text(env.mj_model),
+            "compile_cache": str(compile_cache.current() or "off"),
         },
         "results": [],
     }
+    if go1_env is not None:
+        result["config"]["go1"] = {
+            "env": GO1_ENV,
+            "impl": "jax",
+            "ctrl_dt": float(go1_env[1].ctrl_dt),
+            "sim_dt": float(go1_env[1].sim_dt),
+            "physics_option": _option_text(go1_env[0].mj_model),
+            "visual_meshes": "stripped (no contacts)",
+        }
     for b in args.batch_sizes:
         t0 = time.perf_counter()
         r = bench_batch(env, b, args)
+        r["env"]["robot_seconds_per_s"] = r["env"]["env_steps_per_s"] * env.dt
         r["wall_s"] = time.perf_counter() - t0
         result["results"].append(r)
         if log is not None:
             log(
-                f"B={b}: env {r['env']['physics_steps_per_s']:.4g} phys/s, "
+                f"B={b}: env {r['env']['physics_steps_per_s']:.4g} phys/s "
+                f"({r['env']['robot_seconds_per_s']:.4g} robot-s/s), "
                 f"bare {r['bare']['physics_steps_per_s']:.4g} phys/s, "
                 f"ratio {r['overhead_ratio']:.2f} ({r['wall_s']:.0f} s)"
             )
+        if go1_env is not None:
+            t0 = time.perf_counter()
+            g = bench_go1(*go1_env, b, args)
+            g["wall_s"] = time.perf_counter() - t0
+            r["go1"] = g
+            r["vkhex_over_go1_robot_seconds"] = (
+                r["env"]["robot_seconds_per_s"] / g["robot_seconds_per_s"]
+            )
+            if log is not None:
+                log(
+                    f"B={b}: Go1 {g['physics_steps_per_s']:.4g} phys/s "
+                    f"({g['robot_seconds_per_s']:.4g} robot-s/s); vkhex / Go1 = "
+                    f"{r['vkhex_over_go1_robot_seconds']:.2f} ({g['wall_s']:.0f} s)"
+                )
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
     result["machine"]["loadavg_after"] = list(load) if load else None
     return result
@@ -351,7 +445,39 @@ def format_table(result: dict) -> str:
             f"| {b['physics_steps_per_s']:.4g} | {r['overhead_ratio']:.2f} "
             f"| {r['reset']['compile_s']:.1f} | {e['cache_size']}/{b['cache_size']} |"
         )
+    if any("go1" in r for r in result["results"]):
+        rows += [
+            "",
+            "| B | vkhex env step/s | vkhex robot-s/s | Go1 env step/s | Go1 robot-s/s "
+            "| vkhex / Go1 |",
+            "|" + "---:|" * 6,
+        ]
+        for r in result["results"]:
+            if "go1" not in r:
+                continue
+            e, g = r["env"], r["go1"]
+            rows.append(
+                f"| {r['batch']} | {e['env_steps_per_s']:.4g} | {e['robot_seconds_per_s']:.4g} "
+                f"| {g['env_steps_per_s']:.4g} | {g['robot_seconds_per_s']:.4g} "
+                f"| {r['vkhex_over_go1_robot_seconds']:.2f} |"
+            )
     return "\n".join(rows)
+
+
+def _option_text(m: mujoco.MjModel) -> dict:
+    """The solver settings that set the physics cost."""
+    o = m.opt
+    return {
+        "timestep": float(o.timestep),
+        "iterations": int(o.iterations),
+        "ls_iterations": int(o.ls_iterations),
+        "solver": mujoco.mjtSolver(o.solver).name,
+        "cone": mujoco.mjtCone(o.cone).name,
+        "integrator": mujoco.mjtIntegrator(o.integrator).name,
+        "disableflags": int(o.disableflags),
+        "nv": int(m.nv),
+        "ngeom": int(m.ngeom),
+    }
 
 
 def _parse(argv: Sequence[str] | None) -> Args:
@@ -363,9 +489,12 @@ def _parse(argv: Sequence[str] | None) -> Args:
     p.add_argument("--seed", type=int, default=Args.seed)
     p.add_argument("--json", default=None)
     p.add_argument("--per-tick", action="store_true", help="one 100 Hz tick per env step")
+    p.add_argument(
+        "--go1", action="store_true", help="also Playground's Go1 (needs mujoco_playground)"
+    )
     a = p.parse_args(argv)
     sizes = tuple(int(s) for s in a.batch_sizes.split(",") if s.strip())
-    return Args(sizes, a.steps, a.unroll, a.randomize, a.seed, a.json, a.per_tick)
+    return Args(sizes, a.steps, a.unroll, a.randomize, a.seed, a.json, a.per_tick, a.go1)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -378,6 +507,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         args.seed,
         log=lambda s: print(s, flush=True),
         per_tick=args.per_tick,
+        go1=args.go1,
     )
     if args.json:
         with open(args.json, "w") as f:

@@ -60,3 +60,43 @@ def test_smoke_run():
     ratio = r["bare"]["physics_steps_per_s"] / r["env"]["physics_steps_per_s"]
     assert math.isclose(r["overhead_ratio"], ratio)
     assert "| 2 |" in bench.format_table(result)
+
+
+def test_physics_variants_load_with_their_settings():
+    """Each variant of benchmarks.physics_settings is the committed model with only its
+    <option> changed, and vkhex.constants points at it inside use_variant only."""
+    import mujoco
+
+    from benchmarks import physics_settings as ps
+    from vkhex import constants
+
+    committed = mujoco.MjModel.from_xml_path(str(constants.SCENE_XML))
+    before = constants.SCENE_XML
+    with ps.use_variant("dt2.5ms_euler_iter2_ls6"):
+        m = mujoco.MjModel.from_xml_path(str(constants.SCENE_XML))
+        assert constants.SCENE_XML != before
+    assert constants.SCENE_XML == before
+    assert m.opt.timestep == 0.0025 and m.opt.iterations == 2 and m.opt.ls_iterations == 6
+    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+    assert (m.nv, m.ngeom, m.nu) == (committed.nv, committed.ngeom, committed.nu)
+    assert float(m.body_mass.sum()) == float(committed.body_mass.sum())
+    with ps.use_variant("committed"):
+        same = mujoco.MjModel.from_xml_path(str(constants.SCENE_XML))
+    for field in ("timestep", "iterations", "ls_iterations", "integrator", "cone",
+                  "disableflags"):  # fmt: skip
+        assert getattr(same.opt, field) == getattr(committed.opt, field), field
+
+
+def test_go1_mode_says_how_to_set_it_up(monkeypatch):
+    import builtins
+
+    real = builtins.__import__
+
+    def no_playground(name, *a, **k):
+        if name.startswith("mujoco_playground"):
+            raise ImportError(name)
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", no_playground)
+    with pytest.raises(SystemExit, match="go1_venv.sh"):
+        bench.load_go1()

@@ -1,0 +1,274 @@
+"""Physics settings of assets/vkhex.xml: what each costs and whether the robot still walks.
+
+    python -m benchmarks.physics_settings --variants committed,euler --checks throughput
+        [--batch-sizes 32] [--json PATH]
+    python -m benchmarks.physics_settings --variants euler --checks sweep,sim2sim,smc
+
+Each variant is the committed model with some ``<option>`` attributes and flags replaced
+(``VARIANTS``); it is written to a temporary copy of ``assets/`` and
+``vkhex.constants.ROBOT_XML`` / ``SCENE_XML`` point there while its checks run, so the
+env, the rollouts, the native-MuJoCo evaluations and the deploy runtime all read it as
+they read the committed file. Checks (each in this process, one variant after another):
+
+* ``throughput``: ``benchmarks.env_throughput`` (env with the hierarchy, and bare
+  ``mjx.step``) at ``--batch-sizes``; robot-seconds per wall-second = env steps/s x
+  ctrl_dt.
+* ``sweep``: ``eval.gait_sweep`` (every rhythmic gait's tracking range, nominal and
+  randomized; ``--sweep-modes`` to narrow it).
+* ``sim2sim``: the planner's fixed gaits on native MuJoCo through the NumPy deploy runtime
+  (``eval.sim2sim``, nominal, ``SIM2SIM_SPEEDS``), once on the variant's own settings
+  and once on the committed ones, against the MJX env's nominal rollouts of the variant at
+  the same speeds: the relative speed and CoT differences.
+* ``smc``: ``eval.joint_tracking``'s SMC-vs-PD comparison (air and floor scenarios, paper
+  Table 4 noise and without): the SMC must beat the default PD under noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import pathlib
+import re
+import shutil
+import tempfile
+import time
+from collections.abc import Iterator, Sequence
+from typing import Any
+
+from vkhex import constants
+
+# name -> (option attributes, flags). Empty = as committed (2 ms, Newton 4 / 8,
+# pyramidal, implicitfast, eulerdamp off).
+VARIANTS: dict[str, tuple[dict[str, str], dict[str, str]]] = {
+    "committed": ({}, {}),
+    "iter2_ls6": ({"iterations": "2", "ls_iterations": "6"}, {}),
+    "iter2_ls4": ({"iterations": "2", "ls_iterations": "4"}, {}),
+    "iter3_ls6": ({"iterations": "3", "ls_iterations": "6"}, {}),
+    "iter1_ls5": ({"iterations": "1", "ls_iterations": "5"}, {}),
+    "euler": ({"integrator": "Euler"}, {}),
+    "nolimit": ({}, {"limit": "disable"}),
+    "dt2.5ms": ({"timestep": "0.0025"}, {}),
+    "dt5ms": ({"timestep": "0.005"}, {}),
+    "euler_iter2_ls6": ({"integrator": "Euler", "iterations": "2", "ls_iterations": "6"}, {}),
+    "euler_iter2_ls6_nolimit": (
+        {"integrator": "Euler", "iterations": "2", "ls_iterations": "6"},
+        {"limit": "disable"},
+    ),
+    "euler_iter3_ls6": ({"integrator": "Euler", "iterations": "3", "ls_iterations": "6"}, {}),
+    "dt2.5ms_euler_iter2_ls6": (
+        {"timestep": "0.0025", "integrator": "Euler", "iterations": "2", "ls_iterations": "6"},
+        {},
+    ),
+    "dt5ms_euler_iter2_ls6": (
+        {"timestep": "0.005", "integrator": "Euler", "iterations": "2", "ls_iterations": "6"},
+        {},
+    ),
+}
+BASE_OPTION = {
+    "timestep": "0.002",
+    "iterations": "4",
+    "ls_iterations": "8",
+    "cone": "pyramidal",
+    "integrator": "implicitfast",
+}
+BASE_FLAGS = {"eulerdamp": "disable"}
+SIM2SIM_SPEEDS = {"tripod": (0.1, 0.2, 0.3, 0.4), "quadruped": (0.2, 0.3), "wave": (0.1, 0.2)}
+_OPTION_RE = re.compile(r"<option\b.*?</option>", re.S)
+
+
+def option_block(name: str) -> str:
+    """The ``<option>`` element of a variant."""
+    attrs, flags = VARIANTS[name]
+    a = {**BASE_OPTION, **attrs}
+    f = {**BASE_FLAGS, **flags}
+    text = "<option " + " ".join(f'{k}="{v}"' for k, v in a.items()) + ">\n"
+    text += "".join(f'    <flag {k}="{v}"/>\n' for k, v in f.items())
+    return text + "  </option>"
+
+
+def write_variant(name: str, where: pathlib.Path) -> pathlib.Path:
+    """A copy of assets/ in ``where`` with the variant's option; returns the folder."""
+    out = where / name
+    shutil.copytree(constants.ASSETS_DIR, out, dirs_exist_ok=True)
+    robot = out / constants.ROBOT_XML.name
+    text = robot.read_text()
+    if len(_OPTION_RE.findall(text)) != 1:
+        raise RuntimeError(f"{robot}: expected one <option> element")
+    robot.write_text(_OPTION_RE.sub(option_block(name), text))
+    return out
+
+
+@contextlib.contextmanager
+def use_variant(name: str) -> Iterator[pathlib.Path]:
+    """``vkhex.constants``' model paths point at the variant inside the block."""
+    saved = constants.ROBOT_XML, constants.SCENE_XML
+    with tempfile.TemporaryDirectory(prefix="vkhex-physics-") as tmp:
+        folder = write_variant(name, pathlib.Path(tmp))
+        constants.ROBOT_XML = folder / saved[0].name
+        constants.SCENE_XML = folder / saved[1].name
+        try:
+            yield folder
+        finally:
+            constants.ROBOT_XML, constants.SCENE_XML = saved
+
+
+# ---------------------------------------------------------------------- checks
+def check_throughput(batch_sizes: Sequence[int], steps: int) -> dict[str, Any]:
+    from benchmarks import env_throughput
+
+    res = env_throughput.run_benchmark(batch_sizes, steps=steps, log=print)
+    dt = res["config"]["ctrl_dt"]
+    for r in res["results"]:
+        r["env"]["robot_seconds_per_s"] = r["env"]["env_steps_per_s"] * dt
+    return res
+
+
+def check_sweep(modes: Sequence[str]) -> dict[str, Any]:
+    from eval import gait_sweep
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = gait_sweep.main(["--json", f"{tmp}/s.json", "--modes", *modes])
+    return {"ranges": out["ranges"], "results": out["results"]}
+
+
+def _bundle(tmp: pathlib.Path) -> Any:
+    """A deploy bundle of a random-init policy made under the current model (only its
+    env config, geometry and physics_dt matter: the checks drive fixed gaits)."""
+    from vkhex import deploy
+    from vkhex.learn import export
+
+    run = export.write_random_run(tmp / "run", "sac", seed=1)
+    npz = export.write_npz(export.make_bundle(run), tmp / "bundle.npz")
+    return deploy.load_bundle(npz)
+
+
+def _native(bundle: Any, seconds: float) -> dict[str, list[dict[str, Any]]]:
+    from eval import sim2sim
+
+    out = {}
+    for gait, speeds in SIM2SIM_SPEEDS.items():
+        rows = []
+        for v in speeds:
+            ep = sim2sim.run_episode(bundle, None, v, seconds, gait=gait)
+            rows.append({"cmd": v, "mean_speed": ep["mean_speed"], "cot": ep["cot"],
+                         "fell": bool(ep["fell"])})  # fmt: skip
+        out[gait] = rows
+    return out
+
+
+def _mjx(seconds: float) -> dict[str, list[dict[str, Any]]]:
+    from vkhex.sim import rollout
+    from vkhex.sim.env import VkHexEnv
+
+    out = {}
+    for gait, speeds in SIM2SIM_SPEEDS.items():
+        env = VkHexEnv(rollout.eval_config(False, initial_gait=gait))
+        run = rollout.make_rollout(env, None, int(round(seconds / env.dt)), randomize=False)
+        rows = rollout.sweep_speeds(env, run, gait, list(speeds), seeds=(0,), warmup_seconds=2.0)
+        out[gait] = [{"cmd": r["cmd"], "mean_speed": r["mean_speed"], "cot": r["cot"],
+                      "fell": bool(r["fell"])} for r in rows]  # fmt: skip
+    return out
+
+
+def _rel(a: float | None, b: float | None) -> float | None:
+    if a is None or b is None or b == 0:
+        return None
+    return a / b - 1.0
+
+
+def check_sim2sim(name: str, seconds: float = 8.0) -> dict[str, Any]:
+    """MJX rollouts of the variant against native MuJoCo at the variant's and the
+    committed settings (fixed gaits, nominal model)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        mjx_rows = _mjx(seconds)
+        bundle = _bundle(pathlib.Path(tmp))
+        native_own = _native(bundle, seconds)
+    saved = constants.ROBOT_XML, constants.SCENE_XML
+    with use_variant("committed"), tempfile.TemporaryDirectory() as tmp:
+        bundle_c = _bundle(pathlib.Path(tmp))
+        # The runtime steps its low level at the bundle's physics_dt: with another
+        # timestep the committed-settings reference runs at 2 ms, as committed.
+        native_committed = _native(bundle_c, seconds)
+    assert (constants.ROBOT_XML, constants.SCENE_XML) == saved
+    rows = []
+    for gait in SIM2SIM_SPEEDS:
+        for m, o, c in zip(mjx_rows[gait], native_own[gait], native_committed[gait], strict=True):
+            rows.append({
+                "gait": gait, "cmd": m["cmd"],
+                "mjx_speed": m["mean_speed"], "native_speed": o["mean_speed"],
+                "native_committed_speed": c["mean_speed"],
+                "mjx_cot": m["cot"], "native_cot": o["cot"], "native_committed_cot": c["cot"],
+                "fell": [m["fell"], o["fell"], c["fell"]],
+                "speed_vs_native": _rel(m["mean_speed"], o["mean_speed"]),
+                "speed_vs_native_committed": _rel(m["mean_speed"], c["mean_speed"]),
+                "cot_vs_native": _rel(m["cot"], o["cot"]),
+                "cot_vs_native_committed": _rel(m["cot"], c["cot"]),
+            })  # fmt: skip
+    worst = {
+        k: max(abs(r[k]) for r in rows if r[k] is not None)
+        for k in ("speed_vs_native", "speed_vs_native_committed", "cot_vs_native",
+                  "cot_vs_native_committed")
+    }  # fmt: skip
+    return {"rows": rows, "worst_abs": worst}
+
+
+def check_smc() -> dict[str, Any]:
+    from eval import joint_tracking as jt
+
+    out = {}
+    for name, scn in jt.scenarios().items():
+        noisy, clean = jt.compare(scn), jt.compare(scn, noise=(0.0, 0.0))
+        out[name] = {
+            "noisy_rms_deg": {k: float(v["rms"]) * 57.29577951308232 for k, v in noisy.items()},
+            "clean_rms_deg": {k: float(v["rms"]) * 57.29577951308232 for k, v in clean.items()},
+            "smc_beats_pd_noisy": bool(noisy["smc"]["rms"] < noisy["pd"]["rms"]),
+        }
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.physics_settings", description=__doc__.split("\n")[0]
+    )
+    p.add_argument("--variants", default="committed", help=f"comma list of {sorted(VARIANTS)}")
+    p.add_argument("--checks", default="throughput", help="comma list: throughput,sweep,sim2sim,smc")
+    p.add_argument("--batch-sizes", default="32")
+    p.add_argument("--steps", type=int, default=100, help="timed ticks per batch size")
+    p.add_argument("--sweep-modes", default="nominal,randomized")
+    p.add_argument("--json", help="results (updated after every check)")
+    args = p.parse_args(argv)
+    names = [v.strip() for v in args.variants.split(",") if v.strip()]
+    unknown = [n for n in names if n not in VARIANTS]
+    if unknown:
+        p.error(f"unknown variants {unknown}; known: {sorted(VARIANTS)}")
+    result: dict[str, Any] = {"variants": {}}
+    if args.json and pathlib.Path(args.json).exists():
+        result = json.loads(pathlib.Path(args.json).read_text())
+    for name in names:
+        entry = result["variants"].setdefault(name, {})
+        entry["option"] = option_block(name)
+        for check in args.checks.split(","):
+            t0 = time.time()
+            print(f"== {name}: {check}", flush=True)
+            with use_variant(name):
+                if check == "throughput":
+                    sizes = [int(b) for b in args.batch_sizes.split(",")]
+                    entry["throughput"] = check_throughput(sizes, args.steps)
+                elif check == "sweep":
+                    entry["sweep"] = check_sweep(args.sweep_modes.split(","))
+                elif check == "sim2sim":
+                    entry["sim2sim"] = check_sim2sim(name)
+                elif check == "smc":
+                    entry["smc"] = check_smc()
+                else:
+                    p.error(f"unknown check {check!r}")
+            entry.setdefault("wall_s", {})[check] = time.time() - t0
+            print(f"== {name}: {check} done in {time.time() - t0:.0f} s", flush=True)
+            if args.json:
+                pathlib.Path(args.json).write_text(json.dumps(result, indent=1, default=str))
+    return result
+
+
+if __name__ == "__main__":
+    main()
