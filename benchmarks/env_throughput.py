@@ -95,6 +95,7 @@ class Args:
     json: str | None = None
     per_tick: bool = False  # decision.cycles = None: one 100 Hz tick per env step
     go1: bool = False  # Playground's Go1 beside vkhex at each batch size
+    bare: bool = True  # the bare mjx.step rows
 
 
 @contextmanager
@@ -229,8 +230,9 @@ def make_bare_fn(env: vkenv.VkHexEnv, batch: int, unroll: int, randomize: bool, 
     return jax.jit(lambda data: jax.vmap(one, in_axes=(in_axes, 0))(sys_v, data))
 
 
-def bench_batch(env: vkenv.VkHexEnv, batch: int, args: Args) -> dict:
-    """All measurements for one batch size; see the module docstring."""
+def bench_batch(env: vkenv.VkHexEnv, batch: int, args: Args, bare: bool = True) -> dict:
+    """All measurements for one batch size; see the module docstring (bare=False: the env
+    only, no bare rows)."""
     substeps = n_substeps(env)
     calls = max(1, math.ceil(args.steps / args.unroll))
     reset, run = make_env_fns(env, batch, args.unroll, args.randomize, args.seed)
@@ -249,14 +251,22 @@ def bench_batch(env: vkenv.VkHexEnv, batch: int, args: Args) -> dict:
     step_args, env_info = _warm(run, lambda out: out, (state, k_act))
     env_times = _time_loop(run, lambda out: out, step_args, calls)
     env_info["cache_size_after_timing"] = _cache_size(run)
-
-    bare = make_bare_fn(env, batch, args.unroll, args.randomize, args.seed)
-    bare_args, bare_info = _warm(bare, lambda out: (out,), (data0,))
-    bare_times = _time_loop(bare, lambda out: (out,), bare_args, calls)
-    bare_info["cache_size_after_timing"] = _cache_size(bare)
-
     ticks = env.ticks_per_step
     env_rates = _rates(env_times, batch, args.unroll, substeps, ticks)
+    if not bare:
+        return {
+            "batch": batch,
+            "timed_calls": calls,
+            "timed_env_steps": calls * args.unroll * batch,
+            "reset": reset_info,
+            "env": {**env_info, **env_rates},
+        }
+
+    bare_fn = make_bare_fn(env, batch, args.unroll, args.randomize, args.seed)
+    bare_args, bare_info = _warm(bare_fn, lambda out: (out,), (data0,))
+    bare_times = _time_loop(bare_fn, lambda out: (out,), bare_args, calls)
+    bare_info["cache_size_after_timing"] = _cache_size(bare_fn)
+
     bare_rates = _rates(bare_times, batch, args.unroll, substeps, ticks)
     return {
         "batch": batch,
@@ -350,11 +360,14 @@ def run_benchmark(
     log: Callable[[str], None] | None = None,
     per_tick: bool = Args.per_tick,
     go1: bool = False,
+    bare: bool = True,
 ) -> dict:
     """Runs every batch size; returns the JSON-able result (see ``format_table``)."""
     from vkhex import compile_cache
 
-    args = Args(tuple(batch_sizes), steps, unroll, randomize, seed, per_tick=per_tick, go1=go1)
+    args = Args(
+        tuple(batch_sizes), steps, unroll, randomize, seed, per_tick=per_tick, go1=go1, bare=bare
+    )
     cfg = vkenv.default_config()
     if per_tick:
         cfg.decision.cycles = None
@@ -392,16 +405,21 @@ def run_benchmark(
         }
     for b in args.batch_sizes:
         t0 = time.perf_counter()
-        r = bench_batch(env, b, args)
+        r = bench_batch(env, b, args, bare=bare)
         r["env"]["robot_seconds_per_s"] = r["env"]["env_steps_per_s"] * env.dt
         r["wall_s"] = time.perf_counter() - t0
         result["results"].append(r)
         if log is not None:
+            tail = (
+                f"bare {r['bare']['physics_steps_per_s']:.4g} phys/s, "
+                f"ratio {r['overhead_ratio']:.2f} "
+                if bare
+                else ""
+            )
             log(
                 f"B={b}: env {r['env']['physics_steps_per_s']:.4g} phys/s "
-                f"({r['env']['robot_seconds_per_s']:.4g} robot-s/s), "
-                f"bare {r['bare']['physics_steps_per_s']:.4g} phys/s, "
-                f"ratio {r['overhead_ratio']:.2f} ({r['wall_s']:.0f} s)"
+                f"({r['env']['robot_seconds_per_s']:.4g} robot-s/s), {tail}"
+                f"({r['wall_s']:.0f} s)"
             )
         if go1_env is not None:
             t0 = time.perf_counter()
@@ -438,6 +456,8 @@ def format_table(result: dict) -> str:
     rule = "|" + "---:|" * 9
     rows = [head, "", cols, rule]
     for r in result["results"]:
+        if "bare" not in r:
+            continue
         e, b = r["env"], r["bare"]
         rows.append(
             f"| {r['batch']} | {e['compile_s']:.1f} | {e['env_steps_per_s']:.4g} "
@@ -492,9 +512,12 @@ def _parse(argv: Sequence[str] | None) -> Args:
     p.add_argument(
         "--go1", action="store_true", help="also Playground's Go1 (needs mujoco_playground)"
     )
+    p.add_argument("--no-bare", action="store_true", help="skip the bare mjx.step rows")
     a = p.parse_args(argv)
     sizes = tuple(int(s) for s in a.batch_sizes.split(",") if s.strip())
-    return Args(sizes, a.steps, a.unroll, a.randomize, a.seed, a.json, a.per_tick, a.go1)
+    return Args(
+        sizes, a.steps, a.unroll, a.randomize, a.seed, a.json, a.per_tick, a.go1, not a.no_bare
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -508,6 +531,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         log=lambda s: print(s, flush=True),
         per_tick=args.per_tick,
         go1=args.go1,
+        bare=args.bare,
     )
     if args.json:
         with open(args.json, "w") as f:

@@ -114,10 +114,10 @@ def use_variant(name: str) -> Iterator[pathlib.Path]:
 
 
 # ---------------------------------------------------------------------- checks
-def check_throughput(batch_sizes: Sequence[int], steps: int) -> dict[str, Any]:
+def check_throughput(batch_sizes: Sequence[int], steps: int, bare: bool) -> dict[str, Any]:
     from benchmarks import env_throughput
 
-    res = env_throughput.run_benchmark(batch_sizes, steps=steps, log=print)
+    res = env_throughput.run_benchmark(batch_sizes, steps=steps, log=print, bare=bare)
     dt = res["config"]["ctrl_dt"]
     for r in res["results"]:
         r["env"]["robot_seconds_per_s"] = r["env"]["env_steps_per_s"] * dt
@@ -232,9 +232,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         prog="python -m benchmarks.physics_settings", description=__doc__.split("\n")[0]
     )
     p.add_argument("--variants", default="committed", help=f"comma list of {sorted(VARIANTS)}")
-    p.add_argument("--checks", default="throughput", help="comma list: throughput,sweep,sim2sim,smc")
+    p.add_argument(
+        "--checks", default="throughput", help="comma list: throughput,sweep,sim2sim,smc"
+    )
     p.add_argument("--batch-sizes", default="32")
     p.add_argument("--steps", type=int, default=100, help="timed ticks per batch size")
+    p.add_argument("--no-bare", action="store_true", help="throughput: env rows only")
     p.add_argument("--sweep-modes", default="nominal,randomized")
     p.add_argument("--json", help="results (updated after every check)")
     args = p.parse_args(argv)
@@ -254,7 +257,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             with use_variant(name):
                 if check == "throughput":
                     sizes = [int(b) for b in args.batch_sizes.split(",")]
-                    entry["throughput"] = check_throughput(sizes, args.steps)
+                    entry["throughput"] = check_throughput(sizes, args.steps, not args.no_bare)
                 elif check == "sweep":
                     entry["sweep"] = check_sweep(args.sweep_modes.split(","))
                 elif check == "sim2sim":

@@ -39,7 +39,15 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-TRAIN_FN = {"ppo": "training_epoch", "sac": "train_chunk", "td3": "train_chunk", "ddpg": "train_chunk"}
+# The training function's compile, as (name of a compile that must have ended first, name):
+# Brax's PPO pmaps its training epoch (compiled as "_fun", like its pmapped init before
+# the step-0 evaluation's "generate_eval_unroll"); the off-policy chunk is "train_chunk".
+TRAIN_FN = {
+    "ppo": ("generate_eval_unroll", "_fun"),
+    "sac": (None, "train_chunk"),
+    "td3": (None, "train_chunk"),
+    "ddpg": (None, "train_chunk"),
+}
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
@@ -76,6 +84,22 @@ def _functions(rows: list[dict[str, Any]], t0: float) -> list[dict[str, Any]]:
     return out
 
 
+def _training_compiled(rows: list[dict[str, Any]], target: tuple) -> list[dict[str, Any]]:
+    """The XLA rows of the training function (see TRAIN_FN), in order."""
+    after, name = target
+    seen = after is None
+    out = []
+    for r in rows:
+        if r["phase"] != "xla":
+            continue
+        fun = r["fun"].split("(", 1)[-1].rstrip(")")
+        if not seen and fun == after:
+            seen = True
+        elif seen and fun == name:
+            out.append(r)
+    return out
+
+
 def run_once(
     algorithm: str,
     mode: str,
@@ -106,8 +130,7 @@ def run_once(
     first_step, status = None, "timeout"
     try:
         while time.time() - t0 < timeout:
-            rows = _read_log(log)
-            done = [r for r in rows if r["phase"] == "xla" and target in r["fun"]]
+            done = _training_compiled(_read_log(log), target)
             if done:
                 first_step, status = done[0]["t"] - t0, "ok"
                 break
@@ -130,10 +153,7 @@ def run_once(
         "totals": {
             "functions": len(functions),
             "cached": sum(f["cached"] for f in functions),
-            **{
-                k: sum(f[k] for f in functions)
-                for k in ("trace_s", "lower_s", "xla_s")
-            },
+            **{k: sum(f[k] for f in functions) for k in ("trace_s", "lower_s", "xla_s")},
         },
         "cache_after": {"files": n_files, "bytes": n_bytes},
         "loadavg_before": list(load_before),
@@ -178,7 +198,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     if "--" in argv:
         i = argv.index("--")
         argv, flags = argv[:i], argv[i + 1 :]
-    p = argparse.ArgumentParser(prog="python -m benchmarks.startup", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.startup", description=__doc__.split("\n")[0]
+    )
     p.add_argument("--algorithm", default="ppo", choices=sorted(TRAIN_FN))
     p.add_argument("--runs", default="cold,warm", help="comma list of cold / warm / off")
     p.add_argument("--timeout", type=float, default=900.0, help="s per run")
@@ -191,7 +213,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "machine": machine_info(),
         "algorithm": args.algorithm,
         "trainer_flags": flags,
-        "training_function": TRAIN_FN[args.algorithm],
+        "training_function": TRAIN_FN[args.algorithm][1],
         "runs": [],
     }
     for mode in args.runs.split(","):

@@ -67,8 +67,9 @@ def _make(path: pathlib.Path) -> bool:
     try:
         path.mkdir(parents=True, exist_ok=True, mode=0o700)
     except OSError as e:
-        print(f"vkhex: compilation cache {path} unusable ({e}); compiling without it",
-              file=sys.stderr)
+        print(
+            f"vkhex: compilation cache {path} unusable ({e}); compiling without it", file=sys.stderr
+        )
         return False
     return True
 
