@@ -10,6 +10,9 @@ Each variant is the committed model with some ``<option>`` attributes and flags 
 env, the rollouts, the native-MuJoCo evaluations and the deploy runtime all read it as
 they read the committed file. Checks (each in this process, one variant after another):
 
+* ``interleaved`` (alone): every variant's env unroll (and, with ``--go1``, Playground's
+  Go1) compiled first, then timed in turns, ``--rounds`` rounds of ``--calls`` calls each,
+  at each of ``--batch-sizes``: the figures side by side under the same load.
 * ``throughput``: ``benchmarks.env_throughput`` (env with the hierarchy, and bare
   ``mjx.step``) at ``--batch-sizes``; robot-seconds per wall-second = env steps/s x
   ctrl_dt.
@@ -28,6 +31,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import pathlib
 import re
 import shutil
@@ -83,7 +87,7 @@ def option_block(name: str) -> str:
     a = {**BASE_OPTION, **attrs}
     f = {**BASE_FLAGS, **flags}
     text = "<option " + " ".join(f'{k}="{v}"' for k, v in a.items()) + ">\n"
-    text += "".join(f'    <flag {k}="{v}"/>\n' for k, v in f.items())
+    text += "    <flag " + " ".join(f'{k}="{v}"' for k, v in f.items()) + "/>\n"
     return text + "  </option>"
 
 
@@ -122,6 +126,98 @@ def check_throughput(batch_sizes: Sequence[int], steps: int, bare: bool) -> dict
     for r in res["results"]:
         r["env"]["robot_seconds_per_s"] = r["env"]["env_steps_per_s"] * dt
     return res
+
+
+def interleaved_throughput(
+    names: Sequence[str], batch: int, rounds: int, calls: int, unroll: int, go1: bool
+) -> dict[str, Any]:
+    """Env throughput of several variants (and Playground's Go1) side by side: every
+    variant's jitted unroll is compiled first, then each round times ``calls`` calls of
+    each in turn, so a load that changes during the run (a shared machine) reaches all
+    alike. Per variant: the median over rounds of each round's median call."""
+    import statistics
+
+    import jax
+
+    from benchmarks import env_throughput as et
+    from vkhex.sim import env as vkenv
+
+    fns: dict[str, Any] = {}
+    for name in names:
+        t0 = time.time()
+        with use_variant(name):
+            env = vkenv.VkHexEnv()
+        reset, run = et.make_env_fns(env, batch, unroll, False, 0)
+        keys = jax.random.split(jax.random.PRNGKey(0), batch)
+        state = jax.block_until_ready(reset(keys))
+        step_args, info = et._warm(run, lambda out: out, (state, jax.random.PRNGKey(1)))
+        fns[name] = (run, step_args, env.dt, et.n_substeps(env), info)
+        print(f"{name}: compiled in {time.time() - t0:.0f} s", flush=True)
+    if go1:
+        genv, gcfg = et.load_go1()
+        t0 = time.time()
+        from mujoco_playground import wrapper
+
+        wrapped = wrapper.wrap_for_brax_training(genv, episode_length=int(gcfg.episode_length))
+
+        def grun(state, key):
+            def tick(carry, _):
+                state, key = carry
+                key, k_act = jax.random.split(key)
+                a = jax.random.uniform(k_act, (batch, genv.action_size), minval=-1.0, maxval=1.0)
+                return (wrapped.step(state, a), key), None
+
+            (state, key), _ = jax.lax.scan(tick, (state, key), None, length=unroll)
+            return state, key
+
+        grun = jax.jit(grun)
+        gstate = jax.block_until_ready(
+            jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
+        )
+        gargs, ginfo = et._warm(grun, lambda out: out, (gstate, jax.random.PRNGKey(1)))
+        substeps = int(round(gcfg.ctrl_dt / gcfg.sim_dt))
+        fns["go1"] = (grun, gargs, float(gcfg.ctrl_dt), substeps, ginfo)
+        print(f"go1: compiled in {time.time() - t0:.0f} s", flush=True)
+    per_round: dict[str, list[float]] = {n: [] for n in fns}
+    loads = [list(os.getloadavg())]
+    for r in range(rounds):
+        for name, (run, step_args, *_rest) in fns.items():
+            times = et._time_loop(run, lambda out: out, step_args, calls)
+            per_round[name].append(statistics.median(times))
+        loads.append(list(os.getloadavg()))
+        print(
+            f"round {r + 1}/{rounds}: "
+            + ", ".join(f"{n} {batch * unroll / per_round[n][-1]:.0f} steps/s" for n in fns),
+            flush=True,
+        )
+    out: dict[str, Any] = {
+        "batch": batch,
+        "unroll": unroll,
+        "calls_per_round": calls,
+        "rounds": rounds,
+        "loadavg": loads,
+        "variants": {},
+    }
+    for name, (_, _, dt, substeps, info) in fns.items():
+        call = statistics.median(per_round[name])
+        env_sps = batch * unroll / call
+        out["variants"][name] = {
+            "round_call_s": per_round[name],
+            "call_s_median": call,
+            "env_steps_per_s": env_sps,
+            "physics_steps_per_s": env_sps * substeps,
+            "robot_seconds_per_s": env_sps * dt,
+            "ctrl_dt": dt,
+            "substeps": substeps,
+            "compile_s": info["compile_s"],
+        }
+    base = out["variants"].get(names[0])
+    for v in out["variants"].values():
+        if base is not None:
+            v["robot_seconds_vs_first"] = v["robot_seconds_per_s"] / base["robot_seconds_per_s"]
+        if "go1" in out["variants"]:
+            v["vs_go1"] = v["robot_seconds_per_s"] / out["variants"]["go1"]["robot_seconds_per_s"]
+    return out
 
 
 def check_sweep(modes: Sequence[str]) -> dict[str, Any]:
@@ -227,6 +323,24 @@ def check_smc() -> dict[str, Any]:
     return out
 
 
+def format_interleaved(res: dict[str, Any]) -> str:
+    """Markdown rows of an interleaved run."""
+    lines = [
+        "| variant | env step/s | physics step/s | robot-s/s | vs first |"
+        + (" vs Go1 |" if "go1" in res["variants"] else ""),
+        "|---|---:|---:|---:|---:|" + ("---:|" if "go1" in res["variants"] else ""),
+    ]
+    for name, v in res["variants"].items():
+        row = (
+            f"| {name} | {v['env_steps_per_s']:.4g} | {v['physics_steps_per_s']:.4g} "
+            f"| {v['robot_seconds_per_s']:.4g} | {v.get('robot_seconds_vs_first', 1.0):.2f} |"
+        )
+        if "vs_go1" in v:
+            row += f" {v['vs_go1']:.2f} |"
+        lines.append(row)
+    return "\n".join(lines)
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(
         prog="python -m benchmarks.physics_settings", description=__doc__.split("\n")[0]
@@ -240,6 +354,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--no-bare", action="store_true", help="throughput: env rows only")
     p.add_argument("--sweep-modes", default="nominal,randomized")
     p.add_argument("--json", help="results (updated after every check)")
+    p.add_argument("--rounds", type=int, default=5, help="interleaved: timing rounds")
+    p.add_argument("--calls", type=int, default=3, help="interleaved: calls per round")
+    p.add_argument("--unroll", type=int, default=20, help="interleaved: ticks per call")
+    p.add_argument("--go1", action="store_true", help="interleaved: Playground's Go1 too")
     args = p.parse_args(argv)
     names = [v.strip() for v in args.variants.split(",") if v.strip()]
     unknown = [n for n in names if n not in VARIANTS]
@@ -248,6 +366,18 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     result: dict[str, Any] = {"variants": {}}
     if args.json and pathlib.Path(args.json).exists():
         result = json.loads(pathlib.Path(args.json).read_text())
+    if args.checks == "interleaved":
+        from benchmarks import env_throughput as et
+
+        for b in (int(x) for x in args.batch_sizes.split(",")):
+            res = interleaved_throughput(names, b, args.rounds, args.calls, args.unroll, args.go1)
+            res["machine"] = et.machine_info()
+            res["options"] = {n: option_block(n) for n in names}
+            result.setdefault("interleaved", {})[str(b)] = res
+            if args.json:
+                pathlib.Path(args.json).write_text(json.dumps(result, indent=1, default=str))
+            print(format_interleaved(res), flush=True)
+        return result
     for name in names:
         entry = result["variants"].setdefault(name, {})
         entry["option"] = option_block(name)
