@@ -125,7 +125,9 @@ def _cache_size(jitted: Any) -> int:
     return int(jitted._cache_size())
 
 
-def _warm(jitted: Any, advance: Callable[[Any], tuple], args: tuple) -> tuple[tuple, dict]:
+def _warm(
+    jitted: Any, advance: Callable[[Any], tuple], args: tuple, max_compiles: int = 1
+) -> tuple[tuple, dict]:
     """First call (timing its compile), then WARMUP_CALLS - 1 more; checks one compile.
 
     ``advance(out) -> args`` builds the next call's arguments from a result, so the
@@ -140,10 +142,10 @@ def _warm(jitted: Any, advance: Callable[[Any], tuple], args: tuple) -> tuple[tu
         "xla_compile_s": ct[_COMPILE_EVENTS[2]],
         "first_call_s": first,
     }
-    for _ in range(WARMUP_CALLS - 1):
+    for _ in range(WARMUP_CALLS - 1 + (max_compiles - 1)):
         out, _ = _timed(jitted, *advance(out))
     info["cache_size"] = _cache_size(jitted)
-    if info["cache_size"] != 1:
+    if info["cache_size"] > max_compiles:
         raise AssertionError(
             f"{jitted} compiled {info['cache_size']} times in {WARMUP_CALLS} calls: "
             "its output differs from its input in dtype, shape or weak type"
@@ -317,8 +319,13 @@ def bench_go1(env, cfg, batch: int, args: Args) -> dict:
     reset, run = jax.jit(wrapped.reset), jax.jit(run)
     k_reset, k_act = jax.random.split(jax.random.PRNGKey(args.seed))
     state = jax.block_until_ready(reset(jax.random.split(k_reset, batch)))
-    step_args, info = _warm(run, lambda out: out, (state, k_act))
+    # Playground's Go1 state after a step differs from reset's (dtype / weak type), so its
+    # unroll compiles twice; the timed calls must then reuse the second.
+    step_args, info = _warm(run, lambda out: out, (state, k_act), max_compiles=2)
     times = _time_loop(run, lambda out: out, step_args, calls)
+    info["cache_size_after_timing"] = _cache_size(run)
+    if info["cache_size_after_timing"] != info["cache_size"]:
+        raise AssertionError("Go1's unroll compiled again while timed")
     substeps = int(round(cfg.ctrl_dt / cfg.sim_dt))
     rates = _rates(times, batch, args.unroll, substeps)
     rates["robot_seconds_per_s"] = rates["env_steps_per_s"] * float(cfg.ctrl_dt)

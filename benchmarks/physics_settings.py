@@ -174,7 +174,10 @@ def interleaved_throughput(
         gstate = jax.block_until_ready(
             jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
         )
-        gargs, ginfo = et._warm(grun, lambda out: out, (gstate, jax.random.PRNGKey(1)))
+        # Go1's state after a step differs from reset's in dtype / weak type: two compiles.
+        gargs, ginfo = et._warm(
+            grun, lambda out: out, (gstate, jax.random.PRNGKey(1)), max_compiles=2
+        )
         substeps = int(round(gcfg.ctrl_dt / gcfg.sim_dt))
         fns["go1"] = (grun, gargs, float(gcfg.ctrl_dt), substeps, ginfo)
         print(f"go1: compiled in {time.time() - t0:.0f} s", flush=True)
@@ -273,11 +276,25 @@ def _rel(a: float | None, b: float | None) -> float | None:
     return a / b - 1.0
 
 
-def check_sim2sim(name: str, seconds: float = 8.0) -> dict[str, Any]:
-    """MJX rollouts of the variant against native MuJoCo at the variant's and the
-    committed settings (fixed gaits, nominal model)."""
+def _from_sweep(sweep: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
+    """The MJX rows at SIM2SIM_SPEEDS from a nominal gait sweep of the same variant."""
+    out = {}
+    for gait, speeds in SIM2SIM_SPEEDS.items():
+        rows = {round(r["cmd"], 4): r for r in sweep["results"]["nominal"][gait]}
+        out[gait] = [{"cmd": v, "mean_speed": rows[v]["mean_speed"], "cot": rows[v]["cot"],
+                      "fell": bool(rows[v]["fell"])} for v in speeds]  # fmt: skip
+    return out
+
+
+def check_sim2sim(name: str, seconds: float = 8.0, sweep: dict | None = None) -> dict[str, Any]:
+    """MJX rollouts of the variant (from its nominal ``sweep`` when given: the same 8 s
+    rollouts) against native MuJoCo at the variant's and the committed settings (fixed
+    gaits, nominal model)."""
     with tempfile.TemporaryDirectory() as tmp:
-        mjx_rows = _mjx(seconds)
+        if sweep is not None and "nominal" in sweep.get("results", {}):
+            mjx_rows = _from_sweep(sweep)
+        else:
+            mjx_rows = _mjx(seconds)
         bundle = _bundle(pathlib.Path(tmp))
         native_own = _native(bundle, seconds)
     saved = constants.ROBOT_XML, constants.SCENE_XML
@@ -391,7 +408,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                 elif check == "sweep":
                     entry["sweep"] = check_sweep(args.sweep_modes.split(","))
                 elif check == "sim2sim":
-                    entry["sim2sim"] = check_sim2sim(name)
+                    entry["sim2sim"] = check_sim2sim(name, sweep=entry.get("sweep"))
                 elif check == "smc":
                     entry["smc"] = check_smc()
                 else:
