@@ -22,6 +22,8 @@ they read the committed file. Checks (each in this process, one variant after an
   (``eval.sim2sim``, nominal, ``SIM2SIM_SPEEDS``), once on the variant's own settings
   and once on the committed ones, against the MJX env's nominal rollouts of the variant at
   the same speeds: the relative speed and CoT differences.
+* ``native``: the same native-MuJoCo fixed-gait episodes at the variant's settings
+  against the committed settings, no MJX (cheap: what a setting changes).
 * ``smc``: ``eval.joint_tracking``'s SMC-vs-PD comparison (air and floor scenarios, paper
   Table 4 noise and without): the SMC must beat the default PD under noise.
 """
@@ -59,6 +61,16 @@ VARIANTS: dict[str, tuple[dict[str, str], dict[str, str]]] = {
         {"integrator": "Euler", "iterations": "2", "ls_iterations": "6"},
         {"limit": "disable"},
     ),
+    "notorso": ({}, {}),
+    "euler_iter2_ls6_nolimit_notorso": (
+        {"integrator": "Euler", "iterations": "2", "ls_iterations": "6"},
+        {"limit": "disable"},
+    ),
+    "euler_nolimit": ({"integrator": "Euler"}, {"limit": "disable"}),
+    "euler_nolimit_iter3_ls6": (
+        {"integrator": "Euler", "iterations": "3", "ls_iterations": "6"},
+        {"limit": "disable"},
+    ),
     "euler_iter3_ls6": ({"integrator": "Euler", "iterations": "3", "ls_iterations": "6"}, {}),
     "dt2.5ms_euler_iter2_ls6": (
         {"timestep": "0.0025", "integrator": "Euler", "iterations": "2", "ls_iterations": "6"},
@@ -69,6 +81,19 @@ VARIANTS: dict[str, tuple[dict[str, str], dict[str, str]]] = {
         {},
     ),
 }
+# name -> (old, new) text replacements in vkhex.xml besides the option (contact set).
+EDITS: dict[str, tuple[tuple[str, str], ...]] = {
+    # The torso box's floor contact (4 box-plane contacts, 16 of the 58 constraint rows):
+    # the terminations are geometric (vkhex.robot.terminations), so it acts only after an
+    # episode has ended; without it a fallen robot sinks through the floor.
+    "notorso": (
+        (
+            'contype="0" conaffinity="1" rgba="0.85 0.5 0.15 1"',
+            'contype="0" conaffinity="0" rgba="0.85 0.5 0.15 1"',
+        ),
+    ),  # fmt: skip
+}
+EDITS["euler_iter2_ls6_nolimit_notorso"] = EDITS["notorso"]
 BASE_OPTION = {
     "timestep": "0.002",
     "iterations": "4",
@@ -99,7 +124,12 @@ def write_variant(name: str, where: pathlib.Path) -> pathlib.Path:
     text = robot.read_text()
     if len(_OPTION_RE.findall(text)) != 1:
         raise RuntimeError(f"{robot}: expected one <option> element")
-    robot.write_text(_OPTION_RE.sub(option_block(name), text))
+    text = _OPTION_RE.sub(option_block(name), text)
+    for old, new in EDITS.get(name, ()):
+        if text.count(old) != 1:
+            raise RuntimeError(f"{robot}: expected {old!r} once")
+        text = text.replace(old, new)
+    robot.write_text(text)
     return out
 
 
@@ -326,6 +356,29 @@ def check_sim2sim(name: str, seconds: float = 8.0, sweep: dict | None = None) ->
     return {"rows": rows, "worst_abs": worst}
 
 
+def check_native(seconds: float = 8.0) -> dict[str, Any]:
+    """Native MuJoCo only (the NumPy runtime driving the fixed gaits, nominal model): the
+    variant's settings against the committed ones. Since the MJX env agrees with native
+    MuJoCo at the same settings (``sim2sim``), this is what the setting changes in what
+    the robot does, at a fraction of an MJX sweep's cost."""
+    with tempfile.TemporaryDirectory() as tmp:
+        own = _native(_bundle(pathlib.Path(tmp)), seconds)
+    with use_variant("committed"), tempfile.TemporaryDirectory() as tmp:
+        ref = _native(_bundle(pathlib.Path(tmp)), seconds)
+    rows = []
+    for gait in SIM2SIM_SPEEDS:
+        for o, c in zip(own[gait], ref[gait], strict=True):
+            rows.append({
+                "gait": gait, "cmd": o["cmd"], "speed": o["mean_speed"],
+                "committed_speed": c["mean_speed"], "cot": o["cot"], "committed_cot": c["cot"],
+                "fell": [o["fell"], c["fell"]],
+                "speed_rel": _rel(o["mean_speed"], c["mean_speed"]),
+                "cot_rel": _rel(o["cot"], c["cot"]),
+            })  # fmt: skip
+    worst = {k: max(abs(r[k]) for r in rows if r[k] is not None) for k in ("speed_rel", "cot_rel")}
+    return {"rows": rows, "worst_abs": worst, "falls": sum(r["fell"][0] for r in rows)}
+
+
 def check_smc() -> dict[str, Any]:
     from eval import joint_tracking as jt
 
@@ -398,6 +451,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     for name in names:
         entry = result["variants"].setdefault(name, {})
         entry["option"] = option_block(name)
+        entry["edits"] = EDITS.get(name, ())
         for check in args.checks.split(","):
             t0 = time.time()
             print(f"== {name}: {check}", flush=True)
@@ -409,6 +463,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                     entry["sweep"] = check_sweep(args.sweep_modes.split(","))
                 elif check == "sim2sim":
                     entry["sim2sim"] = check_sim2sim(name, sweep=entry.get("sweep"))
+                elif check == "native":
+                    entry["native"] = check_native()
                 elif check == "smc":
                     entry["smc"] = check_smc()
                 else:

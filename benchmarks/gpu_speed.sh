@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# Issue 13's GPU figures, each part under ~3 minutes of device time. Run from the repo root
+# on the CUDA host with the wheels installed in /tmp/site (../shared/gpu/wheels.sh, with
+# WHEELS_EXTRA="playground==0.2.0 lxml tqdm" for the Go1 parts). Writes to $OUT.
+#   bash benchmarks/gpu_speed.sh go1 4096     # vkhex (committed + VARIANTS) beside Go1, 4096 envs
+#   bash benchmarks/gpu_speed.sh go1 16384    # ... 16384 envs
+#   bash benchmarks/gpu_speed.sh startup      # train.ppo --preset fast: first step, cold / warm cache
+set -euo pipefail
+part=${1:?usage: gpu_speed.sh go1 ENVS | startup}
+OUT=${OUT:-out/gpu}
+mkdir -p "$OUT"
+export PYTHONUNBUFFERED=1
+python3 -c "import jax; print(jax.__version__, jax.devices())"
+case "$part" in
+  go1)
+    n=${2:?envs}
+    # Go1's visual meshes are not in the wheel; they have no contacts (contype = conaffinity
+    # = 0): strip them and stub the menagerie folder, as benchmarks/go1_venv.sh does.
+    SP=$(python3 -c "import mujoco_playground, os; print(os.path.dirname(mujoco_playground.__file__))")
+    sed -i '/<mesh /d; /mesh="/d' "$SP"/_src/locomotion/go1/xmls/*.xml
+    mkdir -p "$SP"/external_deps/mujoco_menagerie/unitree_go1/assets
+    timeout 170 python3 -m benchmarks.physics_settings --checks interleaved \
+      --variants "${VARIANTS:-committed,euler_iter2_ls6_nolimit}" --go1 --batch-sizes "$n" \
+      --rounds 3 --calls 3 --json "$OUT/physics_go1_$n.json" 2>&1 | tee "$OUT/physics_go1_$n.log"
+    ;;
+  startup)
+    timeout 175 python3 -m benchmarks.startup --algorithm ppo --runs cold,warm --timeout 120 \
+      --json "$OUT/startup_ppo_gpu.json" -- --preset fast --num_envs 4096 2>&1 \
+      | tee "$OUT/startup_ppo_gpu.log"
+    ;;
+esac
