@@ -1,11 +1,12 @@
 """Physics settings of assets/vkhex.xml: what each costs and whether the robot still walks.
 
-    python -m benchmarks.physics_settings --variants committed,euler --checks throughput
+    python -m benchmarks.physics_settings --variants before,euler --checks throughput
         [--batch-sizes 32] [--json PATH]
     python -m benchmarks.physics_settings --variants euler --checks sweep,sim2sim,smc
 
-Each variant is the committed model with some ``<option>`` attributes and flags replaced
-(``VARIANTS``); it is written to a temporary copy of ``assets/`` and
+Each variant is assets/vkhex.xml with its ``<option>`` element replaced (``VARIANTS``,
+relative to the settings before issue 13, ``before``, which the committed file still
+holds: ``euler_iter2_ls6`` is measured here, not committed) and any ``EDITS``; it is written to a temporary copy of ``assets/`` and
 ``vkhex.constants.ROBOT_XML`` / ``SCENE_XML`` point there while its checks run, so the
 env, the rollouts, the native-MuJoCo evaluations and the deploy runtime all read it as
 they read the committed file. Checks (each in this process, one variant after another):
@@ -20,10 +21,11 @@ they read the committed file. Checks (each in this process, one variant after an
   randomized; ``--sweep-modes`` to narrow it).
 * ``sim2sim``: the planner's fixed gaits on native MuJoCo through the NumPy deploy runtime
   (``eval.sim2sim``, nominal, ``SIM2SIM_SPEEDS``), once on the variant's own settings
-  and once on the committed ones, against the MJX env's nominal rollouts of the variant at
-  the same speeds: the relative speed and CoT differences.
+  and once on the reference ``before`` (JSON keys ``*_committed``), against the MJX
+  env's nominal rollouts of the variant at the same speeds: relative speed and CoT
+  differences.
 * ``native``: the same native-MuJoCo fixed-gait episodes at the variant's settings
-  against the committed settings, no MJX (cheap: what a setting changes).
+  against ``before``'s, no MJX (cheap: what a setting changes).
 * ``smc``: ``eval.joint_tracking``'s SMC-vs-PD comparison (air and floor scenarios, paper
   Table 4 noise and without): the SMC must beat the default PD under noise.
 """
@@ -44,9 +46,12 @@ from typing import Any
 
 from vkhex import constants
 
-# name -> (option attributes, flags). Empty = as committed (2 ms, Newton 4 / 8,
-# pyramidal, implicitfast, eulerdamp off).
+# name -> (option attributes, flags) replacing BASE_OPTION / BASE_FLAGS, the settings
+# before issue 13 ("before": 2 ms, Newton 4 / 8, pyramidal, implicitfast, eulerdamp
+# off), which assets/vkhex.xml still holds ("committed" is the same): the variants are
+# measured, none is committed while the RL experiments run on the current physics.
 VARIANTS: dict[str, tuple[dict[str, str], dict[str, str]]] = {
+    "before": ({}, {}),
     "committed": ({}, {}),
     "iter2_ls6": ({"iterations": "2", "ls_iterations": "6"}, {}),
     "iter2_ls4": ({"iterations": "2", "ls_iterations": "4"}, {}),
@@ -94,6 +99,7 @@ EDITS: dict[str, tuple[tuple[str, str], ...]] = {
     ),  # fmt: skip
 }
 EDITS["euler_iter2_ls6_nolimit_notorso"] = EDITS["notorso"]
+REFERENCE = "before"  # what sim2sim and native compare against
 BASE_OPTION = {
     "timestep": "0.002",
     "iterations": "4",
@@ -318,7 +324,7 @@ def _from_sweep(sweep: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
 
 def check_sim2sim(name: str, seconds: float = 8.0, sweep: dict | None = None) -> dict[str, Any]:
     """MJX rollouts of the variant (from its nominal ``sweep`` when given: the same 8 s
-    rollouts) against native MuJoCo at the variant's and the committed settings (fixed
+    rollouts) against native MuJoCo at the variant's and the reference settings (fixed
     gaits, nominal model)."""
     with tempfile.TemporaryDirectory() as tmp:
         if sweep is not None and "nominal" in sweep.get("results", {}):
@@ -328,10 +334,10 @@ def check_sim2sim(name: str, seconds: float = 8.0, sweep: dict | None = None) ->
         bundle = _bundle(pathlib.Path(tmp))
         native_own = _native(bundle, seconds)
     saved = constants.ROBOT_XML, constants.SCENE_XML
-    with use_variant("committed"), tempfile.TemporaryDirectory() as tmp:
+    with use_variant(REFERENCE), tempfile.TemporaryDirectory() as tmp:
         bundle_c = _bundle(pathlib.Path(tmp))
         # The runtime steps its low level at the bundle's physics_dt: with another
-        # timestep the committed-settings reference runs at 2 ms, as committed.
+        # timestep the reference runs at its own 2 ms.
         native_committed = _native(bundle_c, seconds)
     assert (constants.ROBOT_XML, constants.SCENE_XML) == saved
     rows = []
@@ -349,7 +355,7 @@ def check_sim2sim(name: str, seconds: float = 8.0, sweep: dict | None = None) ->
                 "cot_vs_native_committed": _rel(m["cot"], c["cot"]),
             })  # fmt: skip
     worst = {
-        k: max(abs(r[k]) for r in rows if r[k] is not None)
+        k: max((abs(r[k]) for r in rows if r[k] is not None), default=None)
         for k in ("speed_vs_native", "speed_vs_native_committed", "cot_vs_native",
                   "cot_vs_native_committed")
     }  # fmt: skip
@@ -358,12 +364,12 @@ def check_sim2sim(name: str, seconds: float = 8.0, sweep: dict | None = None) ->
 
 def check_native(seconds: float = 8.0) -> dict[str, Any]:
     """Native MuJoCo only (the NumPy runtime driving the fixed gaits, nominal model): the
-    variant's settings against the committed ones. Since the MJX env agrees with native
+    variant's settings against the reference (``before``). Since the MJX env agrees with native
     MuJoCo at the same settings (``sim2sim``), this is what the setting changes in what
     the robot does, at a fraction of an MJX sweep's cost."""
     with tempfile.TemporaryDirectory() as tmp:
         own = _native(_bundle(pathlib.Path(tmp)), seconds)
-    with use_variant("committed"), tempfile.TemporaryDirectory() as tmp:
+    with use_variant(REFERENCE), tempfile.TemporaryDirectory() as tmp:
         ref = _native(_bundle(pathlib.Path(tmp)), seconds)
     rows = []
     for gait in SIM2SIM_SPEEDS:
@@ -375,7 +381,10 @@ def check_native(seconds: float = 8.0) -> dict[str, Any]:
                 "speed_rel": _rel(o["mean_speed"], c["mean_speed"]),
                 "cot_rel": _rel(o["cot"], c["cot"]),
             })  # fmt: skip
-    worst = {k: max(abs(r[k]) for r in rows if r[k] is not None) for k in ("speed_rel", "cot_rel")}
+    worst = {
+        k: max((abs(r[k]) for r in rows if r[k] is not None), default=None)
+        for k in ("speed_rel", "cot_rel")
+    }
     return {"rows": rows, "worst_abs": worst, "falls": sum(r["fell"][0] for r in rows)}
 
 
@@ -415,7 +424,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(
         prog="python -m benchmarks.physics_settings", description=__doc__.split("\n")[0]
     )
-    p.add_argument("--variants", default="committed", help=f"comma list of {sorted(VARIANTS)}")
+    p.add_argument("--variants", default="before", help=f"comma list of {sorted(VARIANTS)}")
     p.add_argument(
         "--checks", default="throughput", help="comma list: throughput,sweep,sim2sim,smc"
     )

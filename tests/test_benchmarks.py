@@ -80,11 +80,19 @@ def test_physics_variants_load_with_their_settings():
     assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
     assert (m.nv, m.ngeom, m.nu) == (committed.nv, committed.ngeom, committed.nu)
     assert float(m.body_mass.sum()) == float(committed.body_mass.sum())
+    # The file holds the settings before issue 13 ("before", also "committed").
     with ps.use_variant("committed"):
         same = mujoco.MjModel.from_xml_path(str(constants.SCENE_XML))
     for field in ("timestep", "iterations", "ls_iterations", "integrator", "cone",
                   "disableflags"):  # fmt: skip
         assert getattr(same.opt, field) == getattr(committed.opt, field), field
+    with ps.use_variant("before"):
+        before = mujoco.MjModel.from_xml_path(str(constants.SCENE_XML))
+    assert (before.opt.iterations, before.opt.ls_iterations) == (4, 8)
+    assert before.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    with ps.use_variant("notorso"):
+        free = mujoco.MjModel.from_xml_path(str(constants.SCENE_XML))
+    assert free.geom_conaffinity[free.geom("torso").id] == 0
 
 
 def test_go1_mode_says_how_to_set_it_up(monkeypatch):
