@@ -2,7 +2,7 @@
 # Issue 13's GPU figures, each part under ~3 minutes of device time. Run from the repo root
 # on the CUDA host with the wheels installed in /tmp/site (../shared/gpu/wheels.sh, with
 # WHEELS_EXTRA="playground==0.2.0 lxml tqdm" for the Go1 parts). Writes to $OUT.
-#   bash benchmarks/gpu_speed.sh go1 4096     # vkhex (committed + VARIANTS) beside Go1, 4096 envs
+#   bash benchmarks/gpu_speed.sh go1 4096     # vkhex (committed, Euler + 2 / 6) beside Go1
 #   bash benchmarks/gpu_speed.sh go1 16384    # ... 16384 envs
 #   bash benchmarks/gpu_speed.sh startup      # train.ppo --preset fast: first step, cold / warm cache
 set -euo pipefail
@@ -20,7 +20,7 @@ case "$part" in
     sed -i '/<mesh /d; /mesh="/d' "$SP"/_src/locomotion/go1/xmls/*.xml
     mkdir -p "$SP"/external_deps/mujoco_menagerie/unitree_go1/assets
     timeout 170 python3 -m benchmarks.physics_settings --checks interleaved \
-      --variants "${VARIANTS:-committed,euler_iter2_ls6_nolimit}" --go1 --batch-sizes "$n" \
+      --variants "${VARIANTS:-before,euler_iter2_ls6}" --go1 --batch-sizes "$n" \
       --rounds 3 --calls 3 --json "$OUT/physics_go1_$n.json" 2>&1 | tee "$OUT/physics_go1_$n.log"
     ;;
   startup)

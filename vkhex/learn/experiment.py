@@ -533,8 +533,6 @@ def _prepare(
 ) -> RunContext | None:
     """Everything up to the first write: returns the context, or None for --print-config."""
     args = parse_args(algorithm, argv)
-    # Before the backend's import, so before anything compiles.
-    compile_cache.configure(compile_cache.resolve() if args.compile_cache else None)
     saved = _check_resume_target(algorithm, args.resume) if args.resume else None
     run_dir = pathlib.Path(args.resume or args.out or default_run_dir(algorithm))
     if saved is None and not args.print_config:
@@ -542,6 +540,8 @@ def _prepare(
     if saved is not None and args.preset not in ("auto", saved["preset"]):
         raise UsageError(f"--preset {args.preset}: the run was trained with {saved['preset']!r}")
 
+    # After the checks that need no JAX, before anything compiles.
+    compile_cache.configure(compile_cache.resolve() if args.compile_cache else None)
     backend = backend_for(algorithm)
     if args.distributed:  # before anything asks JAX for its backend
         from vkhex.learn.agents import parallel
