@@ -4,9 +4,10 @@
 # WHEELS_EXTRA="playground==0.2.0 lxml tqdm" for the Go1 parts). Writes to $OUT.
 #   bash benchmarks/gpu_speed.sh go1 4096     # vkhex (committed, Euler + 2 / 6) beside Go1
 #   bash benchmarks/gpu_speed.sh go1 16384    # ... 16384 envs
-#   bash benchmarks/gpu_speed.sh startup      # train.ppo --preset fast: first step, cold / warm cache
+#   bash benchmarks/gpu_speed.sh startup cold # train.ppo --preset fast 4096 envs: first step, cold
+#   bash benchmarks/gpu_speed.sh startup warm # ... and warm (the next call, same machine)
 set -euo pipefail
-part=${1:?usage: gpu_speed.sh go1 ENVS | startup}
+part=${1:?usage: gpu_speed.sh go1 ENVS | startup cold|warm}
 OUT=${OUT:-out/gpu}
 mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1
@@ -24,8 +25,13 @@ case "$part" in
       --rounds 3 --calls 3 --json "$OUT/physics_go1_$n.json" 2>&1 | tee "$OUT/physics_go1_$n.log"
     ;;
   startup)
-    timeout 175 python3 -m benchmarks.startup --algorithm ppo --runs cold,warm --timeout 120 \
-      --json "$OUT/startup_ppo_gpu.json" -- --preset fast --num_envs 4096 2>&1 \
-      | tee "$OUT/startup_ppo_gpu.log"
+    # cold: an empty cache; warm (a later call on the same, still warm, machine): the
+    # cache the cold call left in $CACHE.
+    which=${2:?cold or warm}
+    CACHE=${CACHE:-/tmp/vkhex-gpu-compile-cache}
+    [ "$which" = cold ] && rm -rf "$CACHE"
+    timeout 175 python3 -m benchmarks.startup --algorithm ppo --runs "$which" --timeout 165 \
+      --cache-dir "$CACHE" --json "$OUT/startup_ppo_gpu_$which.json" \
+      -- --preset fast --num_envs 4096 2>&1 | tee "$OUT/startup_ppo_gpu_$which.log"
     ;;
 esac

@@ -163,6 +163,8 @@ def run_once(
 
 
 def machine_info() -> dict[str, Any]:
+    """CPU, and the JAX device as a fresh interpreter sees it (asked in a subprocess, so
+    this process never holds the GPU the trainers need)."""
     cpu_model = platform.processor()
     try:
         with open("/proc/cpuinfo") as f:
@@ -170,12 +172,21 @@ def machine_info() -> dict[str, Any]:
         cpu_model = names[0] if names else cpu_model
     except OSError:
         pass
-    import jax
-
+    code = (
+        "import json, jax; d = jax.devices()[0]; "
+        "print(json.dumps([jax.default_backend(), d.device_kind, jax.__version__]))"
+    )
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, timeout=300
+        )
+        backend, kind, version = json.loads(out.stdout.strip().splitlines()[-1])
+    except (subprocess.SubprocessError, ValueError, IndexError):
+        backend = kind = version = None
     return {
-        "platform": jax.default_backend(),
-        "device_kind": jax.devices()[0].device_kind,
-        "jax": jax.__version__,
+        "platform": backend,
+        "device_kind": kind,
+        "jax": version,
         "python": sys.version.split()[0],
         "cpu_model": cpu_model,
         "cpu_count": os.cpu_count(),
@@ -210,7 +221,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     work = pathlib.Path(tempfile.mkdtemp(prefix="vkhex-startup-"))
     cache_dir = pathlib.Path(args.cache_dir) if args.cache_dir else work / "cache"
     result: dict[str, Any] = {
-        "machine": machine_info(),
+        "machine": None,  # filled in after the runs (a JAX process of its own)
         "algorithm": args.algorithm,
         "trainer_flags": flags,
         "training_function": TRAIN_FN[args.algorithm][1],
@@ -224,6 +235,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             print(r["output_tail"], flush=True)
         if args.json:
             pathlib.Path(args.json).write_text(json.dumps(result, indent=2))
+    result["machine"] = machine_info()
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps(result, indent=2))
     return result
 
 
