@@ -22,8 +22,8 @@ inside (the off-policy trainers' in-chunk progress) is compiled every time. The 
 covers the program, its shapes, the devices, the compile options and the jax / jaxlib
 versions, so a changed model, batch size or library compiles afresh. The directory grows
 without bound (JAX's size limit needs the ``filelock`` package, not a dependency): delete
-it to reclaim the space. As JAX warns, a cache directory is trusted code; it is created
-readable by its owner only.
+it to reclaim the space. As JAX warns, a cache directory is trusted code: keep it where only
+you can write (the trainers create it readable by its owner only).
 
 Takes effect for compiles after ``install`` / ``configure``; ``import vkhex`` calls
 ``install``, which imports no JAX (it sets JAX's environment variables, which JAX reads when
@@ -78,8 +78,8 @@ def install() -> pathlib.Path | None:
     """Turns the cache on as the environment asks (``import vkhex`` calls it). Returns the
     directory, or None when off."""
     path = resolve()
-    if path is not None and not _make(path):
-        path = None
+    # No directory is made here: a NumPy-only process (the robot runtime) imports vkhex
+    # too; JAX makes it at its first cached compile, configure() (the trainers) at once.
     if "jax" in sys.modules:
         configure(path)
     elif path is not None:
