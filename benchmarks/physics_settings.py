@@ -6,17 +6,18 @@
 
 Each variant is assets/vkhex.xml with its ``<option>`` element replaced (``VARIANTS``,
 relative to the settings before issue 13, ``before``, which the committed file still
-holds: ``euler_iter2_ls6`` is measured here, not committed) and any ``EDITS``; it is written to a temporary copy of ``assets/`` and
-``vkhex.constants.ROBOT_XML`` / ``SCENE_XML`` point there while its checks run, so the
-env, the rollouts, the native-MuJoCo evaluations and the deploy runtime all read it as
-they read the committed file. Checks (each in this process, one variant after another):
+holds: ``euler_iter2_ls6`` is measured here, not committed) and any ``EDITS``; it is
+written to a temporary copy of ``assets/`` and ``vkhex.constants.ROBOT_XML`` /
+``SCENE_XML`` point there while its checks run, so the env, the rollouts, the
+native-MuJoCo evaluations and the deploy runtime all read it as they read the committed
+file. Checks (each in this process, one variant after another):
 
 * ``interleaved`` (alone): every variant's env unroll (and, with ``--go1``, Playground's
   Go1) compiled first, then timed in turns, ``--rounds`` rounds of ``--calls`` calls each,
   at each of ``--batch-sizes``: the figures side by side under the same load.
 * ``throughput``: ``benchmarks.env_throughput`` (env with the hierarchy, and bare
-  ``mjx.step``) at ``--batch-sizes``; robot-seconds per wall-second = env steps/s x
-  ctrl_dt.
+  ``mjx.step``) at ``--batch-sizes``; robot-seconds per wall-second = env steps/s x the
+  seconds an env step covers (vkhex: one decision, ``env.dt``; Go1: its 0.02 s ctrl_dt).
 * ``sweep``: ``eval.gait_sweep`` (every rhythmic gait's tracking range, nominal and
   randomized; ``--sweep-modes`` to narrow it).
 * ``sim2sim``: the planner's fixed gaits on native MuJoCo through the NumPy deploy runtime
@@ -157,11 +158,8 @@ def use_variant(name: str) -> Iterator[pathlib.Path]:
 def check_throughput(batch_sizes: Sequence[int], steps: int, bare: bool) -> dict[str, Any]:
     from benchmarks import env_throughput
 
-    res = env_throughput.run_benchmark(batch_sizes, steps=steps, log=print, bare=bare)
-    dt = res["config"]["ctrl_dt"]
-    for r in res["results"]:
-        r["env"]["robot_seconds_per_s"] = r["env"]["env_steps_per_s"] * dt
-    return res
+    # Its rows carry robot-seconds per wall-second (env steps/s x env.dt, the decision).
+    return env_throughput.run_benchmark(batch_sizes, steps=steps, log=print, bare=bare)
 
 
 def interleaved_throughput(
@@ -187,7 +185,8 @@ def interleaved_throughput(
         keys = jax.random.split(jax.random.PRNGKey(0), batch)
         state = jax.block_until_ready(reset(keys))
         step_args, info = et._warm(run, lambda out: out, (state, jax.random.PRNGKey(1)))
-        fns[name] = (run, step_args, env.dt, et.n_substeps(env), info)
+        substeps = et.n_substeps(env) * env.ticks_per_step  # physics steps per env step
+        fns[name] = (run, step_args, env.dt, substeps, info)
         print(f"{name}: compiled in {time.time() - t0:.0f} s", flush=True)
     if go1:
         genv, gcfg = et.load_go1()
@@ -246,8 +245,8 @@ def interleaved_throughput(
             "env_steps_per_s": env_sps,
             "physics_steps_per_s": env_sps * substeps,
             "robot_seconds_per_s": env_sps * dt,
-            "ctrl_dt": dt,
-            "substeps": substeps,
+            "env_step_s": dt,
+            "physics_steps_per_env_step": substeps,
             "compile_s": info["compile_s"],
         }
     base = out["variants"].get(names[0])
@@ -299,7 +298,7 @@ def _mjx(seconds: float) -> dict[str, list[dict[str, Any]]]:
     out = {}
     for gait, speeds in SIM2SIM_SPEEDS.items():
         env = VkHexEnv(rollout.eval_config(False, initial_gait=gait))
-        run = rollout.make_rollout(env, None, int(round(seconds / env.dt)), randomize=False)
+        run = rollout.make_rollout(env, None, rollout.num_decisions(env, seconds))
         rows = rollout.sweep_speeds(env, run, gait, list(speeds), seeds=(0,), warmup_seconds=2.0)
         out[gait] = [{"cmd": r["cmd"], "mean_speed": r["mean_speed"], "cot": r["cot"],
                       "fell": bool(r["fell"])} for r in rows]  # fmt: skip
@@ -429,13 +428,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "--checks", default="throughput", help="comma list: throughput,sweep,sim2sim,smc"
     )
     p.add_argument("--batch-sizes", default="32")
-    p.add_argument("--steps", type=int, default=100, help="timed ticks per batch size")
+    p.add_argument("--steps", type=int, default=100, help="timed env steps per batch size")
     p.add_argument("--no-bare", action="store_true", help="throughput: env rows only")
     p.add_argument("--sweep-modes", default="nominal,randomized")
     p.add_argument("--json", help="results (updated after every check)")
     p.add_argument("--rounds", type=int, default=5, help="interleaved: timing rounds")
     p.add_argument("--calls", type=int, default=3, help="interleaved: calls per round")
-    p.add_argument("--unroll", type=int, default=20, help="interleaved: ticks per call")
+    p.add_argument("--unroll", type=int, default=20, help="interleaved: env steps per call")
     p.add_argument("--go1", action="store_true", help="interleaved: Playground's Go1 too")
     args = p.parse_args(argv)
     names = [v.strip() for v in args.variants.split(",") if v.strip()]
