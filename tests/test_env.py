@@ -327,7 +327,9 @@ def test_fixed_gait_leaves_the_policy_only_the_step_length():
     cfg.noise.enabled = cfg.push.enabled = False
     env = vkenv.VkHexEnv(cfg)
     step = jax.jit(env.step)
-    state = env.reset(jax.random.PRNGKey(0))
+    # Reset jitted, as the trainers run it: an eager reset compiles op by op (about a
+    # minute on 2 cores) and places its arrays so that the step compiles once more.
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
     action = jp.array([1.0, -0.3, 0.9, 0.2, -0.7, 0.4, 0.5])
     out = step(state, action)
     want = rollout.rhythmic_action(env, "tripod", 0.0)
@@ -344,14 +346,18 @@ def test_step_residual_reads_the_commanded_speed():
     cfg.randomization.enabled = False
     env = vkenv.VkHexEnv(cfg)
     v = 0.3
-    state = env.set_command(env.reset(jax.random.PRNGKey(0)), jp.array([v, 0.0, 0.0]))
     action = jp.zeros(layout.ACTION_SIZE)
 
     def body(s, _):
         return env.step(s, action), None
 
-    # 1.05 s (3 decisions): both tripod groups have lifted off at least once.
-    state = jax.jit(lambda s: jax.lax.scan(body, s, None, length=3)[0])(state)
+    def run(key):
+        state = env.set_command(env.reset(key), jp.array([v, 0.0, 0.0]))
+        # 1.05 s (3 decisions): both tripod groups have lifted off at least once.
+        return jax.lax.scan(body, state, None, length=3)[0]
+
+    # Reset inside the one jitted function (an eager reset compiles op by op).
+    state = jax.jit(run)(jax.random.PRNGKey(0))
     gs = state.pipeline_state.gait
     duty, _ = gait_lib.RHYTHMIC_GAITS["tripod"]
     want = 0.5 * v * (1.0 - duty) * cfg.gait.cycle_time

@@ -353,6 +353,9 @@ def test_make_rollout_matches_a_loop_over_step_trace():
     traj = jax.tree.map(np.asarray, rollout.make_rollout(env, policy, num)(keys, commands))
     step = jax.jit(env.step_trace)
     act = jax.jit(policy)
+    # Reset jitted, as make_rollout runs it: an eager reset compiles op by op (about a
+    # minute on 2 cores) and places its arrays so that step_trace would compile twice.
+    start = jax.jit(lambda key, command: env.set_command(env.reset(key), command))
 
     def close(got, want, key):
         # One compile vmaps and scans the step, the other does not: float32 rounding that
@@ -361,7 +364,7 @@ def test_make_rollout_matches_a_loop_over_step_trace():
         np.testing.assert_allclose(got, want, rtol=5e-3, atol=1e-3, err_msg=key)
 
     for b in range(2):
-        state = env.set_command(env.reset(keys[b]), commands[b])
+        state = start(keys[b], commands[b])
         for d in range(num):
             action = act(state.obs)
             state, per_tick = step(state, action)

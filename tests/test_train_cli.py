@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 import subprocess
 import sys
 
@@ -99,11 +100,23 @@ def _train(algo, out, *extra):
     return res
 
 
+@pytest.fixture(scope="module")
+def sac_tiny(tmp_path_factory):
+    """One tiny SAC run for the module: the reload test reads it, the resume test
+    continues a copy of it (a trainer compile saved)."""
+    run = tmp_path_factory.mktemp("sac_tiny") / "sac"
+    _train("sac", run)
+    return run
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ALGOS)
-def test_tiny_run_checkpoints_and_reloads(algo, tmp_path):
-    run = tmp_path / algo
-    _train(algo, run)
+def test_tiny_run_checkpoints_and_reloads(algo, tmp_path, request):
+    if algo == "sac":
+        run = request.getfixturevalue("sac_tiny")
+    else:
+        run = tmp_path / algo
+        _train(algo, run)
     record = json.loads((run / "config.json").read_text())
     assert record["algorithm"] == algo
     assert (run / "metrics.jsonl").read_text().strip()
@@ -117,12 +130,12 @@ def test_tiny_run_checkpoints_and_reloads(algo, tmp_path):
 
 
 @pytest.mark.slow
-def test_sac_resume_continues_from_saved_step(tmp_path):
+def test_sac_resume_continues_from_saved_step(sac_tiny, tmp_path):
     """Resume after a kill that left a metrics row past the last checkpoint (as kill -9
     between a report and its save does): no step is logged twice and wall/seconds goes
     on from the run's time at the checkpoint instead of restarting at 0."""
     run = tmp_path / "sac"
-    _train("sac", run)
+    shutil.copytree(sac_tiny, run)  # a finished tiny run, as _train("sac", run) leaves it
     rows = [json.loads(line) for line in (run / "metrics.jsonl").open()]
     with (run / "metrics.jsonl").open("a") as f:
         f.write(json.dumps({"step": 300, "wall/seconds": 1.0}) + "\n")
@@ -300,9 +313,10 @@ def test_track_and_gait_returns_on_a_tiny_run(tmp_path):
     assert summ["policy_minus_zero"] == pytest.approx(summ["return"]["policy"] - fixed["zero"])
 
     step = jax.jit(env.step)
-    state = env.set_command(
-        env.reset(jax.random.fold_in(jax.random.PRNGKey(0), 0)), jp.array([0.3, 0.0, 0.0])
-    )
+    # Reset jitted (an eager reset compiles op by op, and its state would make the step
+    # compile twice).
+    start = jax.jit(lambda key: env.set_command(env.reset(key), jp.array([0.3, 0.0, 0.0])))
+    state = start(jax.random.fold_in(jax.random.PRNGKey(0), 0))
     total = 0.0
     for _ in range(env.episode_steps):
         state = step(state, jp.zeros(env.action_size))
