@@ -1,12 +1,20 @@
-"""Suite-wide setup: the tests keep out of the user's JAX compilation cache.
+"""Suite-wide setup: one compilation cache per session, and work split over two processes.
 
 vkhex turns on a persistent compilation cache in ``~/.cache/vkhex/jax`` by default
 (``vkhex.compile_cache``). The suite instead uses one fresh directory for the session,
 removed at the end, so it neither reads nor writes the user's cache and a run on a clean
 clone starts cold, as CI does; tests that compile the same function (and the trainer
-subprocesses they start, which inherit ``VKHEX_COMPILE_CACHE``) share its entries.
+subprocesses they start, which inherit ``VKHEX_COMPILE_CACHE``) share its entries, and so
+do the pytest-xdist workers (the controller makes the directory, the workers inherit it).
 ``VKHEX_TEST_COMPILE_CACHE`` overrides the choice: a directory to keep between runs, or
 ``off`` for none.
+
+pyproject runs the suite in two pytest-xdist workers (``-n 2 --dist loadgroup``): XLA
+compiles on one core, and most of the suite's time is XLA compiling. Each test module is
+one work unit, so its module fixtures compile once, in one worker; the slow end-to-end
+runs of tests/test_train_cli.py are units of their own (``SEPARATE``). Units go out
+longest first (``COST``, seconds measured on the shared 2-core machine), so that no
+long unit starts last. ``pytest -n 0`` runs everything in one process.
 """
 
 from __future__ import annotations
@@ -16,17 +24,72 @@ import shutil
 import sys
 import tempfile
 
+import pytest
+
 _OWN = None
 _choice = os.environ.get("VKHEX_TEST_COMPILE_CACHE")
 if _choice is None:
     _OWN = tempfile.mkdtemp(prefix="vkhex-test-jax-cache-")
     _choice = _OWN
+    # xdist workers start after this file is imported in the controller: they inherit it.
+    os.environ["VKHEX_TEST_COMPILE_CACHE"] = _choice
 os.environ["VKHEX_COMPILE_CACHE"] = _choice
 
 if "vkhex" in sys.modules:  # imported before this file (a plugin): point JAX there now
     from vkhex import compile_cache
 
     compile_cache.configure(compile_cache.resolve())
+
+# Tests that are a work unit of their own (a substring of the node id -> the unit's name;
+# tests sharing a module fixture share a unit).
+SEPARATE = {
+    "test_train_cli.py::test_track_and_gait_returns": "train_cli_track",
+    "test_train_cli.py::test_tiny_run_checkpoints_and_reloads[ppo]": "train_cli_ppo",
+    "test_train_cli.py::test_tiny_run_checkpoints_and_reloads[sac]": "train_cli_sac",
+    "test_train_cli.py::test_sac_resume": "train_cli_sac",
+    "test_train_cli.py::test_ctrl_c": "train_cli_ctrl_c",
+    "test_train_cli.py::test_tiny_run_checkpoints_and_reloads[td3]": "train_cli_td3",
+    "test_train_cli.py::test_tiny_run_checkpoints_and_reloads[ddpg]": "train_cli_ddpg",
+}
+# Seconds per unit (nice'd, alongside a training job); units not listed go after these,
+# in collection order.
+COST = {
+    "train_cli_track": 400,
+    "train_cli_sac": 260,
+    "train_cli_ppo": 250,
+    "test_rollout_cli.py": 170,
+    "test_env.py": 150,
+    "test_reproduce.py": 145,
+    "train_cli_ctrl_c": 135,
+    "train_cli_td3": 125,
+    "train_cli_ddpg": 110,
+    "test_offpolicy.py": 110,
+    "test_decisions.py": 105,
+    "test_benchmarks.py": 90,
+    "test_paper_eval.py": 80,
+    "test_deploy.py": 45,
+    "test_parallel.py": 40,
+    "test_sim2sim.py": 30,
+    "test_gait.py": 30,
+}
+
+
+def _unit(item) -> str:
+    for key, name in SEPARATE.items():
+        if key in item.nodeid:
+            return name
+    return item.nodeid.split("::", 1)[0].rsplit("/", 1)[-1]
+
+
+def pytest_collection_modifyitems(config, items):
+    """Each item's work unit as an xdist_group; the longest units first."""
+    units = {id(item): _unit(item) for item in items}
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(units[id(item)]))
+    first_seen = {}
+    for i, item in enumerate(items):
+        first_seen.setdefault(units[id(item)], i)
+    items.sort(key=lambda it: (-COST.get(units[id(it)], 0), first_seen[units[id(it)]]))
 
 
 def pytest_unconfigure(config):
