@@ -72,12 +72,27 @@ def _heavy(x):
     return x
 
 
-def test_a_second_compile_loads_from_the_cache_and_the_watch_names_it(tmp_path, monkeypatch):
+@pytest.fixture
+def write_every_compile(monkeypatch):
+    """No minimum compile time for a cache entry, however the session set it (``import
+    vkhex`` sets JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS, which ``configure`` keeps):
+    ``_heavy``'s XLA compile takes about 0.1 s, the minimum vkhex sets."""
+    import jax
+
+    monkeypatch.setattr(compile_cache, "MIN_COMPILE_SECONDS", 0.0)
+    old = jax.config.jax_persistent_cache_min_compile_time_secs
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    yield
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", old)
+
+
+def test_a_second_compile_loads_from_the_cache_and_the_watch_names_it(
+    tmp_path, write_every_compile
+):
     import jax
     import jax.numpy as jp
 
     before = compile_cache.current()
-    monkeypatch.setattr(compile_cache, "MIN_COMPILE_SECONDS", 0.0)
     try:
         compile_cache.configure(tmp_path / "cache")
         seen: list[str | None] = []
@@ -99,7 +114,7 @@ def test_a_second_compile_loads_from_the_cache_and_the_watch_names_it(tmp_path, 
     assert watch.summary()["cached"] >= 1
 
 
-def test_host_callbacks_are_not_cached(tmp_path, monkeypatch):
+def test_host_callbacks_are_not_cached(tmp_path, write_every_compile):
     """JAX 0.10.2 writes no entry for a function with a host callback (the off-policy
     trainers' in-chunk progress): such a function compiles every time."""
     import jax
@@ -110,7 +125,6 @@ def test_host_callbacks_are_not_cached(tmp_path, monkeypatch):
         return _heavy(x)
 
     before = compile_cache.current()
-    monkeypatch.setattr(compile_cache, "MIN_COMPILE_SECONDS", 0.0)
     try:
         compile_cache.configure(tmp_path / "cache")
         jax.jit(with_callback)(jp.ones((8, 8))).block_until_ready()
