@@ -68,6 +68,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=list(SLOW_FACTORS),
         help="step factors below 1 of the rhythmic gaits (under-speed rows)",
     )
+    p.add_argument(
+        "--action_noise",
+        type=float,
+        default=0.0,
+        help="pre-tanh Gaussian std on every entry of the action, drawn afresh each "
+        "decision (the exploration noise of a SAC / PPO policy around its mean)",
+    )
     p.add_argument("--random_patterns", type=int, default=1)
     p.add_argument("--pattern_seed", type=int, default=0)
     p.add_argument("--seeds", type=int, default=4, help="randomized models per action")
@@ -135,17 +142,24 @@ def grid(args: argparse.Namespace, params: gait.GaitParams) -> list[dict[str, An
     return rows
 
 
-def make_run(env: env_lib.VkHexEnv, num_steps: int, randomize: bool):
+def make_run(env: env_lib.VkHexEnv, num_steps: int, randomize: bool, action_noise: float = 0.0):
     """jitted (keys [B, 2], commands [B, 3], actions [B, 7]) -> [B, 5 + len(TERMS)]
     per-rollout sums over the decisions up to and including a fall: return, speed, power,
-    decisions alive, fell, and the return of each reward term (``rewards.TERMS`` order)."""
+    decisions alive, fell, and the return of each reward term (``rewards.TERMS`` order).
+    ``action_noise`` > 0: each decision's action is tanh(atanh(action) + noise * N(0, 1))
+    (entries clipped to +-0.995 before atanh), a policy exploring around the action."""
 
     def one(key, command, action):
         state = env.set_command(env.reset(key), command)
+        pre = jp.arctanh(jp.clip(action, -0.995, 0.995))
+        noise_keys = jax.random.split(jax.random.fold_in(key, 1), num_steps)
 
-        def body(carry, _):
+        def body(carry, k):
             state, alive = carry
-            nxt = env.step(state, action)
+            a = action
+            if action_noise > 0:
+                a = jp.tanh(pre + action_noise * jax.random.normal(k, pre.shape))
+            nxt = env.step(state, a)
             w = alive.astype(jp.float32)
             terms = [nxt.metrics[f"reward/{k}"] for k in rewards.TERMS]
             out = w * jp.stack(
@@ -153,7 +167,7 @@ def make_run(env: env_lib.VkHexEnv, num_steps: int, randomize: bool):
             )
             return (nxt, alive & (nxt.done < 0.5)), out
 
-        (_, alive), sums = jax.lax.scan(body, (state, jp.ones((), bool)), None, num_steps)
+        (_, alive), sums = jax.lax.scan(body, (state, jp.ones((), bool)), noise_keys)
         sums = jp.sum(sums, axis=0)
         return jp.concatenate([sums[:4], (~alive).astype(jp.float32)[None], sums[4:]])
 
@@ -242,7 +256,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     num_steps = args.episode_steps or env.episode_steps
     rows = grid(args, params)
     n_seeds = args.seeds
-    run_fn = make_run(env, num_steps, randomize)
+    run_fn = make_run(env, num_steps, randomize, args.action_noise)
 
     keys, commands, actions = [], [], []
     for r in rows:
@@ -300,6 +314,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "duties": list(args.duties),
             "step_factors": list(args.step_factors),
             "slow_factors": list(getattr(args, "slow_factors", ())),
+            "action_noise": float(getattr(args, "action_noise", 0.0)),
             "patterns": patterns(args.random_patterns, args.pattern_seed),
             "device": jax.devices()[0].device_kind,
             "wall_seconds": time.time() - t0,

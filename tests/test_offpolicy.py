@@ -640,3 +640,35 @@ def test_on_step_reports_inside_each_chunk_without_changing_training():
     assert sorted(ticks) == list(range(4 * 16, 2 * chunk_steps + 1, 4 * 16))
     for x, y in zip(jax.tree.leaves(with_ticks), jax.tree.leaves(without), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_initial_exploration_std_follows_init_std():
+    """SAC's pre-tanh std at init is ~init_std (the log-std output starts near 0 and is
+    offset by log(init_std)); the cpu / fast presets start at EXPLORATION_STD, the paper
+    preset at SB3's ~1. PPO's tanh-normal std at a zero network output is init_std
+    (Brax's 0.694 when None), and its samples spread by it."""
+    from vkhex.learn import ppo
+    from vkhex.learn.agents.config import EXPLORATION_STD
+
+    obs = jp.asarray(_rng(7).normal(size=(256, OBS)), jp.float32)
+    stds = {}
+    for preset in ("paper", "cpu", "fast"):
+        cfg = make_config(preset, "sac", actor_hidden_sizes=(16,), critic_hidden_sizes=(8,))
+        nets = networks_from_config(cfg, OBS, A)
+        actor, _ = nets.init(jax.random.PRNGKey(0))
+        _, log_std = nets.gaussian(nets.actor.apply(actor, obs))
+        stds[preset] = float(np.exp(np.median(np.asarray(log_std))))
+    assert stds["cpu"] == pytest.approx(EXPLORATION_STD, rel=0.35)
+    assert stds["fast"] == pytest.approx(EXPLORATION_STD, rel=0.35)
+    assert stds["paper"] == pytest.approx(1.0, rel=0.35)
+
+    zero = jp.zeros((1, 2 * A))
+    for init_std, want in ((None, np.log(2.0) + 0.001), (EXPLORATION_STD, EXPLORATION_STD)):
+        cfg = ppo.PPOConfig(policy_hidden_sizes=(8,), value_hidden_sizes=(8,), init_std=init_std)
+        dist = ppo.make_networks(cfg, OBS, A).parametric_action_distribution
+        assert float(dist.create_dist(zero).scale[0, 0]) == pytest.approx(want, rel=1e-5)
+        zeros = jp.zeros((4096, 2 * A))
+        pre = dist.sample_no_postprocessing(zeros, jax.random.PRNGKey(1))
+        assert float(np.std(np.asarray(pre))) == pytest.approx(want, rel=0.05)
+    assert ppo.PRESETS["fast"].init_std == ppo.PRESETS["cpu"].init_std == EXPLORATION_STD
+    assert ppo.PRESETS["paper"].init_std is None

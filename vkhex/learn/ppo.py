@@ -21,12 +21,14 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import math
 from collections.abc import Mapping
 from typing import Any
 
 import jax
 import jax.numpy as jp
 import numpy as np
+from brax.training import distribution
 from brax.training.acme import running_statistics
 from brax.training.agents.ppo import losses as ppo_losses
 from brax.training.agents.ppo import networks as ppo_networks
@@ -34,6 +36,7 @@ from brax.training.agents.ppo import train as brax_ppo
 from flax import linen
 
 from vkhex.learn import experiment, validate
+from vkhex.learn.agents.config import EXPLORATION_STD
 from vkhex.learn.agents.wrappers import decision_discount
 from vkhex.sim import env as vkenv
 
@@ -89,7 +92,15 @@ class PPOConfig:
     # steps, falls at 0.5-0.6 m/s on randomised models, episode return 330-570 below
     # the zero action's at every speed: eval.gait_returns).
     actor_prior_weight: float = 0.0
+    # Pre-tanh exploration std at init. None: Brax's tanh-normal, softplus(~0) + 0.001 =
+    # 0.69. A number s scales Brax's std by s / 0.694 (its var_scale), so the policy
+    # starts at s and learns it as before. The cpu/fast presets start at
+    # agents.config.EXPLORATION_STD (why: there).
+    init_std: float | None = None
 
+
+# Brax's tanh-normal std of a zero network output: softplus(0) + min_std 0.001.
+BRAX_INIT_STD = math.log(2.0) + 0.001
 
 PRESETS: dict[str, PPOConfig] = {
     # PPO has no Table 2 of its own in the paper; "paper" keeps Table 2's shared
@@ -107,6 +118,7 @@ PRESETS: dict[str, PPOConfig] = {
         num_updates_per_batch=4,
         num_evals=11,
         num_eval_envs=256,
+        init_std=EXPLORATION_STD,
     ),
     # The 2-core CPU default: few envs, short unrolls, about 15 minutes.
     "cpu": PPOConfig(
@@ -118,6 +130,7 @@ PRESETS: dict[str, PPOConfig] = {
         num_updates_per_batch=4,
         num_evals=6,
         num_eval_envs=8,
+        init_std=EXPLORATION_STD,
     ),
 }
 
@@ -228,7 +241,7 @@ def make_networks(
     keys = {}
     if isinstance(obs_size, Mapping):
         keys = {"policy_obs_key": "state", "value_obs_key": "privileged_state"}
-    return ppo_networks.make_ppo_networks(
+    nets = ppo_networks.make_ppo_networks(
         obs_size,
         action_size,
         preprocess_observations_fn=preprocess_observations_fn,
@@ -237,6 +250,12 @@ def make_networks(
         activation=linen.tanh,
         **keys,
     )
+    if cfg.init_std is None:
+        return nets
+    dist = distribution.NormalTanhDistribution(
+        event_size=action_size, var_scale=cfg.init_std / BRAX_INIT_STD
+    )
+    return dataclasses.replace(nets, parametric_action_distribution=dist)
 
 
 def _policy_item(params):

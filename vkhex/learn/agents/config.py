@@ -61,6 +61,10 @@ class OffPolicyConfig:
     # policy's mean actions are ~+-0.5 (offsets a quarter cycle off the tripod's) and it
     # falls. Andrychowicz et al. 2021 (what matters in on-policy RL) recommend 0.01.
     actor_init_scale: float = 1.0
+    # Not in Table 2 (SB3 / the paper: the log-std output starts near 0, std ~1): SAC's
+    # pre-tanh exploration std at init. The cpu/fast presets start at EXPLORATION_STD
+    # (below); the entropy target then only lowers it.
+    init_std: float = 1.0
     # Not in Table 2: weight of losses.prior_penalty, a pull of the actor's action toward
     # 0 (the gait prior's gait) in units of |Q|; 0 = the plain algorithms. Measured (cpu
     # preset, 260k CPU steps): without it SAC's and TD3's first updates wreck the prior
@@ -103,6 +107,20 @@ class OffPolicyConfig:
 # decision every half cycle a run sees 35x fewer transitions than at 100 Hz.
 FAST_LEARNING_RATE = 1e-3
 
+# Pre-tanh exploration std at init of the cpu/fast presets (SAC's init_std, PPO's
+# init_std; TD3 / DDPG explore with exploration_noise 0.1). The policy's own noise
+# changes what the reward ranks best. Measured with eval.gait_landscape --action_noise
+# (a fresh draw every decision around each fixed gait; randomized models, 4 seeds;
+# eval/results/gait_landscape_noise{0.3,0.7}.json): at std 0.3 the best action still
+# walks at the command at 0.1 / 0.3 / 0.5 m/s, ahead of stepping in place by 0.29 / 0.76 /
+# 1.18 per decision; at 0.7 (about the initial std of SB3's SAC, 1, and of Brax's PPO,
+# 0.69) stepping in place ranks first at 0.1 m/s and the best actions at 0.3 / 0.5 m/s
+# walk 0.23 / 0.27 m/s while the tripod at 0.5 falls in 1 of 4. A policy that starts at
+# std ~1 learns the value of its own noisy gait first: the SAC runs from scratch of
+# issue 12 (CPU, 40k decisions, init std ~1) ended at the minimum duty, stepping in
+# place or walking <= 0.3 m/s.
+EXPLORATION_STD = 0.3
+
 PRESETS: dict[str, OffPolicyConfig] = {
     # Table 2 with one env: exactly one gradient step of 256 samples per env step.
     "paper": OffPolicyConfig(),
@@ -121,6 +139,7 @@ PRESETS: dict[str, OffPolicyConfig] = {
         alpha_learning_rate=FAST_LEARNING_RATE,
         alpha=None,
         init_alpha=0.1,
+        init_std=EXPLORATION_STD,
         eval_every=8_000,
         num_eval_envs=8,
     ),
@@ -141,6 +160,7 @@ PRESETS: dict[str, OffPolicyConfig] = {
         tau=0.01,
         alpha=None,
         init_alpha=0.1,
+        init_std=EXPLORATION_STD,
         eval_every=204_800,
         num_eval_envs=256,
     ),
@@ -180,4 +200,5 @@ def networks_from_config(
         exploration_noise=config.exploration_noise,
         actor_obs_size=actor_obs_size,
         actor_init_scale=config.actor_init_scale,
+        init_std=config.init_std,
     )

@@ -7,6 +7,7 @@ replay buffer stores raw observations and the exported policy needs only
 """
 
 import dataclasses
+import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -100,6 +101,9 @@ class OffPolicyNetworks:
     log_std_min: float
     log_std_max: float
     exploration_noise: float
+    # SAC: added to the actor's log-std output before the clip, so the initial policy's
+    # std is about exp(log_std_offset) (the output layer starts near 0); 0 = SB3's.
+    log_std_offset: float = 0.0
     # Asymmetric actor-critic: the actor reads only the first actor_obs_size entries of
     # the observation (the policy's own input), the critic all obs_size. None: all.
     actor_obs_size: int | None = None
@@ -139,6 +143,7 @@ class OffPolicyNetworks:
     def gaussian(self, out: jax.Array) -> tuple[jax.Array, jax.Array]:
         """Splits stochastic actor output [..., 2A] into (mean, clipped log_std)."""
         mean, log_std = jp.split(out, 2, axis=-1)
+        log_std = log_std + self.log_std_offset
         return mean, jp.clip(log_std, self.log_std_min, self.log_std_max)
 
     def mode(self, out: jax.Array) -> jax.Array:
@@ -177,11 +182,13 @@ def make_networks(
     exploration_noise: float,
     actor_obs_size: int | None = None,
     actor_init_scale: float = 1.0,
+    init_std: float = 1.0,
 ) -> OffPolicyNetworks:
     """Builds the actor/critic pair; activation names are keys of ACTIVATIONS.
 
     actor_init_scale: std of the actor's output layer at init relative to lecun
-    normal; near 0 the initial policy is the zero action (a gait prior's gait)."""
+    normal; near 0 the initial policy is the zero action (a gait prior's gait).
+    init_std: SAC's pre-tanh std at init (``log_std_offset = log(init_std)``)."""
     actor_out = 2 * action_size if stochastic else action_size
     return OffPolicyNetworks(
         actor=MLP(
@@ -198,6 +205,7 @@ def make_networks(
         log_std_min=log_std_min,
         log_std_max=log_std_max,
         exploration_noise=exploration_noise,
+        log_std_offset=math.log(init_std),
         actor_obs_size=actor_obs_size,
     )
 
