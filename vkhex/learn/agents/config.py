@@ -118,7 +118,8 @@ FAST_LEARNING_RATE = 1e-3
 # walk 0.23 / 0.27 m/s while the tripod at 0.5 falls in 1 of 4. A policy that starts at
 # std ~1 learns the value of its own noisy gait first: the SAC runs from scratch of
 # issue 12 (CPU, 40k decisions, init std ~1) ended at the minimum duty, stepping in
-# place or walking <= 0.3 m/s.
+# place or walking <= 0.3 m/s. At 0.3 SAC walks 0.26-0.34 m/s at 0.3-0.6 m/s commands, but
+# its duty still saturates at 0.15: one cause, not the only one (README).
 EXPLORATION_STD = 0.3
 
 PRESETS: dict[str, OffPolicyConfig] = {
