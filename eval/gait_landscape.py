@@ -104,7 +104,6 @@ def grid(args: argparse.Namespace, params: gait.GaitParams) -> list[dict[str, An
     """The fixed actions per speed: dicts of speed, duty, pattern, offsets, step factor,
     step (m) and the [7] action; steps over ``step_length_max`` are left out."""
     rows = []
-    slow = getattr(args, "slow_factors", ())
     for v in args.speeds:
         cells = [
             (name, offsets, duty, f)
@@ -115,7 +114,7 @@ def grid(args: argparse.Namespace, params: gait.GaitParams) -> list[dict[str, An
         cells += [
             (name, offsets, duty, f)
             for name, (duty, offsets) in gait.RHYTHMIC_GAITS.items()
-            for f in slow
+            for f in args.slow_factors
         ]
         for name, offsets, duty, f in cells:
             step = f * float(gait.feedforward_step(v, duty, params))
@@ -313,8 +312,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "reward": cfg.reward.to_dict(),
             "duties": list(args.duties),
             "step_factors": list(args.step_factors),
-            "slow_factors": list(getattr(args, "slow_factors", ())),
-            "action_noise": float(getattr(args, "action_noise", 0.0)),
+            "slow_factors": list(args.slow_factors),
+            "action_noise": float(args.action_noise),
             "patterns": patterns(args.random_patterns, args.pattern_seed),
             "device": jax.devices()[0].device_kind,
             "wall_seconds": time.time() - t0,
