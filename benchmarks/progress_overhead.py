@@ -1,16 +1,19 @@
-"""Cost of the trainers' in-chunk progress updates (``on_step``, a ``jax.debug.callback``).
+"""Cost of the off-policy trainers' in-chunk progress: a chunk run in parts.
 
     python -m benchmarks.progress_overhead [--env vkhex|toy] [--iterations 120]
-        [--every 6,31] [--calls 5] [--json PATH]
+        [--parts 12,4] [--calls 5] [--json PATH]
 
-Builds the off-policy trainer (SAC, the ``cpu`` preset's sizes: 32 envs, batch 256, two
-gradient steps per iteration, ``learning_starts = 0`` so every iteration trains) without
-and with ``on_step`` every N iterations for each N of ``--every`` (for the cpu preset's
-625-iteration chunk, 6 is about 100 updates a chunk and 31 about 20), and times jitted
-chunks of ``--iterations`` iterations, alternating the trainers after one warm-up call
-each; the overhead is 1 - (median rate with) / (median rate without). On a shared CPU the
-calls vary by several per cent: run it on an idle machine. The toy
-env (a point mass) has almost no env cost, so it is the worst case for the overhead.
+With live progress (``on_step``) ``vkhex.learn.agents.offpolicy.train`` runs each chunk as
+several calls of the one jitted ``train_chunk`` and waits for each before the next (the
+chunk has no host callback, so the persistent compilation cache keeps it). This builds
+the trainer (SAC, the ``cpu`` preset's sizes: 32 envs, batch 256, ``learning_starts = 0``
+so every iteration trains) and times ``--iterations`` iterations as one call and as P
+calls for each P of ``--parts`` (the cpu preset's 250-iteration chunk runs in 25 parts
+of 10), alternating after one warm-up of each; the overhead is
+1 - (median rate in parts) / (median rate in one call). On CPU every call also copies
+the train state (no buffer donation there). On a shared CPU the calls vary by several
+per cent: run it on an idle machine. The toy env (a point mass) has almost no env cost,
+so it is the worst case for the overhead.
 """
 
 from __future__ import annotations
@@ -52,7 +55,7 @@ def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(prog="python -m benchmarks.progress_overhead")
     p.add_argument("--env", choices=("vkhex", "toy"), default="vkhex")
     p.add_argument("--iterations", type=int, default=120)
-    p.add_argument("--every", default="6,31", help="comma-separated iteration counts")
+    p.add_argument("--parts", default="12,4", help="comma-separated numbers of calls")
     p.add_argument("--calls", type=int, default=5)
     p.add_argument("--json")
     a = p.parse_args(argv)
@@ -60,38 +63,40 @@ def main(argv: list[str] | None = None) -> dict:
     from vkhex.learn.agents import offpolicy
 
     env, cfg = _env(a.env), _config(a.env)
-    ticks = []
-    trainers = {"plain": offpolicy.make_trainer(env, cfg)}
-    for n in (int(v) for v in a.every.split(",")):
-        trainers[f"every_{n}"] = offpolicy.make_trainer(
-            env, cfg, on_step=lambda s: ticks.append(int(s)), on_step_every=n
-        )
-    states, times = {}, {k: [] for k in trainers}
-    for name, t in trainers.items():
-        state = t.init_fn(jax.random.PRNGKey(0))
+    trainer = offpolicy.make_trainer(env, cfg)
+    ways = {"one_call": 1}
+    for n in (int(v) for v in a.parts.split(",")):
+        if a.iterations % n:
+            raise SystemExit(f"--iterations {a.iterations} does not divide into {n} parts")
+        ways[f"parts_{n}"] = n
+
+    def run(state, parts):
+        for _ in range(parts):
+            state, _ = trainer.train_chunk(state, a.iterations // parts)
+            int(state.env_steps)  # what train() waits for before its progress update
+        return state
+
+    states, times = {}, {k: [] for k in ways}
+    for name, parts in ways.items():
         t0 = time.perf_counter()
-        state, _ = t.train_chunk(state, a.iterations)  # compile + warm-up
-        jax.block_until_ready(state)
-        states[name] = state
+        states[name] = run(trainer.init_fn(jax.random.PRNGKey(0)), parts)  # compile, warm-up
         print(f"{name}: compile + first call {time.perf_counter() - t0:.1f} s", flush=True)
     for _ in range(a.calls):
-        for name, t in trainers.items():
+        for name, parts in ways.items():
             t0 = time.perf_counter()
-            states[name], _ = t.train_chunk(states[name], a.iterations)
+            states[name] = run(states[name], parts)
             jax.block_until_ready(states[name])
             times[name].append(time.perf_counter() - t0)
-    jax.effects_barrier()
     steps = a.iterations * cfg.steps_per_iteration
     sps = {k: steps / statistics.median(v) for k, v in times.items()}
     out = {
         "env": a.env,
         "device": jax.devices()[0].device_kind,
         "iterations": a.iterations,
-        "every": a.every,
+        "parts": a.parts,
         "calls_s": times,
         "steps_per_s": sps,
-        "overhead": {k: 1.0 - v / sps["plain"] for k, v in sps.items() if k != "plain"},
-        "callbacks": len(ticks),
+        "overhead": {k: 1.0 - v / sps["one_call"] for k, v in sps.items() if k != "one_call"},
     }
     print(json.dumps(out, indent=2))
     if a.json:

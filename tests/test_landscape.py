@@ -64,3 +64,12 @@ def test_summary_ranks_walking_against_walking_slower():
     rows[2]["return_per_decision"] = 6.0
     s = gl.summarize_speed(rows, 0.3)
     assert s["best"]["step_factor"] == 0.5 and s["over_slower"]["margin"] < 0
+
+
+def test_switch_value_variants_parse():
+    from eval import switch_value
+
+    assert switch_value.parse_variant("default:") == ("default", ())
+    name, pairs = switch_value.parse_variant("fast:gait.offset_slew_rate=1.2,decision.cycles=1.0")
+    assert name == "fast" and pairs == (("gait.offset_slew_rate", 1.2), ("decision.cycles", 1.0))
+    assert switch_value.parse_variant("g:gait.latch=mean")[1] == (("gait.latch", "mean"),)

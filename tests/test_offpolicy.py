@@ -617,8 +617,9 @@ def test_config_is_hashable_and_frozen():
 
 
 def test_on_step_reports_inside_each_chunk_without_changing_training():
-    """The live-progress callback fires about on_steps_per_chunk times a chunk from inside
-    the jitted chunk (steps between the chunk ends), and leaves the results bit-identical."""
+    """With on_step the chunk runs in about on_steps_per_chunk equal parts (one compile)
+    and progress comes between them (steps between the chunk ends); the parameters are
+    bit-identical to one call per chunk and the chunk's metrics the same (combine_parts)."""
     chunk_steps = 16 * 40
     cfg = _toy_config(
         "sac",
@@ -627,19 +628,34 @@ def test_on_step_reports_inside_each_chunk_without_changing_training():
         actor_hidden_sizes=(16,),
         critic_hidden_sizes=(16,),
         num_eval_envs=0,
-        learning_starts=64,
+        learning_starts=64 * 5 + 16,  # learning starts inside a part
     )
     ticks = []
-    _, with_ticks, _ = train(
+    _, with_ticks, m_parts = train(
         PointMass(), cfg, on_step=lambda s: ticks.append(int(s)), on_steps_per_chunk=10
     )
-    _, without, _ = train(PointMass(), cfg)
-    jax.effects_barrier()
+    _, without, m_whole = train(PointMass(), cfg)
     inside = sorted(t for t in ticks if t % chunk_steps)
     assert inside and inside[0] < chunk_steps, ticks
-    assert sorted(ticks) == list(range(4 * 16, 2 * chunk_steps + 1, 4 * 16))
+    assert ticks == list(range(4 * 16, 2 * chunk_steps + 1, 4 * 16))
     for x, y in zip(jax.tree.leaves(with_ticks), jax.tree.leaves(without), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert set(m_parts) == set(m_whole)
+    for key in m_whole:
+        if key != "charts/sps":
+            assert m_parts[key] == pytest.approx(m_whole[key], rel=1e-4, abs=1e-6), key
+
+
+def test_progress_parts_divide_the_chunk():
+    from vkhex.learn.agents.offpolicy import progress_parts
+
+    assert progress_parts(250, 25) == 10
+    assert progress_parts(100, 25) == 4
+    assert progress_parts(25, 25) == 1 and progress_parts(7, 2) == 1
+    assert progress_parts(40, 1) == 40
+    for chunk in range(1, 60):
+        for parts in (1, 3, 25):
+            assert chunk % progress_parts(chunk, parts) == 0
 
 
 def test_initial_exploration_std_follows_init_std():

@@ -18,7 +18,8 @@ executables of every backend, CPU included, whose XLA compile took at least
 ``jax_persistent_cache_min_compile_time_secs`` (JAX's default 1 s; vkhex sets
 ``MIN_COMPILE_SECONDS`` unless the user set ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS``)
 and that have **no host callback**: a function with ``jax.debug.callback`` / ``print``
-inside (the off-policy trainers' in-chunk progress) is compiled every time. The key
+inside is compiled every time (the off-policy trainers' chunk has none: their in-chunk
+progress comes from calling it in parts). The key
 covers the program, its shapes, the devices, the compile options and the jax / jaxlib
 versions, so a changed model, batch size or library compiles afresh. The directory grows
 without bound (JAX's size limit needs the ``filelock`` package, not a dependency): delete

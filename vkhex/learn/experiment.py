@@ -423,7 +423,7 @@ class RunContext:
             self.progress.note(f"compiled {compiles.describe(c)}")
 
     def tick(self, step: Any) -> None:
-        """In-chunk progress (from a jax.debug.callback): training has moved on."""
+        """In-chunk progress (between the parts of an off-policy chunk): training has moved on."""
         self.interrupt.lossless = False
         if self.progress is not None:
             self.progress.tick(step)

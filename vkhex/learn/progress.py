@@ -182,7 +182,7 @@ class Progress:
             self.step = max(self.step, step)
 
     def tick(self, step: Any) -> None:
-        """In-chunk update (called from a ``jax.debug.callback``): the env step only."""
+        """In-chunk update (between the parts of an off-policy chunk): the env step only."""
         self._advance(int(step))
         self._plain()
 

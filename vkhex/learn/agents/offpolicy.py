@@ -163,14 +163,12 @@ def make_trainer(
     config: OffPolicyConfig,
     randomization_fn: RandomizationFn | None = None,
     devices: Sequence[jax.Device] | None = None,
-    on_step: Callable[[jax.Array], None] | None = None,
-    on_step_every: int = 1,
 ) -> Trainer:
     """`make_train`'s functions with their mesh and state shardings.
 
-    on_step: called from inside the jitted chunk with `env_steps` (int32 []) every
-    `on_step_every` iterations, through an unordered `jax.debug.callback` (live progress;
-    cost measured by benchmarks/progress_overhead.py).
+    The chunk has no host callback, so JAX's persistent compilation cache keeps it (a
+    function with one is compiled afresh by every process); live progress comes from
+    ``train`` calling it in parts.
     Raises ValueError when num_envs or batch_size does not divide by len(devices).
     """
     cfg = config
@@ -392,13 +390,6 @@ def make_trainer(
             rng=rng,
             env_steps=ts.env_steps + cfg.steps_per_iteration,
         )
-        if on_step is not None:
-            jax.lax.cond(
-                (ts.env_steps // cfg.steps_per_iteration) % on_step_every == 0,
-                lambda n: jax.debug.callback(on_step, n, ordered=False),
-                lambda n: None,
-                ts.env_steps,
-            )
         ts, update_metrics = jax.lax.cond(
             ts.env_steps >= cfg.learning_starts,
             updates,
@@ -508,6 +499,46 @@ def make_evaluator(
     return jax.jit(evaluate)
 
 
+def progress_parts(chunk: int, parts: int) -> int:
+    """Iterations per call when a chunk of `chunk` iterations is run in about `parts`
+    calls: the largest divisor of `chunk` that is at most `chunk / parts` (at least 1), so
+    that every call has the same length and one compile serves them all."""
+    target = max(1, chunk // max(1, parts))
+    return max(d for d in range(1, target + 1) if chunk % d == 0)
+
+
+def combine_parts(parts: Sequence[Metrics]) -> Metrics:
+    """The metrics of one chunk from those of its equal-length parts (`train_chunk`'s
+    outputs): update-averaged losses weighted by their update counts, episode averages by
+    episodes, counts summed, the buffer size of the last part, per-iteration env
+    metrics averaged. One part is returned as it is."""
+    if len(parts) == 1:
+        return parts[0]
+
+    def total(key: str) -> float:
+        return float(sum(np.asarray(p[key]) for p in parts))
+
+    def weighted(key: str, weight: str) -> float:
+        num = sum(np.asarray(p[key]) * np.asarray(p[weight]) for p in parts)
+        return float(num / max(total(weight), 1.0))
+
+    weights = {k: "charts/critic_updates" for k in _CRITIC_KEYS}
+    weights.update({k: "charts/actor_updates" for k in _ACTOR_KEYS})
+    weights["charts/episode_reward"] = weights["charts/episode_length"] = "charts/episodes"
+    summed = ("charts/critic_updates", "charts/actor_updates", "charts/episodes")
+    out: Metrics = {}
+    for key in parts[0]:
+        if key in weights:
+            out[key] = weighted(key, weights[key])
+        elif key in summed:
+            out[key] = total(key)
+        elif key == "charts/buffer_size":
+            out[key] = float(np.asarray(parts[-1][key]))
+        else:
+            out[key] = float(np.mean([np.asarray(p[key]) for p in parts]))
+    return out
+
+
 def train(
     env: Env,
     config: OffPolicyConfig,
@@ -518,7 +549,7 @@ def train(
     randomization_fn: RandomizationFn | None = None,
     devices: Sequence[jax.Device] | None = None,
     on_step: Callable[[jax.Array], None] | None = None,
-    on_steps_per_chunk: int = 100,
+    on_steps_per_chunk: int = 25,
 ) -> tuple[Callable[..., Any], PolicyParams, Metrics]:
     """Trains for config.num_timesteps env transitions; returns (make_policy, params, metrics).
 
@@ -529,12 +560,13 @@ def train(
     `params` is `(normalizer, actor_params)` for `make_policy(params, deterministic)`.
     devices: the mesh, default `jax.devices()` (see make_trainer).
     on_step: in-chunk progress, `on_step(env_steps)` about `on_steps_per_chunk` times a
-    chunk (see make_trainer).
+    chunk: the chunk then runs as that many calls of the jitted `train_chunk`
+    (`progress_parts`; one compile, the same results), each waited for before the next.
     """
     spi = config.steps_per_iteration
     chunk = max(1, config.eval_every // spi)
-    every = max(1, chunk // max(1, on_steps_per_chunk))
-    trainer = make_trainer(env, config, randomization_fn, devices, on_step, every)
+    part = chunk if on_step is None else progress_parts(chunk, on_steps_per_chunk)
+    trainer = make_trainer(env, config, randomization_fn, devices)
     init_fn, train_chunk = trainer.init_fn, trainer.train_chunk
     obs_size, actor_obs_size = observation_sizes(env)
     nets = networks_from_config(config, obs_size, env.action_size, actor_obs_size)
@@ -563,8 +595,13 @@ def train(
             progress_fn(0, metrics)
     while iteration < total_iterations:
         t0 = time.perf_counter()
-        state, chunk_metrics = train_chunk(state, chunk)
-        chunk_metrics = jax.device_get(chunk_metrics)
+        parts = []
+        for _ in range(chunk // part):
+            state, part_metrics = train_chunk(state, part)
+            parts.append(part_metrics)
+            if on_step is not None:
+                on_step(int(state.env_steps))  # waits for this part
+        chunk_metrics = combine_parts(jax.device_get(parts))
         seconds = time.perf_counter() - t0
         iteration += chunk
         step = int(state.env_steps)
