@@ -1,4 +1,4 @@
-"""What an off-policy run's critic ranks best, beside what the env returns (issue 12).
+"""What an off-policy run's critic ranks best, beside what the env returns.
 
     python -m eval.critic_probe RUN_DIR [--speeds 0.1 0.3 0.5] [--seeds 4] [--json PATH]
 
@@ -71,7 +71,13 @@ def restore_agent(run_dir: str, step: int | None = None):
 
 
 def make_probe(
-    env: VkHexEnv, nets, gamma: float, warmup: int, horizon: int, commits: tuple[int, ...]
+    env: VkHexEnv,
+    nets,
+    gamma: float,
+    warmup: int,
+    horizon: int,
+    commits: tuple[int, ...],
+    warm_with: int | None = None,
 ):
     """Jitted probe(params, key, command [3], candidates [C, 7]) -> dict of [C], [K, C] or
     [7] per key."""
@@ -106,7 +112,8 @@ def make_probe(
         state = env.set_command(env.reset(key), command)
 
         def warm(state, _):
-            nxt = env.step(state, pi(params, state.obs))
+            own = pi(params, state.obs)
+            nxt = env.step(state, own if warm_with is None else candidates[warm_with])
             return nxt.replace(done=jp.zeros_like(nxt.done)), None
 
         state, _ = jax.lax.scan(warm, state, None, length=warmup)
@@ -156,12 +163,17 @@ def probe_run(
     horizon: int,
     step: int | None,
     commits: tuple[int, ...] = (2, 3),
+    warmup_gait: str | None = None,
 ) -> dict:
+    """``warmup_gait``: settle in that rhythmic gait instead of the policy's (states the
+    policy's own rollouts do not visit: does it, and does its critic, keep a better gait it
+    finds itself in?)."""
     record, cfg, nets, state, step = restore_agent(run_dir, step)
     env_cfg = rollout.eval_config(randomize=False, base=ml_collections.ConfigDict(record["env"]))
     env = VkHexEnv(env_cfg)
     gamma = decision_discount(cfg.discount, env)
-    run = make_probe(env, nets, gamma, warmup, horizon, commits)
+    warm_with = None if warmup_gait is None else GAITS.index(warmup_gait)
+    run = make_probe(env, nets, gamma, warmup, horizon, commits, warm_with)
     params = (state.normalizer, state.actor_params, state.critic_params)
     names = ("policy", *GAITS)
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
@@ -191,6 +203,7 @@ def probe_run(
         "algorithm": record["algorithm"],
         "gamma_per_decision": gamma,
         "warmup": warmup,
+        "warmup_gait": warmup_gait,
         "horizon": horizon,
         "commits": list(commits),
         "seeds": seeds,
@@ -214,9 +227,21 @@ def main(argv: list[str] | None = None) -> dict:
         default=[2, 3],
         help="also hold each candidate for this many decisions, then follow the policy",
     )
+    p.add_argument(
+        "--warmup_gait", choices=GAITS, help="settle in this gait, not the policy's (default)"
+    )
     p.add_argument("--json")
     a = p.parse_args(argv)
-    out = probe_run(a.run_dir, a.speeds, a.seeds, a.warmup, a.horizon, a.step, tuple(a.commits))
+    out = probe_run(
+        a.run_dir,
+        a.speeds,
+        a.seeds,
+        a.warmup,
+        a.horizon,
+        a.step,
+        tuple(a.commits),
+        a.warmup_gait,
+    )
     if a.json:
         pathlib.Path(a.json).write_text(json.dumps(rollout.json_safe(out), indent=2))
     print(f"{a.run_dir} step {out['step']:,}  gamma/decision {out['gamma_per_decision']:.3f}")

@@ -93,9 +93,9 @@ def test_env_overrides_parse_and_reject_typos():
     assert paper.reward.vel_kernel == "gauss" and paper.obs.planner_state is False
 
 
-def _train(algo, out, *extra):
+def _train(algo, out, *extra, env=None):
     cmd = [sys.executable, "-m", f"train.{algo}", *TINY[algo], *TINY_ENV, "--out", str(out), *extra]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-4000:]
     return res
 
@@ -162,12 +162,17 @@ def test_ctrl_c_during_the_first_compile_exits_130_and_the_run_resumes(tmp_path)
     """SIGINT while XLA compiles used to crash the process (exit 139) and leave a run that
     could not be resumed; now it exits 130 at once, keeping config.json, and a resume
     starts the run afresh."""
+    import os
     import signal
     import time
 
     run = tmp_path / "sac"
     cmd = [sys.executable, "-m", "train.sac", *TINY["sac"], *TINY_ENV, "--out", str(run)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # A cache of its own: with the session's, the tiny SAC run of another test may have
+    # left every function compiled, and the run would be past its first checkpoint within
+    # the 2 s.
+    env = {**os.environ, "VKHEX_COMPILE_CACHE": str(tmp_path / "cache")}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     for line in proc.stdout:
         if "compiling" in line:
             break
@@ -177,7 +182,7 @@ def test_ctrl_c_during_the_first_compile_exits_130_and_the_run_resumes(tmp_path)
     assert proc.returncode == 130, err[-2000:]
     assert "interrupted:" in err and "no checkpoint yet" in err and "--resume" in err
     assert "done" not in out
-    res = _train("sac", run, "--resume", str(run))
+    res = _train("sac", run, "--resume", str(run), env=env)
     assert "no checkpoint yet: starting it afresh" in res.stdout
     steps = [json.loads(line)["step"] for line in (run / "metrics.jsonl").open()]
     assert steps == [0, 100, 200], steps
