@@ -115,8 +115,8 @@ def test_a_second_compile_loads_from_the_cache_and_the_watch_names_it(
 
 
 def test_host_callbacks_are_not_cached(tmp_path, write_every_compile):
-    """JAX 0.10.2 writes no entry for a function with a host callback (the off-policy
-    trainers' in-chunk progress): such a function compiles every time."""
+    """JAX 0.10.2 writes no entry for a function with a host callback: such a function
+    compiles every time (why the off-policy chunk reports progress between its parts)."""
     import jax
     import jax.numpy as jp
 
@@ -131,6 +131,38 @@ def test_host_callbacks_are_not_cached(tmp_path, write_every_compile):
     finally:
         compile_cache.configure(before)
     assert not list((tmp_path / "cache").glob("jit_with_callback-*"))
+
+
+def test_the_off_policy_training_chunk_is_cached(tmp_path, write_every_compile):
+    """With live progress on (as the trainers run it), the SAC / TD3 / DDPG chunk holds no
+    host callback, so a second start loads it."""
+    from toy_env import PointMass
+
+    from vkhex.learn.agents import make_config, offpolicy
+
+    cfg = make_config(
+        "paper",
+        "sac",
+        num_envs=4,
+        num_timesteps=16,
+        eval_every=16,
+        num_eval_envs=0,
+        episode_length=10,
+        batch_size=8,
+        buffer_size=64,
+        learning_starts=0,
+        actor_hidden_sizes=(8,),
+        critic_hidden_sizes=(8,),
+    )
+    before = compile_cache.current()
+    try:
+        compile_cache.configure(tmp_path / "cache")
+        ticks = []
+        offpolicy.train(PointMass(), cfg, on_step=ticks.append, on_steps_per_chunk=2)
+    finally:
+        compile_cache.configure(before)
+    assert ticks == [8, 16]
+    assert list((tmp_path / "cache").glob("jit_train_chunk-*"))
 
 
 def test_progress_shows_what_compiles():
