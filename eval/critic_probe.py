@@ -147,14 +147,6 @@ def make_probe(
     return jax.jit(jax.vmap(probe, in_axes=(None, 0, None, None)))
 
 
-def _rhythmic(env: VkHexEnv, name: str, speed: float) -> jax.Array:
-    """The rhythmic gait at ``speed``, or at its longest step where that is too slow."""
-    params = env._gait_params
-    duty = gait.RHYTHMIC_GAITS[name][0]
-    top = params.step_length_max / ((1.0 - duty) * params.cycle_time)
-    return rollout.rhythmic_action(env, name, min(speed, 0.999 * top))
-
-
 def probe_run(
     run_dir: str,
     speeds: list[float],
@@ -179,7 +171,7 @@ def probe_run(
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     rows = []
     for v in speeds:
-        candidates = jp.stack([_rhythmic(env, g, v) for g in GAITS])
+        candidates = jp.stack([rollout.rhythmic_action_within_reach(env, g, v) for g in GAITS])
         out = jax.device_get(run(params, keys, jp.array([v, 0.0, 0.0]), candidates))
         row = {"cmd": v}
         for k in ("q", "once", "hold", "per_decision", "fell_hold", "fell_once"):

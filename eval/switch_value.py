@@ -66,14 +66,6 @@ def make_env(overrides) -> VkHexEnv:
     return VkHexEnv(experiment.apply_overrides(cfg, overrides))
 
 
-def _rhythmic(env: VkHexEnv, name: str, speed: float) -> jax.Array:
-    """The rhythmic gait at ``speed``, or at its longest step where that is too slow."""
-    params = env._gait_params
-    duty = gait.RHYTHMIC_GAITS[name][0]
-    top = params.step_length_max / ((1.0 - duty) * params.cycle_time)
-    return rollout.rhythmic_action(env, name, min(speed, 0.999 * top))
-
-
 def make_switch(env: VkHexEnv, warmup: int, horizon: int):
     """Jitted run(keys [S, 2], command [3], a [7], b [C, 7], k [K]) -> [S, C, K] returns
     and [S, C, horizon] per-decision rewards of holding b (k = horizon)."""
@@ -120,7 +112,7 @@ def run(args: argparse.Namespace) -> dict:
             else:
                 wave = rollout.rhythmic_action(env, "wave", v)
                 a = wave.at[0].set(-1.0)  # duty_min, the wave's pattern and step
-            bs = jp.stack([a, *(_rhythmic(env, g, v) for g in GAITS)])
+            bs = jp.stack([a, *(rollout.rhythmic_action_within_reach(env, g, v) for g in GAITS)])
             ret, rewards = jax.device_get(
                 switch(keys, jp.array([v, 0.0, 0.0]), a, bs, commits)
             )  # [S, C, K], [S, C, K, H]

@@ -73,3 +73,16 @@ def test_switch_value_variants_parse():
     name, pairs = switch_value.parse_variant("fast:gait.offset_slew_rate=1.2,decision.cycles=1.0")
     assert name == "fast" and pairs == (("gait.offset_slew_rate", 1.2), ("decision.cycles", 1.0))
     assert switch_value.parse_variant("g:gait.latch=mean")[1] == (("gait.latch", "mean"),)
+
+
+def test_rhythmic_action_within_reach_caps_only_the_too_slow_gait():
+    from vkhex.sim import rollout
+    from vkhex.sim.env import VkHexEnv
+
+    env = VkHexEnv()
+    tripod = rollout.rhythmic_action_within_reach(env, "tripod", 0.3)
+    np.testing.assert_array_equal(tripod, rollout.rhythmic_action(env, "tripod", 0.3))
+    with pytest.raises(ValueError, match="step_length_max"):
+        rollout.rhythmic_action(env, "wave", 0.6)
+    wave = rollout.rhythmic_action_within_reach(env, "wave", 0.6)
+    assert float(wave[-1]) == pytest.approx(1.0, abs=0.01)  # the longest step

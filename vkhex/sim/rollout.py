@@ -67,6 +67,15 @@ def rhythmic_action(env: VkHexEnv, name: str, speed: float) -> jax.Array:
     return gait.rhythmic_action(name, speed, env._gait_params, jp)
 
 
+def rhythmic_action_within_reach(env: VkHexEnv, name: str, speed: float) -> jax.Array:
+    """``rhythmic_action`` at ``speed``, or at the gait's longest step where that is too
+    slow (the wave above ~0.41 m/s): the gait as fast as it goes."""
+    params = env._gait_params
+    duty = gait.RHYTHMIC_GAITS[name][0]
+    top = params.step_length_max / ((1.0 - duty) * params.cycle_time)
+    return rhythmic_action(env, name, min(speed, 0.999 * top))
+
+
 def num_decisions(env: VkHexEnv, seconds: float) -> int:
     """Decisions (env steps) that cover ``seconds`` s of robot time: ceil(seconds /
     env.dt), at least 1. The rollout is then up to one decision longer than asked."""
