@@ -121,16 +121,16 @@ def make_probe(
         cands = jp.concatenate([own[None], candidates])
         obs = jp.broadcast_to(state.obs, (cands.shape[0], *state.obs.shape))
         q = jp.min(nets.critic_apply(normalizer, critic, obs, cands), axis=-1)
-        once, _, fell_once = jax.vmap(lambda a: returns(params, state, a, 1))(cands)
-        hold, per_decision, fell = jax.vmap(lambda a: returns(params, state, a, horizon))(cands)
-        # [K, C]: the candidate held for k decisions, then the policy
-        commit = jax.vmap(lambda k: jax.vmap(lambda a: returns(params, state, a, k)[0])(cands))(
-            jp.asarray(commits)
-        )
+        # [K, C]: the candidate for k decisions, then the policy; k = 1, commits, horizon
+        ks = jp.asarray([1, *commits, horizon])
+        total, plain, fell = jax.vmap(
+            lambda k: jax.vmap(lambda a: returns(params, state, a, k))(cands)
+        )(ks)
+        once, commit, hold = total[0], total[1:-1], total[-1]
+        per_decision, fell_once, fell = plain[-1], fell[0], fell[-1]
         grad = jax.grad(lambda a: jp.min(nets.critic_apply(normalizer, critic, state.obs, a)))(own)
-        pre_tanh = nets.gaussian(nets.actor_apply(normalizer, actor, state.obs))[0]
-        if not nets.stochastic:
-            pre_tanh = nets.actor_apply(normalizer, actor, state.obs)
+        out = nets.actor_apply(normalizer, actor, state.obs)
+        pre_tanh = nets.gaussian(out)[0] if nets.stochastic else out
         return {
             "q": q,
             "once": once,
