@@ -688,3 +688,38 @@ def test_initial_exploration_std_follows_init_std():
         assert float(np.std(np.asarray(pre))) == pytest.approx(want, rel=0.05)
     assert ppo.PRESETS["fast"].init_std == ppo.PRESETS["cpu"].init_std == EXPLORATION_STD
     assert ppo.PRESETS["paper"].init_std is None
+
+
+@pytest.mark.parametrize("rho", [0.0, 0.9])
+def test_exploration_noise_is_an_ar1_process_with_unit_variance(rho):
+    """exploration_correlation rho: each env's exploration noise follows eps' = rho eps +
+    sqrt(1 - rho^2) z (lag-1 autocorrelation rho, variance 1), and the behaviour action is
+    TD3's clip(tanh(actor) + sigma eps) of that noise."""
+    cfg = _toy_config(
+        "td3",
+        num_envs=64,
+        learning_starts=0,
+        buffer_size=64 * 200,
+        actor_hidden_sizes=(8,),
+        critic_hidden_sizes=(8,),
+        exploration_correlation=rho,
+    )
+    env = PointMass()
+    init_fn, train_chunk = make_train(env, cfg)
+    s0 = init_fn(jax.random.PRNGKey(0))
+    s1, _ = train_chunk(s0, 1)
+    nets = networks_from_config(cfg, 6, 2)
+    first = np.asarray(s1.buffer.data.action[0])
+    out = nets.actor_apply(s0.normalizer, s0.actor_params, s0.env_state.obs)
+    want = np.clip(np.tanh(np.asarray(out)) + cfg.exploration_noise * s1.explore_noise, -1, 1)
+    np.testing.assert_allclose(first, want, rtol=1e-5, atol=1e-6)
+    eps, state = [], s1
+    for _ in range(150):
+        state, _ = train_chunk(state, 1)
+        eps.append(np.asarray(state.explore_noise))
+    eps = np.stack(eps)  # [T, envs, A]
+    lag1 = np.mean(eps[1:] * eps[:-1]) / np.mean(eps * eps)
+    assert lag1 == pytest.approx(rho, abs=0.05)
+    assert np.var(eps) == pytest.approx(1.0, rel=0.1)
+    with pytest.raises(ValueError, match="exploration_correlation"):
+        make_train(env, dataclasses.replace(cfg, exploration_correlation=1.0))

@@ -47,6 +47,15 @@ class OffPolicyConfig:
     # TD3 / DDPG (ignored by SAC). Set per algorithm by ALGORITHM_SETTINGS.
     policy_delay: int = 1
     exploration_noise: float = 0.1  # Gaussian sigma on the [-1, 1] action
+    # Not in Table 2: correlation over consecutive decisions of each env's exploration
+    # noise (SAC's reparameterisation noise, TD3 / DDPG's action noise), an AR(1) process
+    # eps' = rho eps + sqrt(1 - rho^2) z with unit marginal variance, so each decision's
+    # noise has the std of white noise but a deviation persists for ~(1 + rho) / (1 - rho)
+    # decisions. 0 = white noise (the plain algorithms). Why (issue 12, eval.critic_probe):
+    # a gait change pays only once it is held for several decisions, and white noise never
+    # holds one, so the critic has no data in other gaits (Eberhard et al. 2023: temporally
+    # correlated noise for off-policy exploration).
+    exploration_correlation: float = 0.0
     target_noise: float = 0.0
     target_noise_clip: float = 0.5
     # Networks (Table 2: policy [256, 256] tanh, critic [400, 300]).

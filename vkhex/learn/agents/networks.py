@@ -160,10 +160,15 @@ class OffPolicyNetworks:
 
     def explore(self, out: jax.Array, key: jax.Array) -> jax.Array:
         """Behaviour action [..., A]: SAC sample, or TD3/DDPG mode + N(0, sigma) clipped."""
+        return self.explore_with(out, jax.random.normal(key, out.shape[:-1] + (self.action_size,)))
+
+    def explore_with(self, out: jax.Array, eps: jax.Array) -> jax.Array:
+        """``explore`` with its standard normal noise eps [..., A] given (correlated
+        exploration draws eps outside)."""
         if self.stochastic:
-            return self.sample(out, key)[0]
-        noise = self.exploration_noise * jax.random.normal(key, out.shape)
-        return jp.clip(jp.tanh(out) + noise, -1.0, 1.0)
+            mean, log_std = self.gaussian(out)
+            return jp.tanh(mean + jp.exp(log_std) * eps)
+        return jp.clip(jp.tanh(out) + self.exploration_noise * eps, -1.0, 1.0)
 
 
 def make_networks(

@@ -92,6 +92,7 @@ class TrainState:
     normalizer: NormalizerParams
     buffer: EnvRingState  # leaves [buffer_size // num_envs, num_envs, ...]
     env_state: State
+    explore_noise: jax.Array  # float32 [num_envs, A], last exploration noise (correlated)
     rng: jax.Array
     env_steps: jax.Array  # int32 [], env transitions collected (wraps past 2**31)
     update_steps: jax.Array  # int32 [], gradient steps taken
@@ -188,6 +189,9 @@ def make_trainer(
     (obs_size, actor_obs_size), action_size = observation_sizes(env), env.action_size
     nets = networks_from_config(cfg, obs_size, action_size, actor_obs_size)
     is_sac = cfg.algorithm == "sac"
+    rho = float(cfg.exploration_correlation)
+    if not 0.0 <= rho < 1.0:
+        raise ValueError(f"exploration_correlation must be in [0, 1), got {rho}")
     auto_alpha = is_sac and cfg.alpha is None
     loss_cfg = losses.LossConfig(
         gamma=decision_discount(cfg.discount, env),
@@ -229,6 +233,9 @@ def make_trainer(
             normalizer=running_statistics.init_state(obs0),
             buffer=env_ring_init(example, cfg.buffer_size, cfg.num_envs),
             env_state=env_reset(jax.random.split(k_env, cfg.num_envs)),
+            explore_noise=jax.random.normal(
+                jax.random.fold_in(k_state, 1), (cfg.num_envs, action_size), jp.float32
+            ),
             rng=k_state,
             env_steps=jp.zeros((), jp.int32),
             update_steps=jp.zeros((), jp.int32),
@@ -375,7 +382,11 @@ def make_trainer(
     def iteration(ts: TrainState, _: None) -> tuple[TrainState, dict]:
         rng, k_act, k_random, k_update = jax.random.split(ts.rng, 4)
         obs = ts.env_state.obs
-        action = nets.explore(nets.actor_apply(ts.normalizer, ts.actor_params, obs), k_act)
+        # eps' = rho eps + sqrt(1 - rho^2) z (config.exploration_correlation); rho = 0: z.
+        eps = jax.random.normal(k_act, ts.explore_noise.shape, jp.float32)
+        if rho:
+            eps = rho * ts.explore_noise + math.sqrt(1.0 - rho * rho) * eps
+        action = nets.explore_with(nets.actor_apply(ts.normalizer, ts.actor_params, obs), eps)
         random_action = jax.random.uniform(k_random, action.shape, minval=-1.0, maxval=1.0)
         action = jp.where(ts.env_steps < cfg.learning_starts, random_action, action)
         nstate = env_step(ts.env_state, action)
@@ -387,6 +398,7 @@ def make_trainer(
             buffer=env_ring_insert(ts.buffer, transition),
             normalizer=normalizer,
             env_state=nstate,
+            explore_noise=eps,
             rng=rng,
             env_steps=ts.env_steps + cfg.steps_per_iteration,
         )

@@ -232,6 +232,7 @@ def train_state_shardings(mesh: Mesh, abstract_state: Any) -> Any:
     buffer: EnvRingState = abstract_state.buffer
     return shardings.replace(
         env_state=jax.tree.map(lambda _: env_sharding(mesh), abstract_state.env_state),
+        explore_noise=env_sharding(mesh),
         buffer=shardings.buffer.replace(
             data=jax.tree.map(lambda _: ring_sharding(mesh), buffer.data)
         ),
