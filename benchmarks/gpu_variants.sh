@@ -16,7 +16,7 @@ export VKHEX_COMPILE_CACHE=/tmp/vkcache
 nvidia-smi -L
 SECS=${SECS:-360}
 # name:job:extra flags (comma-separated)
-VARIANTS=${VARIANTS:-"sac:sac: sac_cycle1:sac:--env.decision.cycles=1.0 ppo:ppo: ppo_cycle1:ppo:--env.decision.cycles=1.0 td3_cycle1:td3:--env.decision.cycles=1.0 sac_cycle1_s1:sac:--env.decision.cycles=1.0,--seed=1"}
+VARIANTS=${VARIANTS:-"sac:sac: sac_cycle1:sac:--env.decision.cycles=1.0 sac_c1_rho:sac:--env.decision.cycles=1.0,--agent.exploration_correlation=0.8 sac_c1_rho_s1:sac:--env.decision.cycles=1.0,--agent.exploration_correlation=0.8,--seed=1 td3_c1_rho:td3:--env.decision.cycles=1.0,--agent.exploration_correlation=0.8 ppo_cycle1:ppo:--env.decision.cycles=1.0"}
 n=$(echo $VARIANTS | wc -w)
 frac=$(python3 -c "print(round(0.9/$n,3))"); half=$(python3 -c "print(round(0.45/$n,3))")
 start=$(date +%s)
