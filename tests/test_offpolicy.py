@@ -646,6 +646,45 @@ def test_on_step_reports_inside_each_chunk_without_changing_training():
             assert m_parts[key] == pytest.approx(m_whole[key], rel=1e-4, abs=1e-6), key
 
 
+def test_should_stop_saves_inside_a_chunk_and_a_resume_realigns():
+    """Ctrl-C's path: should_stop True after a part ends the chunk there with a checkpoint
+    (a step inside the chunk) and returns; a run resumed from that state finishes the
+    chunk first, so its checkpoints fall on the uninterrupted run's steps, with its
+    parameters."""
+    chunk_steps = 16 * 40
+    cfg = _toy_config(
+        "sac",
+        num_timesteps=2 * chunk_steps,
+        eval_every=chunk_steps,
+        actor_hidden_sizes=(16,),
+        critic_hidden_sizes=(16,),
+        num_eval_envs=0,
+    )
+    ticks, saved = [], {}
+    train(
+        PointMass(),
+        cfg,
+        on_step=lambda s: ticks.append(int(s)),
+        on_steps_per_chunk=10,
+        checkpoint_fn=lambda step, state: saved.update({step: jax.device_get(state)}),
+        should_stop=lambda: len(ticks) >= 3,
+    )
+    assert ticks == [64, 128, 192] and sorted(saved) == [192]
+    resumed = {}
+    _, params_resumed, _ = train(
+        PointMass(),
+        cfg,
+        on_step=lambda s: None,
+        on_steps_per_chunk=10,
+        checkpoint_fn=lambda step, state: resumed.update({step: state}),
+        init_state=jax.tree.map(jp.asarray, saved[192]),
+    )
+    assert sorted(resumed) == [chunk_steps, 2 * chunk_steps]
+    _, params, _ = train(PointMass(), cfg)
+    for x, y in zip(jax.tree.leaves(params_resumed), jax.tree.leaves(params), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+
+
 def test_progress_parts_divide_the_chunk():
     from vkhex.learn.agents.offpolicy import progress_parts
 

@@ -9,7 +9,9 @@ handler here never raises:
   exits at once;
 - later, the first Ctrl-C asks the trainer to stop at its next checkpoint (``requested``;
   the trainer calls ``check`` after each save, which raises ``Stopped``) and a second
-  Ctrl-C exits at once.
+  Ctrl-C exits at once. The off-policy trainers save that checkpoint as soon as the
+  training call in flight returns (``offpolicy.train``'s ``should_stop``; about 1/25 of an
+  evaluation interval), PPO at its next evaluation.
 
 Exiting at once is ``os._exit(130)`` after a message saying what the run directory kept:
 orbax finalizes a checkpoint by renaming a complete temporary directory, so a step that

@@ -155,4 +155,5 @@ def train(ctx: experiment.RunContext) -> None:
         init_state=init_state,
         randomization_fn=rand,
         on_step=ctx.tick,
+        should_stop=lambda: ctx.interrupt.requested,
     )

@@ -562,6 +562,7 @@ def train(
     devices: Sequence[jax.Device] | None = None,
     on_step: Callable[[jax.Array], None] | None = None,
     on_steps_per_chunk: int = 25,
+    should_stop: Callable[[], bool] | None = None,
 ) -> tuple[Callable[..., Any], PolicyParams, Metrics]:
     """Trains for config.num_timesteps env transitions; returns (make_policy, params, metrics).
 
@@ -574,6 +575,10 @@ def train(
     on_step: in-chunk progress, `on_step(env_steps)` about `on_steps_per_chunk` times a
     chunk: the chunk then runs as that many calls of the jitted `train_chunk`
     (`progress_parts`; one compile, the same results), each waited for before the next.
+    should_stop: asked after each of those calls; True ends the chunk there (evaluation,
+    progress_fn and checkpoint_fn follow as after a whole chunk) and returns: Ctrl-C then
+    saves within one call rather than at the next chunk's end. A run resumed from such a
+    state first runs the rest of that chunk, so later checkpoints keep their steps.
     """
     spi = config.steps_per_iteration
     chunk = max(1, config.eval_every // spi)
@@ -605,20 +610,25 @@ def train(
         metrics = run_eval(0)
         if progress_fn is not None:
             progress_fn(0, metrics)
-    while iteration < total_iterations:
+    stopped = False
+    while iteration < total_iterations and not stopped:
         t0 = time.perf_counter()
         parts = []
-        for _ in range(chunk // part):
+        # Up to the next chunk boundary (a whole chunk unless resumed from a stopped one).
+        for _ in range(max(1, (chunk - iteration % chunk) // part)):
             state, part_metrics = train_chunk(state, part)
             parts.append(part_metrics)
             if on_step is not None:
                 on_step(int(state.env_steps))  # waits for this part
+            if should_stop is not None and should_stop():
+                stopped = True
+                break
         chunk_metrics = combine_parts(jax.device_get(parts))
         seconds = time.perf_counter() - t0
-        iteration += chunk
+        iteration += len(parts) * part
         step = int(state.env_steps)
         metrics = {k: float(np.asarray(v)) for k, v in chunk_metrics.items()}
-        metrics["charts/sps"] = chunk * spi / seconds
+        metrics["charts/sps"] = len(parts) * part * spi / seconds
         metrics["charts/env_steps"] = float(step)
         metrics["charts/update_steps"] = float(state.update_steps)
         metrics.update(run_eval(step))
