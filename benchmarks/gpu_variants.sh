@@ -5,7 +5,9 @@
 # off-policy jobs, eval.critic_probe. Run from the repo root on the CUDA host with the
 # wheels of ../shared/gpu/wheels.sh in .whl; writes $OUT/<name>/ (logs, run tarballs,
 # track_all.json, probe.json). Wall times of parallel variants share the card.
-# Not yet run on a device: every call of its session (2026-12-19) was refused.
+# Run once (2026-12-22, H200, the six default variants, SECS=330): no variant reached its
+# first checkpoint (compiles of six processes at once: 220 s; then 307-617 decisions/s
+# each); benchmarks/README.md, "Learning variants". Use at most two variants and SECS>=600.
 #   VARIANTS="sac:sac: sac_cycle1:sac:--env.decision.cycles=1.0" bash benchmarks/gpu_variants.sh
 set -u
 OUT=${OUT:-out/gpu}

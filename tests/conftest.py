@@ -43,24 +43,22 @@ if "vkhex" in sys.modules:  # imported before this file (a plugin): point JAX th
 # Tests that are a work unit of their own (a substring of the node id -> the unit's name;
 # tests sharing a module fixture share a unit).
 SEPARATE = {
-    "test_train_cli.py::test_track_and_gait_returns": "train_cli_track",
+    "test_train_cli.py::test_track_and_gait_returns": "train_cli_sac",
     "test_train_cli.py::test_tiny_run_checkpoints_and_reloads[ppo]": "train_cli_ppo",
     "test_train_cli.py::test_tiny_run_checkpoints_and_reloads[sac]": "train_cli_sac",
     "test_train_cli.py::test_sac_resume": "train_cli_sac",
-    "test_train_cli.py::test_ctrl_c": "train_cli_ctrl_c",
+    "test_train_cli.py::test_ctrl_c": "train_cli_sac",
     "test_train_cli.py::test_tiny_run_checkpoints_and_reloads[td3]": "train_cli_td3",
     "test_train_cli.py::test_tiny_run_checkpoints_and_reloads[ddpg]": "train_cli_ddpg",
 }
 # Seconds per unit (nice'd, alongside a training job); units not listed go after these,
 # in collection order.
 COST = {
-    "train_cli_track": 400,
-    "train_cli_sac": 260,
+    "train_cli_sac": 450,
     "train_cli_ppo": 250,
     "test_rollout_cli.py": 170,
     "test_env.py": 150,
     "test_reproduce.py": 145,
-    "train_cli_ctrl_c": 135,
     "train_cli_td3": 125,
     "train_cli_ddpg": 110,
     "test_offpolicy.py": 110,
@@ -81,6 +79,7 @@ def _unit(item) -> str:
     return item.nodeid.split("::", 1)[0].rsplit("/", 1)[-1]
 
 
+@pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
     """Each item's work unit as an xdist_group; the longest units first."""
     units = {id(item): _unit(item) for item in items}

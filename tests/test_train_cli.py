@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -93,19 +94,43 @@ def test_env_overrides_parse_and_reject_typos():
     assert paper.reward.vel_kernel == "gauss" and paper.obs.planner_state is False
 
 
+# The tiny runs are XLA compiles (a few hundred env steps): LLVM's optimisation level 0
+# compiles the td3 run's programs in 66 s of XLA against 99 s (wall 137 vs 159 s, 2-core
+# CPU) and runs them slower, which these runs do not notice. Only the trainer
+# subprocesses get it; the results are the same programs, less optimised.
+FAST_COMPILE = "--xla_backend_optimization_level=0"
+
+
 def _train(algo, out, *extra, env=None):
     cmd = [sys.executable, "-m", f"train.{algo}", *TINY[algo], *TINY_ENV, "--out", str(out), *extra]
+    env = dict(os.environ if env is None else env)
+    env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {FAST_COMPILE}".strip()
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-4000:]
     return res
 
 
+# The module's one tiny SAC run: the cpu preset with the gait prior option (off by default
+# since issue 12), so that its zero action walks for the track test, and 5 checkpoints kept.
+# TD3 and DDPG run the paper preset, so both presets reach a trainer.
+SAC_TINY = [
+    "--preset",
+    "cpu",
+    "--keep_checkpoints",
+    "5",
+    "--env.gait.step_residual=0.05",
+    "--env.gait.offset_prior=tripod",
+]
+
+
 @pytest.fixture(scope="module")
 def sac_tiny(tmp_path_factory):
-    """One tiny SAC run for the module: the reload test reads it, the resume test
-    continues a copy of it (a trainer compile saved)."""
+    """One tiny SAC run for the module: the reload and track tests read it, the resume
+    test continues a copy of it, and the Ctrl-C test's resume finds its functions in the
+    session's compilation cache (each a trainer compile saved; the four share a work unit
+    in tests/conftest.py)."""
     run = tmp_path_factory.mktemp("sac_tiny") / "sac"
-    _train("sac", run)
+    _train("sac", run, *SAC_TINY)
     return run
 
 
@@ -116,7 +141,12 @@ def test_tiny_run_checkpoints_and_reloads(algo, tmp_path, request):
         run = request.getfixturevalue("sac_tiny")
     else:
         run = tmp_path / algo
-        _train(algo, run)
+        res = _train(algo, run)
+    if algo == "ppo":
+        # Brax's evaluation unroll, the largest program, compiles once for the two
+        # evaluations (it compiled again at the second before ppo._one_evaluation_compile).
+        log = res.stdout + res.stderr
+        assert log.count("compiled jit(generate_eval_unroll)") == 1, log[-3000:]
     record = json.loads((run / "config.json").read_text())
     assert record["algorithm"] == algo
     assert (run / "metrics.jsonl").read_text().strip()
@@ -139,7 +169,7 @@ def test_sac_resume_continues_from_saved_step(sac_tiny, tmp_path):
     rows = [json.loads(line) for line in (run / "metrics.jsonl").open()]
     with (run / "metrics.jsonl").open("a") as f:
         f.write(json.dumps({"step": 300, "wall/seconds": 1.0}) + "\n")
-    res = _train("sac", run, "--resume", str(run), "--num_timesteps", "400")
+    res = _train("sac", run, *SAC_TINY, "--resume", str(run), "--num_timesteps", "400")
     assert "resumed from env step 200" in res.stdout
     assert "dropped 1 rows past env step 200" in res.stdout
     after = [json.loads(line) for line in (run / "metrics.jsonl").open()]
@@ -158,19 +188,17 @@ def test_sac_resume_continues_from_saved_step(sac_tiny, tmp_path):
 
 
 @pytest.mark.slow
-def test_ctrl_c_during_the_first_compile_exits_130_and_the_run_resumes(tmp_path):
+def test_ctrl_c_during_the_first_compile_exits_130_and_the_run_resumes(sac_tiny, tmp_path):
     """SIGINT while XLA compiles used to crash the process (exit 139) and leave a run that
     could not be resumed; now it exits 130 at once, keeping config.json, and a resume
-    starts the run afresh."""
-    import os
+    starts the run afresh (with the session's cache, which holds sac_tiny's functions)."""
     import signal
     import time
 
     run = tmp_path / "sac"
-    cmd = [sys.executable, "-m", "train.sac", *TINY["sac"], *TINY_ENV, "--out", str(run)]
-    # A cache of its own: with the session's, the tiny SAC run of another test may have
-    # left every function compiled, and the run would be past its first checkpoint within
-    # the 2 s.
+    cmd = [sys.executable, "-m", "train.sac", *TINY["sac"], *SAC_TINY, *TINY_ENV, "--out", str(run)]
+    # A cache of its own: with the session's, sac_tiny has left every function compiled,
+    # and the run would be past its first checkpoint within the 2 s.
     env = {**os.environ, "VKHEX_COMPILE_CACHE": str(tmp_path / "cache")}
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     for line in proc.stdout:
@@ -182,7 +210,7 @@ def test_ctrl_c_during_the_first_compile_exits_130_and_the_run_resumes(tmp_path)
     assert proc.returncode == 130, err[-2000:]
     assert "interrupted:" in err and "no checkpoint yet" in err and "--resume" in err
     assert "done" not in out
-    res = _train("sac", run, "--resume", str(run), env=env)
+    res = _train("sac", run, *SAC_TINY, "--resume", str(run))
     assert "no checkpoint yet: starting it afresh" in res.stdout
     steps = [json.loads(line)["step"] for line in (run / "metrics.jsonl").open()]
     assert steps == [0, 100, 200], steps
@@ -270,18 +298,15 @@ def test_ppo_prior_loss_adds_the_pull_and_is_swapped_in_only_while_training():
 
 
 @pytest.mark.slow
-def test_track_and_gait_returns_on_a_tiny_run(tmp_path):
-    """eval.track --all-steps --zero-action on a tiny cpu-preset run with the gait prior
-    option (off by default since issue 12): one row per kept checkpoint with its logged
-    wall time, and the prior's zero action (a tripod at the commanded speed) walks within
-    15 % where the tiny policy need not. Then
-    eval.gait_returns on the same run (one trainer compile for both)."""
+def test_track_and_gait_returns_on_a_tiny_run(sac_tiny):
+    """eval.track --all-steps --zero-action on the tiny cpu-preset run with the gait prior
+    option (sac_tiny): one row per kept checkpoint with its logged wall time, and the
+    prior's zero action (a tripod at the commanded speed) walks within 15 % where the
+    tiny policy need not. Then eval.gait_returns on the same run."""
     from eval import track
     from vkhex.learn import checkpoint as ckpt
 
-    run = tmp_path / "sac"
-    prior = ["--env.gait.step_residual=0.05", "--env.gait.offset_prior=tripod"]
-    _train("sac", run, "--preset", "cpu", "--keep_checkpoints", "5", *prior)
+    run = sac_tiny
     checkpointer = ckpt.Checkpointer(run)
     kept = checkpointer.steps()
     checkpointer.close()

@@ -28,7 +28,7 @@ from typing import Any
 import jax
 import jax.numpy as jp
 import numpy as np
-from brax.training import distribution
+from brax.training import acting, distribution
 from brax.training.acme import running_statistics
 from brax.training.agents.ppo import losses as ppo_losses
 from brax.training.agents.ppo import networks as ppo_networks
@@ -164,6 +164,44 @@ def _loss_with_prior(weight: float):
         yield
     finally:
         ppo_losses.compute_ppo_loss = base
+
+
+def _canonical(tree: Any) -> Any:
+    """Every array of ``tree`` strongly typed on a SingleDeviceSharding of its device."""
+
+    def one(x: Any) -> Any:
+        if not isinstance(x, jax.Array):
+            return x
+        (device,) = x.devices()
+        return jax.device_put(
+            jp.asarray(x, dtype=x.dtype), jax.sharding.SingleDeviceSharding(device)
+        )
+
+    return jax.tree.map(one, tree)
+
+
+@contextlib.contextmanager
+def _one_evaluation_compile():
+    """Brax's ``Evaluator.run_evaluation`` with its inputs in one form at every call.
+
+    Brax 0.14.2 compiled its evaluation unroll (the largest program of a PPO start) again
+    at the second evaluation, a different XLA program (measured on the 2-core CPU: 50.8 s,
+    then 63.9 s, two cache entries): the step-0 call gets the state of a jitted reset
+    (SingleDeviceSharding) and a weak-typed ``std_eps`` in the normalizer, later calls the
+    previous unroll's output state (a NamedSharding) and a strong ``std_eps``. Inside the
+    block every call's policy params and donated state are put in the same form first
+    (``_canonical``), so the unroll compiles once. Values are unchanged."""
+    original = acting.Evaluator.run_evaluation
+
+    def run_evaluation(self, policy_params, *args, **kwargs):
+        self._eval_state_to_donate = _canonical(self._eval_state_to_donate)
+        return original(self, _canonical(policy_params), *args, **kwargs)
+
+    acting.Evaluator.run_evaluation = run_evaluation
+    try:
+        yield
+    finally:
+        acting.Evaluator.run_evaluation = original
 
 
 def preset_names() -> tuple[str, ...]:
@@ -332,7 +370,7 @@ def train(ctx: experiment.RunContext) -> None:
         ctx.save(offset + step, params, _policy_item(params), must_be_finite=params)
 
     network_factory = functools.partial(make_networks, cfg)
-    with _loss_with_prior(cfg.actor_prior_weight):
+    with _loss_with_prior(cfg.actor_prior_weight), _one_evaluation_compile():
         brax_ppo.train(
             environment=env,
             num_timesteps=cfg.num_timesteps,
