@@ -81,7 +81,13 @@ def _unit(item) -> str:
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
-    """Each item's work unit as an xdist_group; the longest units first."""
+    """Each item's work unit as an xdist_group; the longest units first.
+
+    tryfirst: xdist's worker reads the xdist_group marks in its own
+    pytest_collection_modifyitems, which, registered after this file, runs first unless
+    told otherwise; without it no test had a group (until 2026-12-22) and --dist
+    loadgroup sent the items of a unit to both workers, each building the module
+    fixtures."""
     units = {id(item): _unit(item) for item in items}
     for item in items:
         item.add_marker(pytest.mark.xdist_group(units[id(item)]))

@@ -29,11 +29,15 @@ TINY = {
         "paper",
         "--num_envs",
         "4",
+        # 10 iterations of 4 envs, a checkpoint every 5: each iteration is a decision of
+        # up to 175 physics steps, the runs' largest cost after the compiles.
         "--num_timesteps",
-        "200",
+        "40",
         "--eval_every",
-        "100",
-        "--agent.learning_starts=40",
+        "20",
+        "--agent.learning_starts=8",
+        "--agent.batch_size=16",
+        "--agent.grad_updates_per_step=1",
         "--agent.num_eval_envs=2",
     ],
     "ppo": [
@@ -168,13 +172,13 @@ def test_sac_resume_continues_from_saved_step(sac_tiny, tmp_path):
     shutil.copytree(sac_tiny, run)  # a finished tiny run, as _train("sac", run) leaves it
     rows = [json.loads(line) for line in (run / "metrics.jsonl").open()]
     with (run / "metrics.jsonl").open("a") as f:
-        f.write(json.dumps({"step": 300, "wall/seconds": 1.0}) + "\n")
-    res = _train("sac", run, *SAC_TINY, "--resume", str(run), "--num_timesteps", "400")
-    assert "resumed from env step 200" in res.stdout
-    assert "dropped 1 rows past env step 200" in res.stdout
+        f.write(json.dumps({"step": 60, "wall/seconds": 1.0}) + "\n")
+    res = _train("sac", run, *SAC_TINY, "--resume", str(run), "--num_timesteps", "80")
+    assert "resumed from env step 40" in res.stdout
+    assert "dropped 1 rows past env step 40" in res.stdout
     after = [json.loads(line) for line in (run / "metrics.jsonl").open()]
     steps = [r["step"] for r in after]
-    assert steps == sorted(set(steps)) and steps[-1] == 400, steps
+    assert steps == sorted(set(steps)) and steps[-1] == 80, steps
     assert after[: len(rows)] == rows
     walls = [r["wall/seconds"] for r in after]
     assert walls == sorted(walls) and walls[len(rows)] > walls[len(rows) - 1], walls
@@ -213,7 +217,7 @@ def test_ctrl_c_during_the_first_compile_exits_130_and_the_run_resumes(sac_tiny,
     res = _train("sac", run, *SAC_TINY, "--resume", str(run))
     assert "no checkpoint yet: starting it afresh" in res.stdout
     steps = [json.loads(line)["step"] for line in (run / "metrics.jsonl").open()]
-    assert steps == [0, 100, 200], steps
+    assert steps == [0, 20, 40], steps
 
 
 def test_ppo_privileged_policy_item_runs_on_the_plain_observation():
