@@ -35,6 +35,16 @@ if _choice is None:
     os.environ["VKHEX_TEST_COMPILE_CACHE"] = _choice
 os.environ["VKHEX_COMPILE_CACHE"] = _choice
 
+# The suite is mostly XLA compiling small batches that then run for a few steps: LLVM at
+# optimisation level 0 compiles about 2x faster and runs slower, a net gain here (2-core
+# CPU, 2026-12-22: test_env + test_decisions + test_rollout_cli + test_paper_eval 196 s
+# against 247 s, the same 69 passes; a tiny td3 training run 137 s against 159 s). The
+# programs are the same, less optimised. Workers and trainer subprocesses inherit it; a
+# user's own --xla_backend_optimization_level wins.
+FAST_COMPILE = "--xla_backend_optimization_level=0"
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}".strip()
+
 if "vkhex" in sys.modules:  # imported before this file (a plugin): point JAX there now
     from vkhex import compile_cache
 
@@ -54,13 +64,13 @@ SEPARATE = {
 # Seconds per unit (nice'd, alongside a training job); units not listed go after these,
 # in collection order.
 COST = {
-    "train_cli_sac": 450,
-    "train_cli_ppo": 250,
+    "train_cli_sac": 370,
+    "train_cli_ppo": 175,
     "test_rollout_cli.py": 170,
     "test_env.py": 150,
     "test_reproduce.py": 145,
-    "train_cli_td3": 125,
-    "train_cli_ddpg": 110,
+    "train_cli_td3": 75,
+    "train_cli_ddpg": 70,
     "test_offpolicy.py": 110,
     "test_decisions.py": 105,
     "test_benchmarks.py": 90,

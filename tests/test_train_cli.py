@@ -98,17 +98,8 @@ def test_env_overrides_parse_and_reject_typos():
     assert paper.reward.vel_kernel == "gauss" and paper.obs.planner_state is False
 
 
-# The tiny runs are XLA compiles (a few hundred env steps): LLVM's optimisation level 0
-# compiles the td3 run's programs in 66 s of XLA against 99 s (wall 137 vs 159 s, 2-core
-# CPU) and runs them slower, which these runs do not notice. Only the trainer
-# subprocesses get it; the results are the same programs, less optimised.
-FAST_COMPILE = "--xla_backend_optimization_level=0"
-
-
 def _train(algo, out, *extra, env=None):
     cmd = [sys.executable, "-m", f"train.{algo}", *TINY[algo], *TINY_ENV, "--out", str(out), *extra]
-    env = dict(os.environ if env is None else env)
-    env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {FAST_COMPILE}".strip()
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-4000:]
     return res
