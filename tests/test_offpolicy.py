@@ -560,16 +560,21 @@ def test_train_chunk_compiles_once_and_keeps_types():
     assert int(s_end.env_steps) == CHUNKS * CHUNK_ITERS * run["cfg"].num_envs
 
 
-def test_train_driver_resumes_exactly_and_builds_policies():
-    chunk_steps = 16 * 100
-    cfg = _toy_config(
-        "ddpg",
-        num_timesteps=4 * chunk_steps,
+def _chunked_config(algorithm, chunks, chunk_steps, **overrides):
+    """A toy config of `chunks` evaluation intervals of `chunk_steps` env steps, 16-unit nets."""
+    return _toy_config(
+        algorithm,
+        num_timesteps=chunks * chunk_steps,
         eval_every=chunk_steps,
         actor_hidden_sizes=(16,),
         critic_hidden_sizes=(16,),
-        num_eval_envs=8,
+        **overrides,
     )
+
+
+def test_train_driver_resumes_exactly_and_builds_policies():
+    chunk_steps = 16 * 100
+    cfg = _chunked_config("ddpg", 4, chunk_steps, num_eval_envs=8)
     seen, saved = [], {}
     make_policy, params, metrics = train(
         PointMass(),
@@ -621,12 +626,10 @@ def test_on_step_reports_inside_each_chunk_without_changing_training():
     and progress comes between them (steps between the chunk ends); the parameters are
     bit-identical to one call per chunk and the chunk's metrics the same (combine_parts)."""
     chunk_steps = 16 * 40
-    cfg = _toy_config(
+    cfg = _chunked_config(
         "sac",
-        num_timesteps=2 * chunk_steps,
-        eval_every=chunk_steps,
-        actor_hidden_sizes=(16,),
-        critic_hidden_sizes=(16,),
+        2,
+        chunk_steps,
         num_eval_envs=0,
         learning_starts=64 * 5 + 16,  # learning starts inside a part
     )
@@ -652,14 +655,7 @@ def test_should_stop_saves_inside_a_chunk_and_a_resume_realigns():
     chunk first, so its checkpoints fall on the uninterrupted run's steps, with its
     parameters."""
     chunk_steps = 16 * 40
-    cfg = _toy_config(
-        "sac",
-        num_timesteps=2 * chunk_steps,
-        eval_every=chunk_steps,
-        actor_hidden_sizes=(16,),
-        critic_hidden_sizes=(16,),
-        num_eval_envs=0,
-    )
+    cfg = _chunked_config("sac", 2, chunk_steps, num_eval_envs=0)
     ticks, saved = [], {}
     train(
         PointMass(),
