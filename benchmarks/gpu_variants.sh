@@ -5,9 +5,9 @@
 # off-policy jobs, eval.critic_probe. Run from the repo root on the CUDA host with the
 # wheels of ../shared/gpu/wheels.sh in .whl; writes $OUT/<name>/ (logs, run tarballs,
 # track_all.json, probe.json). Wall times of parallel variants share the card.
-# Run once (2026-12-22, H200, the six default variants, SECS=330): no variant reached its
+# Run once (2026-12-22, H200, six variants, then the default, SECS=330): no variant reached its
 # first checkpoint (compiles of six processes at once: 220 s; then 307-617 decisions/s
-# each); benchmarks/README.md, "Learning variants". Use at most two variants and SECS>=600.
+# each); benchmarks/README.md, "Learning variants". Now two variants by default, 400 s each.
 #   VARIANTS="sac:sac: sac_cycle1:sac:--env.decision.cycles=1.0" bash benchmarks/gpu_variants.sh
 set -u
 OUT=${OUT:-out/gpu}
@@ -16,9 +16,9 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
 export PYTHONPATH=/tmp/site:$PWD
 export VKHEX_COMPILE_CACHE=/tmp/vkcache
 nvidia-smi -L
-SECS=${SECS:-360}
+SECS=${SECS:-400}  # + TRACK_SECS: inside one 10-minute device call
 # name:job:extra flags (comma-separated)
-VARIANTS=${VARIANTS:-"sac:sac: sac_cycle1:sac:--env.decision.cycles=1.0 sac_c1_rho:sac:--env.decision.cycles=1.0,--agent.exploration_correlation=0.8 sac_c1_rho_s1:sac:--env.decision.cycles=1.0,--agent.exploration_correlation=0.8,--seed=1 td3_c1_rho:td3:--env.decision.cycles=1.0,--agent.exploration_correlation=0.8 ppo_cycle1:ppo:--env.decision.cycles=1.0"}
+VARIANTS=${VARIANTS:-"sac_cycle1:sac:--env.decision.cycles=1.0 sac_c1_rho:sac:--env.decision.cycles=1.0,--agent.exploration_correlation=0.8"}
 n=$(echo $VARIANTS | wc -w)
 frac=$(python3 -c "print(round(0.9/$n,3))"); half=$(python3 -c "print(round(0.45/$n,3))")
 start=$(date +%s)

@@ -61,8 +61,9 @@ SEPARATE = {
     "test_train_cli.py::test_tiny_run_checkpoints_and_reloads[td3]": "train_cli_td3",
     "test_train_cli.py::test_tiny_run_checkpoints_and_reloads[ddpg]": "train_cli_ddpg",
 }
-# Seconds per unit (nice'd, alongside a training job); units not listed go after these,
-# in collection order.
+# Seconds per unit (the train_cli units measured alone on the idle 2-core CPU of
+# 2026-12-22, the rest earlier, nice'd beside a training job); units not listed go after
+# these, in collection order.
 COST = {
     "train_cli_sac": 370,
     "train_cli_ppo": 175,
