@@ -7,7 +7,8 @@ From states the trained policy reaches at each commanded speed (nominal model, a
 ``--warmup`` decisions of its own), every candidate action (the policy's own, and the
 three rhythmic gaits at the command) is scored four ways:
 
-- ``q``: the run's critic, min over its critics (what the actor climbs);
+- ``q``: the run's critic, min over its critics (what the actor climbs); ``q_mean``: their
+  mean (does the min's pessimism, not the critics themselves, rank unvisited gaits low?);
 - ``once``: the Monte Carlo return of taking the candidate for one decision and then
   following the policy, discounted with the run's per-decision discount over
   ``--horizon`` decisions (what ``q`` estimates; ``q - once`` is the critic's error);
@@ -43,6 +44,7 @@ from vkhex.learn import checkpoint as ckpt
 from vkhex.learn.agents import offpolicy
 from vkhex.learn.agents.wrappers import decision_discount
 from vkhex.robot import gait
+from vkhex.sim import env as env_lib
 from vkhex.sim import rollout
 from vkhex.sim.env import VkHexEnv
 
@@ -102,9 +104,8 @@ def make_probe(
             return carry, None
 
         zero = jp.zeros(())
-        (_, alive, total, plain), _ = jax.lax.scan(
-            body, (state, jp.ones(()), zero, zero), jp.arange(horizon)
-        )
+        init = env_lib.batched_like((state, jp.ones(()), zero, zero), state.info["rng"])
+        (_, alive, total, plain), _ = jax.lax.scan(body, init, jp.arange(horizon))
         return total, plain / horizon, 1.0 - alive
 
     def probe(params, key, command, candidates):
@@ -116,11 +117,13 @@ def make_probe(
             nxt = env.step(state, own if warm_with is None else candidates[warm_with])
             return nxt.replace(done=jp.zeros_like(nxt.done)), None
 
+        state = env_lib.batched_like(state, key)  # one trace of the scan bodies
         state, _ = jax.lax.scan(warm, state, None, length=warmup)
         own = pi(params, state.obs)
         cands = jp.concatenate([own[None], candidates])
         obs = jp.broadcast_to(state.obs, (cands.shape[0], *state.obs.shape))
-        q = jp.min(nets.critic_apply(normalizer, critic, obs, cands), axis=-1)
+        q_each = nets.critic_apply(normalizer, critic, obs, cands)  # [C, critics]
+        q = jp.min(q_each, axis=-1)
         # [K, C]: the candidate for k decisions, then the policy; k = 1, commits, horizon
         ks = jp.asarray([1, *commits, horizon])
         total, plain, fell = jax.vmap(
@@ -133,6 +136,7 @@ def make_probe(
         pre_tanh = nets.gaussian(out)[0] if nets.stochastic else out
         return {
             "q": q,
+            "q_mean": jp.mean(q_each, axis=-1),
             "once": once,
             "commit": commit,
             "hold": hold,
@@ -174,7 +178,7 @@ def probe_run(
         candidates = jp.stack([rollout.rhythmic_action_within_reach(env, g, v) for g in GAITS])
         out = jax.device_get(run(params, keys, jp.array([v, 0.0, 0.0]), candidates))
         row = {"cmd": v}
-        for k in ("q", "once", "hold", "per_decision", "fell_hold", "fell_once"):
+        for k in ("q", "q_mean", "once", "hold", "per_decision", "fell_hold", "fell_once"):
             mean, se = out[k].mean(0), out[k].std(0) / np.sqrt(max(seeds - 1, 1))
             row[k] = {n: float(m) for n, m in zip(names, mean, strict=True)}
             row[k + "_se"] = {n: float(s) for n, s in zip(names, se, strict=True)}
@@ -186,7 +190,7 @@ def probe_run(
         row["dq_da"] = [float(x) for x in out["dq_da"].mean(0)]
         row["pre_tanh"] = [float(x) for x in out["pre_tanh"].mean(0)]
         row["action"] = [float(x) for x in out["action"].mean(0)]
-        scored = ("q", "once", *(f"commit{k}" for k in commits), "hold", "per_decision")
+        scored = ("q", "q_mean", "once", *(f"commit{k}" for k in commits), "hold", "per_decision")
         row["best"] = {k: max(row[k], key=row[k].get) for k in scored}
         rows.append(row)
     return {
@@ -240,7 +244,8 @@ def main(argv: list[str] | None = None) -> dict:
     for row in out["rows"]:
         print(f"cmd {row['cmd']:.2f} m/s  action {np.round(row['action'], 2)}")
         print(f"  pre-tanh {np.round(row['pre_tanh'], 2)}  dQ/da {np.round(row['dq_da'], 3)}")
-        for k in ("q", "once", *(f"commit{c}" for c in out["commits"]), "hold", "per_decision"):
+        commits = (f"commit{c}" for c in out["commits"])
+        for k in ("q", "q_mean", "once", *commits, "hold", "per_decision"):
             cells = "  ".join(
                 f"{n} {row[k][n]:7.2f}±{row[k + '_se'][n]:.2f}" for n in out["candidates"]
             )

@@ -40,6 +40,7 @@ import numpy as np
 from vkhex.learn import experiment
 from vkhex.learn.agents.wrappers import decision_discount
 from vkhex.robot import gait
+from vkhex.sim import env as env_lib
 from vkhex.sim import rollout
 from vkhex.sim.env import VkHexEnv
 
@@ -84,7 +85,7 @@ def make_switch(env: VkHexEnv, warmup: int, horizon: int):
             alive = alive * (1.0 - nxt.done * counted)
             return (nxt.replace(done=jp.zeros_like(nxt.done)), alive, total), r
 
-        init = (state, jp.ones(()), jp.zeros(()))
+        init = env_lib.batched_like((state, jp.ones(()), jp.zeros(())), key)  # one trace
         (_, _, total), rewards = jax.lax.scan(body, init, jp.arange(warmup + horizon))
         return total, rewards[warmup:]
 

@@ -209,3 +209,44 @@ def test_a_config_from_before_the_decisions_keeps_its_meaning():
     assert vkenv.complete_config(vkenv.default_config()).to_dict() == (
         vkenv.default_config().to_dict()
     )
+
+
+def test_vmapped_scans_batch_each_body_once(monkeypatch):
+    """Under jax.vmap, lax.scan's batching rule traces its body again for as long as a
+    carry enters unbatched and leaves batched; the tick scan's body holds the substep
+    scan and mjx.step, so each extra pass costs seconds of every trace (a rollout traced
+    in 10.8 s with 3 passes, 5 s with 1). ``env.batched_like`` ties the carries to a key:
+    the trainers' ``vmap(env.step)`` and an evaluation rollout (reset inside the vmap)
+    batch every large body once. Tracing only, nothing compiles."""
+    from jax._src.interpreters import batching
+    from jax._src.lax.control_flow import loops
+
+    from vkhex.sim import rollout
+
+    bodies: set[int] = set()  # scan bodies of more than 100 equations (ours, not MJX's)
+    seen: dict[int, int] = {}  # body -> times batched
+    scan_rule = batching.fancy_primitive_batchers[loops.scan_p]
+    original = batching.batch_jaxpr
+
+    def rule(*args, jaxpr, **kwargs):
+        if len(jaxpr.jaxpr.eqns) > 100:
+            bodies.add(id(jaxpr.jaxpr))
+        return scan_rule(*args, jaxpr=jaxpr, **kwargs)
+
+    def counting(closed_jaxpr, *args, **kwargs):
+        if id(closed_jaxpr.jaxpr) in bodies:
+            seen[id(closed_jaxpr.jaxpr)] = seen.get(id(closed_jaxpr.jaxpr), 0) + 1
+        return original(closed_jaxpr, *args, **kwargs)
+
+    monkeypatch.setitem(batching.fancy_primitive_batchers, loops.scan_p, rule)
+    monkeypatch.setattr(batching, "batch_jaxpr", counting)
+    env = vkenv.VkHexEnv(_config(0.5))
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+    states = jax.eval_shape(jax.vmap(env.reset), keys)
+    actions = jax.ShapeDtypeStruct((3, env.action_size), jp.float32)
+    jax.jit(jax.vmap(env.step)).trace(states, actions)
+    assert len(seen) >= 2 and max(seen.values()) == 1, seen  # tick and substep bodies
+    seen.clear()
+    run = rollout.make_rollout(env, None, 2)
+    run.jitted.trace(keys, jp.zeros((3, 3)), jp.zeros((3, env.action_size)), None)
+    assert len(seen) >= 3 and max(seen.values()) == 1, seen  # + the decision body

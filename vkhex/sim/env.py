@@ -32,7 +32,7 @@ fresh commands, noise and pushes.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jp
@@ -56,6 +56,30 @@ from vkhex.robot import (
 from vkhex.sim import randomize, rewards
 
 _GRAVITY = 9.81
+
+
+def batched_like(tree: Any, key: jax.Array) -> Any:
+    """``tree`` unchanged in value, each leaf made a function of ``key``.
+
+    Under ``jax.vmap`` a leaf built from constants (zeros, or what ``reset`` makes inside
+    a vmapped function) is unbatched, while the same carry leaving a ``lax.scan`` body is
+    batched: the scan's batching rule then traces its body again until the two agree (3
+    times for the tick scan, whose body holds the substep scan and ``mjx.step``). Keys
+    are batched wherever the env is vmapped, so a carry tied to one is batched from the
+    first trace (2-core CPU: a 4-decision rollout traced in 10.8 s before). Values, dtypes
+    and weak types are unchanged (a select of the leaf with itself; size-0 leaves add a
+    zero)."""
+    raw = jax.random.key_data(key) if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key) else key
+    false = (jp.ravel(raw)[0] * 0).astype(bool)  # batched wherever key is
+
+    def tie(x: jax.Array) -> jax.Array:
+        x = jp.asarray(x)
+        if x.size:
+            return jp.where(false, x, x)
+        # jnp.where hands a size-0 operand back as it is (unbatched).
+        return x | false if x.dtype == jp.bool_ else x + false.astype(x.dtype)
+
+    return jax.tree.map(tie, tree)
 
 
 def default_config() -> ml_collections.ConfigDict:
@@ -515,7 +539,7 @@ class VkHexEnv(Env):
             return (sim, window, fell), trace
 
         keys = jax.random.split(k_ticks, self._ticks)
-        carry = (sim, observation.window_start(jp), jp.zeros((), bool))
+        carry = batched_like((sim, observation.window_start(jp), jp.zeros((), bool)), k_ticks)
         (sim, window, fell), trace = jax.lax.scan(one_tick, carry, keys)
         sim = sim.replace(last_action=action, command_final=final)
         ticks: Tick = trace["tick"]

@@ -162,7 +162,8 @@ def make_rollout(
         return jp.where(jp.any(jp.isnan(fixed)), learned, fixed)
 
     def one(key: jax.Array, command: jax.Array, fixed: jax.Array | None, params: Any):
-        state = env.set_command(env.reset(key), command)
+        # Batched from the first trace of the decision scan (see env_lib.batched_like).
+        state = env_lib.batched_like(env.set_command(env.reset(key), command), key)
 
         def body(state, _):
             action = act(state.obs, fixed, params)
@@ -214,6 +215,7 @@ def make_rollout(
             raise ValueError("make_rollout(policy=None) needs per-rollout actions")
         return jitted(keys, commands, actions, params)
 
+    run.jitted = jitted  # the jitted function itself (.trace / .lower, e.g. in tests)
     return run
 
 
