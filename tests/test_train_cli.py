@@ -119,14 +119,35 @@ SAC_TINY = [
 
 
 @pytest.fixture(scope="module")
-def sac_tiny(tmp_path_factory):
-    """One tiny SAC run for the module: the reload and track tests read it, the resume
-    test continues a copy of it, and the Ctrl-C test's resume finds its functions in the
-    session's compilation cache (each a trainer compile saved; the four share a work unit
-    in tests/conftest.py)."""
+def sac_interrupted(tmp_path_factory):
+    """The module's one tiny SAC run, made the way the Ctrl-C test needs: SIGINT during
+    its first compile, then ``--resume`` trains it afresh to the end. Returns (run dir,
+    the interrupted process (returncode, stdout, stderr), the resume's result). The
+    reload and track tests read the run, the resume test continues a copy of it; one
+    trainer run serves all four (they share a work unit in tests/conftest.py)."""
+    import signal
+    import time
+
     run = tmp_path_factory.mktemp("sac_tiny") / "sac"
-    _train("sac", run, *SAC_TINY)
-    return run
+    cmd = [sys.executable, "-m", "train.sac", *TINY["sac"], *SAC_TINY, *TINY_ENV, "--out", str(run)]
+    # A cache of its own: with the session's, another module's compiles could put the
+    # run past its first checkpoint within the 2 s.
+    env = {**os.environ, "VKHEX_COMPILE_CACHE": str(run.parent / "cache")}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    for line in proc.stdout:
+        if "compiling" in line:
+            break
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    resumed = _train("sac", run, *SAC_TINY, "--resume", str(run))
+    return run, (proc.returncode, out, err), resumed
+
+
+@pytest.fixture(scope="module")
+def sac_tiny(sac_interrupted):
+    """The finished tiny SAC run (cpu preset + gait prior flags, 40 steps, 3 checkpoints)."""
+    return sac_interrupted[0]
 
 
 @pytest.mark.slow
@@ -183,30 +204,15 @@ def test_sac_resume_continues_from_saved_step(sac_tiny, tmp_path):
 
 
 @pytest.mark.slow
-def test_ctrl_c_during_the_first_compile_exits_130_and_the_run_resumes(sac_tiny, tmp_path):
+def test_ctrl_c_during_the_first_compile_exits_130_and_the_run_resumes(sac_interrupted):
     """SIGINT while XLA compiles used to crash the process (exit 139) and leave a run that
     could not be resumed; now it exits 130 at once, keeping config.json, and a resume
-    starts the run afresh (with the session's cache, which holds sac_tiny's functions)."""
-    import signal
-    import time
-
-    run = tmp_path / "sac"
-    cmd = [sys.executable, "-m", "train.sac", *TINY["sac"], *SAC_TINY, *TINY_ENV, "--out", str(run)]
-    # A cache of its own: with the session's, sac_tiny has left every function compiled,
-    # and the run would be past its first checkpoint within the 2 s.
-    env = {**os.environ, "VKHEX_COMPILE_CACHE": str(tmp_path / "cache")}
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    for line in proc.stdout:
-        if "compiling" in line:
-            break
-    time.sleep(2.0)
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err[-2000:]
+    starts the run afresh (sac_interrupted: the module's tiny run is made this way)."""
+    run, (returncode, out, err), resumed = sac_interrupted
+    assert returncode == 130, err[-2000:]
     assert "interrupted:" in err and "no checkpoint yet" in err and "--resume" in err
     assert "done" not in out
-    res = _train("sac", run, *SAC_TINY, "--resume", str(run))
-    assert "no checkpoint yet: starting it afresh" in res.stdout
+    assert "no checkpoint yet: starting it afresh" in resumed.stdout
     steps = [json.loads(line)["step"] for line in (run / "metrics.jsonl").open()]
     assert steps == [0, 20, 40], steps
 
