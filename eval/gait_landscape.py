@@ -166,7 +166,8 @@ def make_run(env: env_lib.VkHexEnv, num_steps: int, randomize: bool, action_nois
             )
             return (nxt, alive & (nxt.done < 0.5)), out
 
-        (_, alive), sums = jax.lax.scan(body, (state, jp.ones((), bool)), noise_keys)
+        init = env_lib.batched_like((state, jp.ones((), bool)), key)  # one trace of body
+        (_, alive), sums = jax.lax.scan(body, init, noise_keys)
         sums = jp.sum(sums, axis=0)
         return jp.concatenate([sums[:4], (~alive).astype(jp.float32)[None], sums[4:]])
 
@@ -242,14 +243,22 @@ def summarize_speed(rows: list[dict[str, Any]], speed: float) -> dict[str, Any]:
     }
 
 
-def run(args: argparse.Namespace) -> dict[str, Any]:
+def fixed_gait_config(decision_cycles: float | None, randomize: bool):
+    """The default env for held actions: the robot starts in the action's own gait, one
+    command per episode, decisions of ``decision_cycles`` (None: the default's), training
+    conditions (randomization, noise, pushes) when ``randomize``."""
     cfg = env_lib.default_config()
     cfg.initial_gait = "action"
     cfg.command.resample_seconds = None
-    if args.decision_cycles is not None:
-        cfg.decision.cycles = args.decision_cycles
-    randomize = not args.nominal
+    if decision_cycles is not None:
+        cfg.decision.cycles = decision_cycles
     cfg.noise.enabled = cfg.push.enabled = cfg.randomization.enabled = randomize
+    return cfg
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    randomize = not args.nominal
+    cfg = fixed_gait_config(args.decision_cycles, randomize)
     env = env_lib.VkHexEnv(cfg)
     params = env._gait_params
     num_steps = args.episode_steps or env.episode_steps

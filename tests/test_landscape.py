@@ -86,3 +86,15 @@ def test_rhythmic_action_within_reach_caps_only_the_too_slow_gait():
         rollout.rhythmic_action(env, "wave", 0.6)
     wave = rollout.rhythmic_action_within_reach(env, "wave", 0.6)
     assert float(wave[-1]) == pytest.approx(1.0, abs=0.01)  # the longest step
+
+
+def test_gait_search_recombines_the_best_quarter():
+    """eval.gait_search's (mu, lambda) step: the mean of the best quarter of the children,
+    the parent not kept (a worse child can be the next mean)."""
+    from eval.gait_search import recombine
+
+    children = np.arange(16, dtype=float).reshape(8, 2)  # 8 children, 2-D
+    scores = np.array([0.0, 5.0, 1.0, 7.0, 2.0, 3.0, 4.0, 6.0])  # best two: 3 and 7
+    expected = (children[3] + children[7]) / 2
+    assert np.allclose(recombine(np.full(2, 99.0), children, scores), expected)
+    assert np.allclose(recombine(np.zeros(2), children[:2], scores[:2]), children[1])  # mu >= 1
