@@ -511,3 +511,42 @@ def test_standing_start_holds_every_foot_until_its_first_liftoff():
     # Once a leg walks, rephase leaves the state alone.
     again = gait.rephase(state, np.zeros(5))
     np.testing.assert_array_equal(again.clock, state.clock)
+
+
+def test_wave_offset_basis_puts_the_rhythmic_gaits_on_two_lags():
+    """gait.offset_basis = "waves": the action's offset entries are the ipsilateral and
+    contralateral lags (psi, chi) and three residuals. Each rhythmic gait is a metachronal
+    wave, so its action has zero residuals, at psi / chi = 1/2, 1/2 (tripod), 1/3, 2/3
+    (quadruped), 1/6, 1/2 (wave); every action maps to offsets and back (JAX, vmapped)
+    and NumPy agrees; the zero action is none of the rhythmic gaits."""
+    cfg = gait.default_config()
+    cfg.offset_basis = "waves"
+    gp = gait.GaitParams.from_config(cfg)
+    heading = np.array([1.0, 0.0])
+    lags = {"tripod": (0.5, 0.5), "quadruped": (1 / 3, 2 / 3), "wave": (1 / 6, 0.5)}
+    for name, (_, offsets) in gait.RHYTHMIC_GAITS.items():
+        a = np.asarray(gait.command_to_action(gait.rhythmic_command(name, 0.1, heading), gp))
+        np.testing.assert_allclose(a[3:6], 0.0, atol=1e-9)  # residuals
+        u = 0.5 * (a[1:3] + 1.0)  # the lags' entries, as the "legs" mapping reads one offset
+        np.testing.assert_allclose((u + gp.offset_seam) % 1.0, lags[name], atol=1e-9)
+        again = gait.action_to_command(a, heading, gp)
+        np.testing.assert_allclose(np.asarray(again.offsets), offsets, atol=1e-9)
+        assert np.max(np.abs(a[1:6])) <= 5.0 / 6.0 + 1e-9  # inside the tanh range
+    rng = np.random.default_rng(1)
+    actions = rng.uniform(-1.0, 1.0, (64, gait.ACTION_SIZE)).astype(np.float32)
+    to_cmd = jax.vmap(gait.action_to_command, in_axes=(0, None, None))
+    cmds = to_cmd(actions, jp.asarray(heading), gp)
+    back = jax.vmap(gait.command_to_action, in_axes=(0, None))(cmds, gp)
+    np.testing.assert_allclose(np.asarray(back), actions, atol=1e-5)
+    for k in range(4):
+        ref = gait.action_to_command(actions[k].astype(np.float64), heading, gp)
+        np.testing.assert_allclose(np.asarray(cmds.offsets[k]), ref.offsets, atol=1e-5)
+    zero = np.asarray(gait.action_to_command(np.zeros(gait.ACTION_SIZE), heading, gp).offsets)
+    for _, offsets in gait.RHYTHMIC_GAITS.values():
+        assert np.max(np.abs((zero - offsets + 0.5) % 1.0 - 0.5)) > 0.1
+    for bad in ({"offset_basis": "ring"}, {"offset_basis": "waves", "offset_prior": "tripod"},
+                {"offset_residual": 0.7}):  # fmt: skip
+        c = gait.default_config()
+        c.update(bad)
+        with pytest.raises(ValueError):
+            gait.GaitParams.from_config(c)

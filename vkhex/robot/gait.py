@@ -106,6 +106,24 @@ def default_config() -> ml_collections.ConfigDict:
     # of PMTG (Iscen et al. 2018): the policy starts from a coordinated gait instead
     # of having to find one among 5-D offsets. Off in the paper preset.
     cfg.offset_prior = None
+    # Option (issue 12), off by default: what the five offset entries of the action are.
+    # "legs" (the paper): the offsets of legs 2..6 relative to leg 1, each on its own.
+    # "waves": a metachronal wave (Wilson 1966) and three residuals. Entries 1-2 are the
+    # ipsilateral lag psi (each leg lifts off psi of a cycle after the leg behind it on
+    # its side) and the contralateral lag chi (LF lifts off chi after RF), each the whole
+    # circle like a "legs" offset (seam and centre as there); entries 3-5 add
+    # offset_residual * a cycles to RR, LR and LM, so every offset pattern stays
+    # reachable. With zero residuals the offsets are RM = psi, RR = 2 psi, LR = 2 psi -
+    # chi, LM = psi - chi, LF = -chi: the tripod (psi, chi) = (1/2, 1/2), the quadruped
+    # (1/3, 2/3), the wave (1/6, 1/2) and the continuum between them form a 2-D torus on
+    # which a zero action is one generic point (psi = chi = seam + 1/2, no rhythmic gait).
+    # Why: measured (eval.gait_search, issue 12), local search over the legs' five
+    # offsets fixes duty and step and stalls with uncoordinated offsets, 0.3-0.6 per
+    # decision below the tripod's return at 0.3-0.5 m/s. Measured in these coordinates,
+    # the same search did no better (with residuals of 0.5 or 0.1 cycle), within its
+    # selection noise; not yet trained with RL, so not the default.
+    cfg.offset_basis = "legs"
+    cfg.offset_residual = 0.5
     # Option, off by default: support feet move back at the CURRENT command's rate
     # s / T_st instead of the step latched at touchdown (eq. 5's support from +s/2 to
     # -s/2); the same under a constant action. With latching, an action changes the
@@ -185,6 +203,8 @@ class GaitParams:
     offset_prior: str | None = None
     standing_start: bool = False
     planned_speed_max: float | None = None
+    offset_basis: str = "legs"
+    offset_residual: float = 0.5
 
     @property
     def offset_center(self) -> tuple[float, ...]:
@@ -209,7 +229,19 @@ class GaitParams:
             offset_prior=cfg.get("offset_prior", None),
             standing_start=bool(cfg.get("standing_start", False)),
             planned_speed_max=_optional_float(cfg.get("planned_speed_max", None)),
+            offset_basis=str(cfg.get("offset_basis", "legs")),
+            offset_residual=float(cfg.get("offset_residual", 0.5)),
         )
+        if params.offset_basis not in OFFSET_BASES:
+            raise ValueError(
+                f"offset_basis must be one of {OFFSET_BASES}, got {params.offset_basis!r}"
+            )
+        if params.offset_basis == "waves" and params.offset_prior is not None:
+            raise ValueError("offset_prior applies to the 'legs' offset basis only")
+        if not 0.0 <= params.offset_residual <= 0.5:
+            raise ValueError(
+                f"offset_residual must be in [0, 0.5] cycles, got {params.offset_residual}"
+            )
         if params.offset_prior not in (None, *RHYTHMIC_GAITS):
             raise ValueError(
                 f"offset_prior must be None or one of {sorted(RHYTHMIC_GAITS)}, "
@@ -499,6 +531,45 @@ def feedforward_step(speed: Array | float, duty: Array | float, params: GaitPara
     return speed * (1.0 - duty) * params.cycle_time
 
 
+OFFSET_BASES = ("legs", "waves")
+
+
+def _wave_offsets(psi: Array, chi: Array, xp: ModuleType) -> Array:
+    """[5] offsets of legs 2..6 (RM, RR, LR, LM, LF) of the metachronal wave (psi, chi)."""
+    return xp.stack([psi, 2.0 * psi, 2.0 * psi - chi, psi - chi, -chi])
+
+
+def _offsets_of_action(a: Array, params: GaitParams, xp: ModuleType) -> Array:
+    """[5] offsets of legs 2..6, cycles in [0, 1), from the action's offset entries [5]."""
+    circle = xp.asarray(params.offset_center) + 0.5 * a  # the "legs" mapping, per entry
+    if params.offset_basis == "legs":
+        return wrap01(circle)
+    base = _wave_offsets(circle[0], circle[1], xp)
+    residual = params.offset_residual * a[2:]
+    return wrap01(base + _scatter_residual(residual, xp))
+
+
+def _scatter_residual(residual: Array, xp: ModuleType) -> Array:
+    """[5] offsets of legs 2..6 (RM, RR, LR, LM, LF) with the three residuals on RR, LR,
+    LM and zeros on RM and LF (which psi and chi alone set)."""
+    z = xp.zeros_like(residual[:1])
+    return xp.concatenate([z, residual, z])
+
+
+def _action_of_offsets(offsets: Array, params: GaitParams, xp: ModuleType) -> Array:
+    """Inverse of _offsets_of_action: [5] offset entries in [0, 1) (as ``u``, the action
+    mapped to [0, 1]) from the offsets of legs 2..6."""
+    center = xp.asarray(params.offset_center)
+    if params.offset_basis == "legs":
+        return wrap01(offsets - center + 0.5)
+    psi, chi = offsets[0], -offsets[4]
+    residual = wrap01(offsets - _wave_offsets(psi, chi, xp) + 0.5) - 0.5  # [-1/2, 1/2)
+    scale = max(params.offset_residual, 1e-12)
+    r = clip(residual[1:4] / scale, -1.0, 1.0, xp)
+    lags = wrap01(xp.stack([psi, chi]) - center[:2] + 0.5)
+    return xp.concatenate([lags, 0.5 * (r + 1.0)])
+
+
 def action_to_command(
     action: Array, heading: Array, params: GaitParams, speed: Array | float = 0.0
 ) -> GaitCommand:
@@ -526,7 +597,7 @@ def action_to_command(
         step_length = feedforward_step(speed, duty, params) + a[NUM_LEGS] * params.step_residual
     return GaitCommand(
         duty=duty,
-        offsets=wrap01(xp.asarray(params.offset_center) + 0.5 * a[1:NUM_LEGS]),
+        offsets=_offsets_of_action(a[1:NUM_LEGS], params, xp),
         step_length=step_length,
         heading=xp.asarray(heading),
     )
@@ -553,7 +624,7 @@ def command_to_action(cmd: GaitCommand, params: GaitParams, speed: Array | float
     u = xp.concatenate(
         [
             xp.atleast_1d(duty),
-            wrap01(xp.asarray(cmd.offsets) - xp.asarray(params.offset_center) + 0.5),
+            _action_of_offsets(xp.asarray(cmd.offsets), params, xp),
             xp.atleast_1d(length),
         ]
     )
