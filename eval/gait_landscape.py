@@ -40,6 +40,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jp
+import ml_collections
 import numpy as np
 
 from vkhex.robot import gait
@@ -243,7 +244,7 @@ def summarize_speed(rows: list[dict[str, Any]], speed: float) -> dict[str, Any]:
     }
 
 
-def fixed_gait_config(decision_cycles: float | None, randomize: bool):
+def fixed_gait_config(decision_cycles: float | None, randomize: bool) -> ml_collections.ConfigDict:
     """The default env for held actions: the robot starts in the action's own gait, one
     command per episode, decisions of ``decision_cycles`` (None: the default's), training
     conditions (randomization, noise, pushes) when ``randomize``."""

@@ -76,10 +76,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-def recombine(z: np.ndarray, children: np.ndarray, scores: np.ndarray) -> np.ndarray:
+def recombine(children: np.ndarray, scores: np.ndarray) -> np.ndarray:
     """(mu, lambda) step: the mean of the best quarter of ``children`` [P, A] by
-    ``scores`` [P] (at least one). ``z`` [A] is not kept (no elitism)."""
-    del z
+    ``scores`` [P] (at least one); the parent is not kept (no elitism)."""
     mu = max(1, children.shape[0] // 4)
     best = np.argsort(-np.asarray(scores))[:mu]
     return np.mean(children[best], axis=0)
@@ -137,9 +136,9 @@ def search(args: argparse.Namespace) -> dict[str, Any]:
             run_fn(jp.stack(keys), commands, jp.asarray(np.stack(actions), jp.float32))
         )
         per = out[:, 0].reshape(len(z), P + len(names), S).mean(-1) / args.episode_steps
-        for j, ((v, s), zk) in enumerate(z.items()):
+        for j, (v, s) in enumerate(list(z)):
             scores = per[j, :P]
-            z[(v, s)] = recombine(zk, children[(v, s)], scores)
+            z[(v, s)] = recombine(children[(v, s)], scores)
             mean_act = np.tanh(z[(v, s)])
             history[(v, s)].append(
                 {

@@ -96,5 +96,5 @@ def test_gait_search_recombines_the_best_quarter():
     children = np.arange(16, dtype=float).reshape(8, 2)  # 8 children, 2-D
     scores = np.array([0.0, 5.0, 1.0, 7.0, 2.0, 3.0, 4.0, 6.0])  # best two: 3 and 7
     expected = (children[3] + children[7]) / 2
-    assert np.allclose(recombine(np.full(2, 99.0), children, scores), expected)
-    assert np.allclose(recombine(np.zeros(2), children[:2], scores[:2]), children[1])  # mu >= 1
+    assert np.allclose(recombine(children, scores), expected)
+    assert np.allclose(recombine(children[:2], scores[:2]), children[1])  # mu >= 1
