@@ -2,11 +2,17 @@
 fixed actions on the training task's fixed-gait return, from uncoordinated starts.
 
     python -m eval.gait_search [--speeds 0.1 0.3 0.5] [--starts 3] [--generations 12]
+                               [--sigma 0.3] [--sigma_final S] [--offset_squash tanh|wrap]
                                [--offset_basis legs|waves] [--nominal] [--json PATH]
 
 The defaults made ``eval/results/gait_search_cpu.json`` (6 min on 2 CPU cores);
 ``_waves`` adds ``--offset_basis waves``, ``_waves_residual01`` also ``--offset_residual
-0.1``, ``_nominal`` adds ``--nominal`` to the defaults.
+0.1``, ``_nominal`` adds ``--nominal`` to the defaults. ``_nominal_decay`` is
+``--nominal --speeds 0.3 0.5 --generations 24 --sigma_final 0.03`` (the constant sigma of
+the first runs leaves the population a sigma-wide cloud round its mean: the mean's
+distance to a gait then says little), and ``_nominal_decay_wrap`` adds ``--offset_squash
+wrap`` (the offset entries wrapped onto [-1, 1) as the cpu / fast presets' actors produce
+them, instead of tanh; the starts' z are the same numbers, so their gaits differ).
 
 ``eval.gait_landscape`` ranks a grid of fixed actions; this asks whether the landscape
 leads there. Per commanded speed and start, a (mu, lambda) evolution strategy in the
@@ -57,6 +63,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--generations", type=int, default=12)
     p.add_argument("--population", type=int, default=12, help="children per generation")
     p.add_argument("--sigma", type=float, default=0.3, help="pre-tanh mutation std")
+    p.add_argument(
+        "--sigma_final",
+        type=float,
+        default=None,
+        help="last generation's std: sigma decays geometrically to it (default: constant)",
+    )
     p.add_argument("--seeds", type=int, default=1, help="models per child (paired)")
     p.add_argument("--episode_steps", type=int, default=8, help="decisions per rollout")
     p.add_argument("--decision_cycles", type=float, default=None, help="default: the env's")
@@ -67,6 +79,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="what the action's offset entries are (env gait.offset_basis)",
     )
     p.add_argument("--offset_residual", type=float, default=0.5, help="env gait.offset_residual")
+    p.add_argument(
+        "--offset_squash",
+        choices=("tanh", "wrap"),
+        default="tanh",
+        help="how z becomes the offset entries: tanh (bounded, ends at the seam) or the "
+        "periodic wrap of agents.networks (no ends)",
+    )
     p.add_argument(
         "--nominal",
         action="store_true",
@@ -82,6 +101,21 @@ def recombine(children: np.ndarray, scores: np.ndarray) -> np.ndarray:
     mu = max(1, children.shape[0] // 4)
     best = np.argsort(-np.asarray(scores))[:mu]
     return np.mean(children[best], axis=0)
+
+
+def sigma_at(sigma: float, final: float | None, g: int, generations: int) -> float:
+    """Mutation std of generation ``g``: ``sigma`` decaying geometrically to ``final`` at
+    the last generation (constant when ``final`` is None)."""
+    if final is None or generations < 2:
+        return float(sigma)
+    return float(sigma * (final / sigma) ** (g / (generations - 1)))
+
+
+def squash(z: np.ndarray, periodic: np.ndarray) -> np.ndarray:
+    """The action of pre-squash values z [..., A]: tanh, or the periodic wrap onto
+    [-1, 1) on the entries where ``periodic`` [A] is True."""
+    wrapped = np.mod(z + 1.0, 2.0) - 1.0
+    return np.where(periodic, wrapped, np.tanh(z))
 
 
 def describe(env: env_lib.VkHexEnv, action: np.ndarray) -> dict[str, Any]:
@@ -110,6 +144,9 @@ def search(args: argparse.Namespace) -> dict[str, Any]:
     rng = np.random.default_rng(args.start_seed)
     dim = env.action_size
     starts = np.concatenate([np.zeros((1, dim)), rng.normal(size=(args.starts - 1, dim))])
+    periodic = np.zeros(dim, bool)
+    if args.offset_squash == "wrap":
+        periodic[1:-1] = True
     names = list(gait.RHYTHMIC_GAITS)
     refs = {
         v: np.stack([np.asarray(rollout.rhythmic_action_within_reach(env, n, v)) for n in names])
@@ -122,10 +159,11 @@ def search(args: argparse.Namespace) -> dict[str, Any]:
     t0 = time.time()
     for g in range(args.generations):
         keys, commands, actions, children = [], [], [], {}
+        sigma = sigma_at(args.sigma, args.sigma_final, g, args.generations)
         for (v, s), zk in z.items():
-            children[(v, s)] = zk + args.sigma * rng.normal(size=(P, dim))
+            children[(v, s)] = zk + sigma * rng.normal(size=(P, dim))
             for i in range(P + len(names)):
-                act = np.tanh(children[(v, s)][i]) if i < P else refs[v][i - P]
+                act = squash(children[(v, s)][i], periodic) if i < P else refs[v][i - P]
                 for m in range(S):  # paired: one key per (speed, start, generation, seed)
                     key = jax.random.fold_in(jax.random.PRNGKey(1000 * g + m), 97 * s + 1)
                     keys.append(jax.random.fold_in(key, int(round(v * 1000))))
@@ -139,10 +177,11 @@ def search(args: argparse.Namespace) -> dict[str, Any]:
         for j, (v, s) in enumerate(list(z)):
             scores = per[j, :P]
             z[(v, s)] = recombine(children[(v, s)], scores)
-            mean_act = np.tanh(z[(v, s)])
+            mean_act = squash(z[(v, s)], periodic)
             history[(v, s)].append(
                 {
                     "generation": g,
+                    "sigma": sigma,
                     "best_child": float(scores.max()),
                     "mean_child": float(scores.mean()),
                     **describe(env, mean_act),
@@ -160,7 +199,7 @@ def search(args: argparse.Namespace) -> dict[str, Any]:
                 {
                     "speed": v,
                     "start": s,
-                    "start_action": describe(env, np.tanh(starts[s])),
+                    "start_action": describe(env, squash(starts[s], periodic)),
                     "final": h[-1],
                     "history": h,
                     "rhythmic_return_per_decision": dict(zip(names, map(float, ref), strict=True)),

@@ -89,8 +89,16 @@ def _numpy_reward_terms(env, ticks, previous, action):
         "energy": min(cot, rc.cot_clip),
         "joint": joint.mean(),
         "rp": rp.mean(),
-        "action_rate": np.mean((np.asarray(action) - np.asarray(previous)) ** 2),
+        "action_rate": np.mean(_circular_change(action, previous, env.periodic_entries) ** 2),
     }
+
+
+def _circular_change(action, previous, periodic):
+    """a - a_prev, on the periodic entries the short way round (rewards docstring)."""
+    d = np.asarray(action, np.float64) - np.asarray(previous, np.float64)
+    for i in periodic:
+        d[i] = (d[i] + 1.0) % 2.0 - 1.0
+    return d
 
 
 def test_decision_reward_is_eq15_on_the_window_means(decision_and_ticks):
@@ -170,6 +178,16 @@ def test_action_rate_balance_and_paper_overrides():
     a, b = np.linspace(-1, 1, 7), np.linspace(1, -1, 7)
     got = float(rewards.action_rate(jp.asarray(a), jp.asarray(b)))
     assert got == pytest.approx(np.mean((a - b) ** 2), rel=1e-6)
+    # Across the seam of the offsets' circle: -0.95 -> 0.95 is a change of 0.1, not 1.9.
+    periodic = (1, 2, 3, 4, 5)
+    got = float(rewards.action_rate(jp.asarray(a), jp.asarray(b), periodic))
+    want = np.mean(_circular_change(a, b, periodic) ** 2)
+    assert got == pytest.approx(want, rel=1e-6) and want < np.mean((a - b) ** 2)
+    seam = np.zeros(7)
+    seam[2], seam[0] = 0.95, 0.95
+    prev = -seam
+    got = float(rewards.action_rate(jp.asarray(seam), jp.asarray(prev), periodic))
+    assert got == pytest.approx((1.9**2 + 0.1**2) / 7, rel=1e-5)
     assert float(rewards.balance(jp.asarray(True), 3.0, 2.0)) == -6.0
     assert float(rewards.balance(jp.asarray(False), 3.0, 2.0)) == 3.0
     cfg = rewards.default_config()
@@ -198,12 +216,14 @@ def test_a_config_from_before_the_decisions_keeps_its_meaning():
         del old["reward"][key]
     del old["reward"]["scales"]["action_rate"]
     del old["gait"]["standing_start"]
+    del old["reward"]["action_rate_circular"]
     old["episode_length"] = 500
     cfg = vkenv.complete_config(ml_collections.ConfigDict(old))
     assert vkenv.decision_ticks(cfg) == 1 and vkenv.episode_steps(cfg) == 500
     assert layout.obs_layout_for(cfg) == layout.OBS_LAYOUT
     assert cfg.reward.vel_kernel == "gauss" and cfg.reward.energy_speed == "actual"
     assert cfg.reward.scales.action_rate == 0.0 and cfg.gait.standing_start is False
+    assert cfg.reward.action_rate_circular is False
     # Keys it has are kept; a current config is unchanged.
     assert cfg.reward.scales.vel == old["reward"]["scales"]["vel"]
     assert vkenv.complete_config(vkenv.default_config()).to_dict() == (

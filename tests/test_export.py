@@ -2,7 +2,8 @@
 
 Run directories hold randomly initialized actors and a random observation normalizer
 (vkhex.learn.export.write_random_run), one per actor head: SAC tanh(mean), TD3 tanh(out),
-PPO tanh(loc).
+PPO tanh(loc) (preset paper), and SAC / PPO with the cpu preset's periodic offset entries
+(wrapped onto [-1, 1) instead of tanh).
 """
 
 from __future__ import annotations
@@ -22,12 +23,18 @@ NUM_OBS = 4096
 # The default env's observation: the paper's 17 entries and the planner state.
 OBS_LAYOUT = layout.obs_layout(planner_state=True)
 OBS_SIZE = layout.size(OBS_LAYOUT)
-ALGORITHMS = ("sac", "td3", "ppo")
+ALGORITHMS = ("sac", "td3", "ppo", "sac-cpu", "ppo-cpu")
 
 
 @pytest.fixture(scope="module", params=ALGORITHMS)
 def run(request, tmp_path_factory):
-    run_dir = export.write_random_run(tmp_path_factory.mktemp(request.param) / "run", request.param)
+    algorithm, _, preset = request.param.partition("-")
+    run_dir = export.write_random_run(
+        tmp_path_factory.mktemp(request.param) / "run",
+        algorithm,
+        preset=preset or "paper",
+        output_scale=6.0 if preset else 1.0,  # periodic heads: reach the wrap
+    )
     bundle = export.make_bundle(run_dir)
     npz = export.write_npz(bundle, run_dir / "export" / "policy.npz")
     onnx_path = export.write_onnx(bundle, run_dir / "export" / "policy.onnx")
@@ -46,10 +53,30 @@ def test_parity_with_load_policy(run, observations):
     got_np = deploy.NumpyPolicy(deploy.load_bundle(run["npz"]))(observations)
     got_onnx = deploy.OnnxPolicy(run["onnx"])(observations)
     assert got_onnx.dtype == np.float32 and got_onnx.shape == (NUM_OBS, layout.ACTION_SIZE)
-    err_np = float(np.max(np.abs(got_np - want)))
-    err_onnx = float(np.max(np.abs(got_onnx - want)))
+    periodic = run["bundle"]["periodic_entries"]
+    if periodic.size:  # the wrap is exercised: some offset outputs lie beyond +-1
+        pre = _head_input(run["bundle"], observations)[:, periodic]
+        assert np.mean(np.abs(pre) > 1.0) > 0.02, np.mean(np.abs(pre) > 1.0)
+    err_np = export.action_error(got_np, want, periodic)
+    err_onnx = export.action_error(got_onnx, want, periodic)
     print(f"{run['bundle']['algorithm']}: numpy {err_np:.2e}, onnx {err_onnx:.2e}")
     assert err_np <= 1e-5 and err_onnx <= 1e-5
+
+
+def _head_input(bundle, obs):
+    """The actor's first 7 outputs (before tanh / wrap), in float64, from the bundle."""
+    x = (obs - bundle["obs_mean"]) / bundle["obs_std"]
+    n = int(bundle["num_layers"])
+    for i in range(n):
+        x = x @ bundle[f"layer_{i}_weight"] + bundle[f"layer_{i}_bias"]
+        x = np.tanh(x) if i < n - 1 else x
+    return x[:, : layout.ACTION_SIZE]
+
+
+def test_periodic_presets_wrap_the_offsets_only(run):
+    """cpu-preset runs mark the five phase offsets periodic; paper runs none."""
+    want = (1, 2, 3, 4, 5) if "cpu" in str(run["dir"]) else ()
+    assert tuple(run["bundle"]["periodic_entries"]) == want
 
 
 def test_normalizer_is_exported(run):

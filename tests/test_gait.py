@@ -550,3 +550,34 @@ def test_wave_offset_basis_puts_the_rhythmic_gaits_on_two_lags():
         c.update(bad)
         with pytest.raises(ValueError):
             gait.GaitParams.from_config(c)
+
+
+@pytest.mark.parametrize(
+    "basis, residual, prior",
+    [("legs", 0.5, None), ("legs", 0.5, "tripod"), ("waves", 0.5, None), ("waves", 0.1, None)],
+)
+def test_periodic_entries_are_the_entries_whose_ends_meet(basis, residual, prior):
+    """gait.periodic_entries lists exactly the action entries where a = -1 and a = +1 give
+    the same command (so a policy may wrap them, agents.networks.squash): checked on the
+    mapping itself, entry by entry, from random actions."""
+    cfg = gait.default_config()
+    cfg.offset_basis, cfg.offset_residual, cfg.offset_prior = basis, residual, prior
+    gp = gait.GaitParams.from_config(cfg)
+    heading = np.array([1.0, 0.0])
+    rng = np.random.default_rng(2)
+    meets = []
+    for i in range(gait.ACTION_SIZE):
+        same = True
+        for a in rng.uniform(-1.0, 1.0, (8, gait.ACTION_SIZE)):
+            lo, hi = a.copy(), a.copy()
+            lo[i], hi[i] = -1.0, 1.0
+            c_lo = gait.action_to_command(lo, heading, gp, 0.3)
+            c_hi = gait.action_to_command(hi, heading, gp, 0.3)
+            d = (np.asarray(c_lo.offsets) - np.asarray(c_hi.offsets) + 0.5) % 1.0 - 0.5
+            same &= bool(
+                np.max(np.abs(d)) < 1e-9
+                and abs(float(c_lo.duty) - float(c_hi.duty)) < 1e-12
+                and abs(float(c_lo.step_length) - float(c_hi.step_length)) < 1e-12
+            )
+        meets.append(same)
+    assert gait.periodic_entries(gp) == tuple(i for i, m in enumerate(meets) if m)

@@ -99,6 +99,75 @@ def test_tanh_gaussian_log_prob_matches_numpy():
     np.testing.assert_allclose(got, _np_tanh_gauss_logp(u, mean, log_std), rtol=1e-4, atol=1e-4)
 
 
+def test_periodic_squash_features_and_log_prob_match_numpy():
+    """On the periodic entries the action is u wrapped onto [-1, 1) (not tanh), the critic
+    reads (cos pi a, sin pi a) and the log-density has no tanh Jacobian there."""
+    from vkhex.learn.agents.networks import action_features, perturb, squash
+
+    r = _rng(9)
+    periodic = (1, 2)
+    u, mean = 3.0 * r.normal(size=(B, A)), r.normal(size=(B, A))
+    log_std = 0.5 * r.normal(size=(B, A))
+    want = np.tanh(u)
+    want[:, 1:] = (u[:, 1:] + 1.0) % 2.0 - 1.0
+    np.testing.assert_allclose(squash(jp.asarray(u), periodic), want, atol=1e-6)
+    assert np.all(want[:, 1:] >= -1.0) and np.all(want[:, 1:] < 1.0)
+    feats = np.asarray(action_features(jp.asarray(want), periodic))
+    np.testing.assert_allclose(feats[:, 0], want[:, 0], atol=1e-7)
+    np.testing.assert_allclose(feats[:, 1:3], np.cos(np.pi * want[:, 1:]), atol=1e-6)
+    np.testing.assert_allclose(feats[:, 3:5], np.sin(np.pi * want[:, 1:]), atol=1e-6)
+    # a = -1 and a = +1 are one action to the critic.
+    ends = np.asarray(action_features(jp.asarray([[0.3, -1.0, 0.2], [0.3, 1.0, 0.2]]), periodic))
+    np.testing.assert_allclose(ends[0], ends[1], atol=1e-6)
+    got = tanh_gaussian_log_prob(jp.asarray(u), jp.asarray(mean), jp.asarray(log_std), periodic)
+    z = (u - mean) * np.exp(-log_std)
+    gauss = -0.5 * z**2 - log_std - 0.5 * np.log(2 * np.pi)
+    ldj = np.log(1.0 - np.tanh(u[:, :1]) ** 2 + 1e-30)
+    mask = np.abs(u[:, 0]) < 4  # where the NumPy tanh Jacobian is accurate
+    np.testing.assert_allclose(
+        np.asarray(got)[mask], (gauss.sum(-1) - ldj[:, 0])[mask], rtol=1e-4, atol=1e-4
+    )
+    moved = np.asarray(perturb(jp.asarray(want), jp.full((B, A), 0.5), periodic))
+    np.testing.assert_allclose(moved[:, 0], np.clip(want[:, 0] + 0.5, -1, 1), atol=1e-6)
+    np.testing.assert_allclose(moved[:, 1:], (want[:, 1:] + 1.5) % 2.0 - 1.0, atol=1e-6)
+
+
+def test_periodic_networks_act_and_criticise_round_the_circle():
+    """A SAC and a TD3 network of the cpu preset's kind: the mode and samples of the
+    periodic entries are wraps of the actor's outputs, the critic is the same at a = -1
+    and +1 there, and a gradient through the critic reaches the actor across the seam."""
+    periodic = (1, 2)
+    obs = jp.asarray(_rng(10).normal(size=(B, OBS)), jp.float32)
+    for algorithm in ("sac", "td3"):
+        cfg = make_config(
+            "paper",
+            algorithm,
+            actor_hidden_sizes=(8,),
+            critic_hidden_sizes=(8,),
+            periodic_entries=periodic,
+        )
+        nets = networks_from_config(cfg, OBS, A)
+        actor, critic = nets.init(jax.random.PRNGKey(1))
+        norm = running_statistics.init_state(jp.zeros((OBS,)))
+        out = nets.actor_apply(norm, actor, obs)
+        raw = nets.gaussian(out)[0] if nets.stochastic else out
+        mode = np.asarray(nets.mode(out))
+        np.testing.assert_allclose(mode[:, 1:], (np.asarray(raw)[:, 1:] + 1) % 2 - 1, atol=1e-6)
+        a = jp.asarray([[0.2, -1.0, 0.5], [0.2, 1.0, 0.5]])
+        q = np.asarray(nets.critic_apply(norm, critic, obs[:2] * 0 + obs[:1], a))
+        np.testing.assert_allclose(q[0], q[1], rtol=1e-5, atol=1e-6)
+
+        def value(params, nets=nets, norm=norm, critic=critic):
+            o = nets.actor_apply(norm, params, obs)
+            return jp.mean(nets.critic_apply(norm, critic, obs, nets.mode(o)))
+
+        grads = jax.grad(value)(actor)
+        assert all(np.all(np.isfinite(g)) for g in jax.tree.leaves(grads))
+        assert max(float(np.max(np.abs(g))) for g in jax.tree.leaves(grads)) > 0
+    with pytest.raises(ValueError, match="periodic_entries"):
+        networks_from_config(make_config("paper", "sac", periodic_entries=(7,)), OBS, A)
+
+
 # ---------------------------------------------------------------- network-level losses
 
 
@@ -704,7 +773,13 @@ def test_initial_exploration_std_follows_init_std():
     obs = jp.asarray(_rng(7).normal(size=(256, OBS)), jp.float32)
     stds = {}
     for preset in ("paper", "cpu", "fast"):
-        cfg = make_config(preset, "sac", actor_hidden_sizes=(16,), critic_hidden_sizes=(8,))
+        cfg = make_config(
+            preset,
+            "sac",
+            actor_hidden_sizes=(16,),
+            critic_hidden_sizes=(8,),
+            periodic_entries=(),  # the toy's 3 actions have no offsets
+        )
         nets = networks_from_config(cfg, OBS, A)
         actor, _ = nets.init(jax.random.PRNGKey(0))
         _, log_std = nets.gaussian(nets.actor.apply(actor, obs))
@@ -723,6 +798,37 @@ def test_initial_exploration_std_follows_init_std():
         assert float(np.std(np.asarray(pre))) == pytest.approx(want, rel=0.05)
     assert ppo.PRESETS["fast"].init_std == ppo.PRESETS["cpu"].init_std == EXPLORATION_STD
     assert ppo.PRESETS["paper"].init_std is None
+
+
+def test_ppo_periodic_distribution_wraps_and_caps_entropy():
+    """PPO with periodic entries: postprocessed actions are wraps of the raw Gaussian
+    samples there (tanh elsewhere), log_prob drops the tanh Jacobian on them, and a
+    periodic entry's entropy stops at log 2 (uniform on the circle) however wide."""
+    from brax.training import distribution
+
+    from vkhex.learn import ppo
+
+    cfg = ppo.PPOConfig(
+        policy_hidden_sizes=(8,), value_hidden_sizes=(8,), init_std=0.3, periodic_entries=(1,)
+    )
+    dist = ppo.make_networks(cfg, OBS, A).parametric_action_distribution
+    params = jp.asarray(_rng(11).normal(size=(512, 2 * A)), jp.float32)
+    raw = dist.sample_no_postprocessing(params, jax.random.PRNGKey(2))
+    act = np.asarray(dist.postprocess(raw))
+    raw = np.asarray(raw)
+    np.testing.assert_allclose(act[:, 1], (raw[:, 1] + 1) % 2 - 1, atol=1e-6)
+    np.testing.assert_allclose(act[:, [0, 2]], np.tanh(raw[:, [0, 2]]), atol=1e-6)
+    plain = distribution.NormalTanhDistribution(A, var_scale=0.3 / ppo.BRAX_INIT_STD)
+    tanh_ldj = distribution.TanhBijector().forward_log_det_jacobian(jp.asarray(raw[:, 1]))
+    got = np.asarray(dist.log_prob(params, jp.asarray(raw)))
+    want = np.asarray(plain.log_prob(params, jp.asarray(raw))) + np.asarray(tanh_ldj)
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+    wide = jp.zeros((1, 2 * A)).at[0, A + 1].set(50.0)  # a huge std on entry 1
+    narrow = jp.zeros((1, 2 * A))
+    key = jax.random.PRNGKey(3)
+    gain = float(dist.entropy(wide, key)[0] - dist.entropy(narrow, key)[0])
+    cap = np.log(2.0) - float(dist.create_dist(narrow).entropy()[0, 1])
+    assert gain == pytest.approx(cap, rel=1e-4)
 
 
 @pytest.mark.parametrize("rho", [0.0, 0.9])

@@ -6,7 +6,9 @@ pickle:
     layer_<i>_weight [in, out], layer_<i>_bias [out]   i = 0 .. num_layers - 1
     hidden_activation   str, applied after every layer but the last
     obs_mean, obs_std   [obs_size]  the normalizer: x = (obs - mean) / std (no clipping)
-    action_size         7     action = tanh(last layer's first 7 outputs)
+    action_size         7     action = tanh(last layer's first 7 outputs), except on
+    periodic_entries    [k]   int: those entries are wrapped onto [-1, 1) instead,
+                        x - 2 floor((x + 1) / 2) (absent in older bundles: none)
     obs_layout, action_layout, env_config, geometry   JSON strings (the observation
                         layout is ``vkhex.layout.obs_layout_for(env_config)``: 17-D,
                         or 53-D with the planner state)
@@ -48,6 +50,7 @@ class Bundle:
     obs_mean: np.ndarray
     obs_std: np.ndarray
     action_size: int
+    periodic_entries: tuple[int, ...]
     env_config: dict[str, Any]
     geometry: LegGeometry
     tau_max: np.ndarray
@@ -89,6 +92,9 @@ def load_bundle(path: str | os.PathLike) -> Bundle:
             obs_mean=np.asarray(z["obs_mean"], np.float64),
             obs_std=np.asarray(z["obs_std"], np.float64),
             action_size=int(z["action_size"]),
+            periodic_entries=tuple(
+                int(i) for i in (z["periodic_entries"] if "periodic_entries" in z else ())
+            ),
             env_config=env_config,
             geometry=LegGeometry.from_dict(json.loads(str(z["geometry"]))),
             tau_max=np.asarray(z["tau_max"], np.float64),
@@ -112,6 +118,7 @@ class NumpyPolicy:
         self._act = ACTIVATIONS[bundle.hidden_activation]
         self._mean, self._std = bundle.obs_mean, bundle.obs_std
         self._action_size = bundle.action_size
+        self._periodic = np.asarray(bundle.periodic_entries, np.int64)
         # faults: bad observation rows and non-finite actions are held, counted
         self._guard = faults.PolicyGuard(bundle.action_size)
         self.faults = self._guard.faults
@@ -126,7 +133,11 @@ class NumpyPolicy:
             x = x @ w + b
             if i < last:
                 x = self._act(x)
-        return np.tanh(x[..., : self._action_size])
+        pre = x[..., : self._action_size]
+        action = np.tanh(pre)
+        p = self._periodic
+        action[..., p] = pre[..., p] - 2.0 * np.floor(0.5 * (pre[..., p] + 1.0))
+        return action
 
 
 class OnnxPolicy:

@@ -9,6 +9,10 @@ into an ONNX graph, ``obs [N, 17] float32 -> action [N, 7]``:
 
     Sub(mean) -> Div(std) -> (Gemm -> activation)* -> Gemm -> Slice[:, :7] -> Tanh
 
+and, when the policy has periodic entries (the phase offsets of the cpu / fast presets,
+``vkhex.learn.agents.networks.squash``), ``Where(mask, x - 2 floor((x + 1) / 2), tanh x)``
+as the head.
+
 The graph is built with ``onnx.helper``, not an exporter library: jax2onnx 0.17.1
 (the current release) converts such a function correctly under jax 0.10.2, but it
 requires ``orbax-checkpoint<0.11.37`` (vkhex pins 0.12.13) and pulls in ~20 more
@@ -34,9 +38,8 @@ ONNX_OPSET = 17
 _PPO_ACTIVATION = "tanh"
 
 
-def _dense_layers(actor_params: Any) -> list[tuple[np.ndarray, np.ndarray]]:
-    """[(kernel [in, out], bias [out])] of a Flax MLP, in layer order."""
-    tree = actor_params["params"]
+def _layer_names(actor_params: Any) -> list[str]:
+    """The Flax MLP's layer names in layer order (by their trailing index)."""
 
     def index(name: str) -> int:
         m = re.search(r"(\d+)$", name)
@@ -44,8 +47,14 @@ def _dense_layers(actor_params: Any) -> list[tuple[np.ndarray, np.ndarray]]:
             raise ValueError(f"unexpected layer {name!r} in the actor parameters")
         return int(m.group(1))
 
+    return sorted(actor_params["params"], key=index)
+
+
+def _dense_layers(actor_params: Any) -> list[tuple[np.ndarray, np.ndarray]]:
+    """[(kernel [in, out], bias [out])] of a Flax MLP, in layer order."""
+    tree = actor_params["params"]
     layers = []
-    for name in sorted(tree, key=index):
+    for name in _layer_names(actor_params):
         leaf = tree[name]
         if set(leaf) != {"kernel", "bias"}:
             raise ValueError(f"layer {name!r} is not a plain Dense layer: {sorted(leaf)}")
@@ -71,6 +80,7 @@ def make_bundle(run_dir: str | os.PathLike, step: int | None = None) -> dict[str
     step, (normalizer, actor_params) = policy.restore_policy_step(run_dir, like, step)
     algorithm = record["algorithm"]
     agent = record["agent"]
+    periodic = np.asarray(agent.get("periodic_entries", ()), np.int64).reshape(-1)
     if algorithm == "ppo":
         activation, normalize = _PPO_ACTIVATION, True
     else:
@@ -89,6 +99,7 @@ def make_bundle(run_dir: str | os.PathLike, step: int | None = None) -> dict[str
         "obs_mean": mean.astype(np.float32),
         "obs_std": std.astype(np.float32),
         "action_size": np.asarray(layout.ACTION_SIZE),
+        "periodic_entries": periodic,
         "obs_layout": np.asarray(json.dumps(obs_layout)),
         "action_layout": np.asarray(json.dumps(layout.ACTION_LAYOUT)),
         "env_config": np.asarray(json.dumps(record["env"])),
@@ -162,7 +173,27 @@ def build_onnx(bundle: dict[str, np.ndarray]):
             raise ValueError(f"no ONNX mapping for activation {activation!r}")
         x = h
     nodes.append(helper.make_node("Slice", [x, "head_starts", "head_ends", "head_axes"], ["pre"]))
-    nodes.append(helper.make_node("Tanh", ["pre"], ["action"]))
+    periodic = np.asarray(bundle.get("periodic_entries", ()), np.int64).reshape(-1)
+    if periodic.size == 0:
+        nodes.append(helper.make_node("Tanh", ["pre"], ["action"]))
+    else:
+        mask = np.zeros((1, a), bool)
+        mask[0, periodic] = True
+        inits += [
+            const("head_periodic", mask),
+            const("one", np.array(1.0, np.float32)),
+            const("half", np.array(0.5, np.float32)),
+            const("two", np.array(2.0, np.float32)),
+        ]
+        nodes += [
+            helper.make_node("Tanh", ["pre"], ["bounded"]),
+            helper.make_node("Add", ["pre", "one"], ["pre_plus_one"]),
+            helper.make_node("Mul", ["pre_plus_one", "half"], ["half_turns"]),
+            helper.make_node("Floor", ["half_turns"], ["turns"]),
+            helper.make_node("Mul", ["turns", "two"], ["unwind"]),
+            helper.make_node("Sub", ["pre", "unwind"], ["wrapped"]),
+            helper.make_node("Where", ["head_periodic", "wrapped", "bounded"], ["action"]),
+        ]
     graph = helper.make_graph(
         nodes,
         "vkhex_policy",
@@ -222,6 +253,16 @@ def random_observations(
     return obs
 
 
+def action_error(got: np.ndarray, want: np.ndarray, periodic=()) -> float:
+    """Max |got - want| over [N, 7] actions, measured round the circle on the ``periodic``
+    entries (there a = -1 and +1 are the same action, so float32 and float64 may land on
+    either end)."""
+    d = np.abs(np.asarray(got, np.float64) - np.asarray(want, np.float64))
+    p = np.asarray(periodic, np.int64).reshape(-1)
+    d[..., p] = np.minimum(d[..., p], 2.0 - d[..., p])
+    return float(np.max(d))
+
+
 def parity(
     run_dir: str | os.PathLike,
     bundle: dict[str, np.ndarray],
@@ -240,9 +281,10 @@ def parity(
     obs = random_observations(np.random.default_rng(seed), num, obs_layout)
     want = np.asarray(jax.jit(policy.load_policy(run_dir))(obs))
     numpy_policy = deploy.NumpyPolicy(bundle_from_arrays(bundle))
-    out = {"num_obs": float(num), "numpy": float(np.max(np.abs(numpy_policy(obs) - want)))}
+    p = bundle.get("periodic_entries", ())
+    out = {"num_obs": float(num), "numpy": action_error(numpy_policy(obs), want, p)}
     if onnx_path is not None:
-        out["onnx"] = float(np.max(np.abs(deploy.OnnxPolicy(onnx_path)(obs) - want)))
+        out["onnx"] = action_error(deploy.OnnxPolicy(onnx_path)(obs), want, p)
     return out
 
 
@@ -257,13 +299,20 @@ def bundle_from_arrays(arrays: dict[str, np.ndarray]):
 
 
 def write_random_run(
-    run_dir: str | os.PathLike, algorithm: str = "sac", seed: int = 0, env_config=None
+    run_dir: str | os.PathLike,
+    algorithm: str = "sac",
+    seed: int = 0,
+    env_config=None,
+    preset: str = "paper",
+    output_scale: float = 1.0,
 ) -> pathlib.Path:
     """A run directory holding a randomly initialized policy (no training).
 
     For tests and for trying the export / deploy pipeline before a policy is trained.
     The normalizer gets a random mean and std so that its export is exercised too.
-    env_config: the env ConfigDict (default vkhex.sim.env.default_config()).
+    env_config: the env ConfigDict (default vkhex.sim.env.default_config()). preset: the
+    agent preset ("cpu" / "fast" give the periodic offset head). output_scale multiplies
+    the actor's output layer (so that a test's actions reach the wrap of that head).
     """
     import dataclasses
 
@@ -281,18 +330,23 @@ def write_random_run(
     obs_size = layout.size(layout.obs_layout_for(env_config))
     act_size = layout.ACTION_SIZE
     if algorithm == "ppo":
-        agent = ppo.PPOConfig()
+        agent = ppo.PRESETS[preset]
         actor = ppo.make_networks(agent, obs_size, act_size).policy_network.init(k_net)
-        record = {"algorithm": "ppo", "preset": "paper", "agent": dataclasses.asdict(agent)}
+        record = {"algorithm": "ppo", "preset": preset, "agent": dataclasses.asdict(agent)}
     else:
-        agent = agents.make_config("paper", algorithm)
+        agent = agents.make_config(preset, algorithm)
         actor, _ = agents.networks_from_config(agent, obs_size, act_size).init(k_net)
         record = {
             "algorithm": algorithm,
-            "preset": "paper",
+            "preset": preset,
             "checkpoint_buffer": False,
             "agent": dataclasses.asdict(agent),
         }
+    if output_scale != 1.0:
+        last = _layer_names(actor)[-1]
+        layer = actor["params"][last]
+        scaled = {k: v * output_scale for k, v in layer.items()}
+        actor = {**actor, "params": {**actor["params"], last: scaled}}
     normalizer = running_statistics.init_state(jp.zeros((obs_size,)))
     normalizer = normalizer.replace(
         mean=0.3 * jax.random.normal(k_mean, (obs_size,)),

@@ -36,7 +36,9 @@ from brax.training.agents.ppo import train as brax_ppo
 from flax import linen
 
 from vkhex.learn import experiment, validate
-from vkhex.learn.agents.config import EXPLORATION_STD
+from vkhex.learn.agents.config import EXPLORATION_STD, PERIODIC_OFFSETS
+from vkhex.learn.agents.networks import squash
+from vkhex.learn.agents.offpolicy import check_periodic
 from vkhex.learn.agents.wrappers import decision_discount
 from vkhex.sim import env as vkenv
 
@@ -97,6 +99,10 @@ class PPOConfig:
     # starts at s and learns it as before. The cpu/fast presets start at
     # agents.config.EXPLORATION_STD (why: there).
     init_std: float | None = None
+    # Action entries the policy produces as angles, wrapped onto [-1, 1) instead of
+    # tanh-squashed (``PeriodicTanhDistribution``; why: vkhex.learn.agents.networks). () =
+    # Brax's tanh-normal on all (every run before this key); cpu/fast: the phase offsets.
+    periodic_entries: tuple[int, ...] = ()
 
 
 # Brax's tanh-normal std of a zero network output: softplus(0) + min_std 0.001.
@@ -119,6 +125,7 @@ PRESETS: dict[str, PPOConfig] = {
         num_evals=11,
         num_eval_envs=256,
         init_std=EXPLORATION_STD,
+        periodic_entries=PERIODIC_OFFSETS,
     ),
     # The 2-core CPU default: few envs, short unrolls, about 15 minutes.
     "cpu": PPOConfig(
@@ -131,8 +138,52 @@ PRESETS: dict[str, PPOConfig] = {
         num_evals=6,
         num_eval_envs=8,
         init_std=EXPLORATION_STD,
+        periodic_entries=PERIODIC_OFFSETS,
     ),
 }
+
+
+class PeriodicTanhBijector:
+    """Brax postprocessor: tanh, and ``agents.networks.wrap_unit`` (Jacobian 1) on the
+    ``periodic`` entries."""
+
+    def __init__(self, periodic: tuple[int, ...]):
+        self._periodic = tuple(periodic)
+
+    def _mask(self, x):
+        return jp.zeros(x.shape[-1], bool).at[jp.asarray(self._periodic)].set(True)
+
+    def forward(self, x):
+        return squash(x, self._periodic)
+
+    def inverse(self, y):
+        return jp.where(self._mask(y), y, jp.arctanh(y))
+
+    def forward_log_det_jacobian(self, x):
+        tanh_ldj = distribution.TanhBijector().forward_log_det_jacobian(x)
+        return jp.where(self._mask(x), 0.0, tanh_ldj)
+
+
+class PeriodicTanhDistribution(distribution.NormalTanhDistribution):
+    """Brax's tanh-normal with ``PeriodicTanhBijector``. log_prob on a periodic entry is
+    the Gaussian's (see ``agents.networks.tanh_gaussian_log_prob``); its entropy is the
+    Gaussian's capped at log 2, the entropy of the uniform distribution on the circle
+    [-1, 1), which a wrapped Gaussian approaches (so an entropy bonus cannot grow the
+    std without bound)."""
+
+    def __init__(self, event_size: int, periodic: tuple[int, ...], var_scale: float = 1.0):
+        super().__init__(event_size=event_size, var_scale=var_scale)
+        self._postprocessor = PeriodicTanhBijector(periodic)
+        self._periodic = tuple(periodic)
+
+    def entropy(self, parameters, seed):
+        dist = self.create_dist(parameters)
+        per_entry = dist.entropy() + self._postprocessor.forward_log_det_jacobian(
+            dist.sample(seed=seed)
+        )
+        mask = self._postprocessor._mask(per_entry)
+        per_entry = jp.where(mask, jp.minimum(per_entry, math.log(2.0)), per_entry)
+        return jp.sum(per_entry, axis=-1)
 
 
 def prior_loss(base_loss, weight: float):
@@ -288,11 +339,15 @@ def make_networks(
         activation=linen.tanh,
         **keys,
     )
-    if cfg.init_std is None:
+    if cfg.init_std is None and not cfg.periodic_entries:
         return nets
-    dist = distribution.NormalTanhDistribution(
-        event_size=action_size, var_scale=cfg.init_std / BRAX_INIT_STD
-    )
+    var_scale = 1.0 if cfg.init_std is None else cfg.init_std / BRAX_INIT_STD
+    if any(not 0 <= i < action_size for i in cfg.periodic_entries):
+        raise ValueError(f"periodic_entries {cfg.periodic_entries} outside {action_size} actions")
+    if cfg.periodic_entries:
+        dist = PeriodicTanhDistribution(action_size, cfg.periodic_entries, var_scale)
+    else:
+        dist = distribution.NormalTanhDistribution(event_size=action_size, var_scale=var_scale)
     return dataclasses.replace(nets, parametric_action_distribution=dist)
 
 
@@ -330,6 +385,7 @@ def deterministic_policy(nets, params):
 def train(ctx: experiment.RunContext) -> None:
     cfg = ctx.agent_config
     env = vkenv.VkHexEnv(ctx.env_config)
+    check_periodic(cfg.periodic_entries, env)
 
     restore, start = None, None
     if ctx.resume_dir is not None and ctx.checkpointer.steps():

@@ -534,6 +534,18 @@ def feedforward_step(speed: Array | float, duty: Array | float, params: GaitPara
 OFFSET_BASES = ("legs", "waves")
 
 
+def periodic_entries(params: GaitParams) -> tuple[int, ...]:
+    """Indices of the action entries that are angles: a = -1 and a = +1 mean the same
+    command, so the action's interval is a circle there (``action_to_command``). Every
+    offset entry of the "legs" basis; in "waves" the two lags, and the residuals only at
+    ``offset_residual`` = 1/2 (a residual of +-1/2 cycle is one offset). A policy may then
+    produce those entries without bounds (vkhex.learn.agents.networks' periodic squash)."""
+    lags = tuple(range(1, NUM_LEGS))
+    if params.offset_basis == "legs" or params.offset_residual == 0.5:
+        return lags
+    return lags[:2]
+
+
 def _wave_offsets(psi: Array, chi: Array, xp: ModuleType) -> Array:
     """[5] offsets of legs 2..6 (RM, RR, LR, LM, LF) of the metachronal wave (psi, chi)."""
     return xp.stack([psi, 2.0 * psi, 2.0 * psi - chi, psi - chi, -chi])

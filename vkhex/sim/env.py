@@ -192,6 +192,7 @@ LEGACY_DEFAULTS: dict[str, object] = {
     "reward.vel_sigma": 0.1,
     "reward.energy_speed": "actual",
     "reward.scales.action_rate": 0.0,
+    "reward.action_rate_circular": False,
     "command.resample_seconds": None,
     "gait.standing_start": False,
     "gait.planned_speed_max": None,
@@ -328,6 +329,8 @@ class VkHexEnv(Env):
         geometry = mjcf.leg_geometry(m)
         self._hierarchy = hierarchy.Hierarchy.from_config(config, geometry, phys_dt, jp)
         self._gait_params = self._hierarchy.gait
+        circular = bool(config.reward.get("action_rate_circular", False))
+        self._rate_periodic = gait.periodic_entries(self._gait_params) if circular else ()
         self._stance_height = kinematics.stance_height(config.kinematics, geometry, jp)
         self._randomization_fn = randomize.make_randomization_fn(m, config.randomization)
         self._balance_lambda = rewards.balance_lambda(config.reward)
@@ -354,6 +357,11 @@ class VkHexEnv(Env):
     @property
     def action_size(self) -> int:
         return layout.ACTION_SIZE
+
+    @property
+    def periodic_entries(self) -> tuple[int, ...]:
+        """Action entries that are angles (``gait.periodic_entries``)."""
+        return gait.periodic_entries(self._gait_params)
 
     @property
     def backend(self) -> str:
@@ -568,7 +576,7 @@ class VkHexEnv(Env):
                 )
             ),
             "rp": mean(jax.vmap(rewards.roll_pitch, in_axes=(0, None))(ticks.omega, rc.rp_beta)),
-            "action_rate": rewards.action_rate(action, previous),
+            "action_rate": rewards.action_rate(action, previous, self._rate_periodic),
         }
         raw = {k: v if k == "balance" else jp.where(nan, 0.0, v) for k, v in raw.items()}
         reward = rewards.total(raw, rc.scales)

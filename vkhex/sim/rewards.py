@@ -12,7 +12,7 @@ penalty term zero at perfect behaviour and growing with the error:
     r_energy = sum_i |tau_i omega_i| / (m g max(v_ref, v_guard))    (eq. 12, CoT)
     r_joint  = 2 - exp(-p ||dq||^2) - exp(-q ||dqd||^2)             (eq. 13)
     r_rp     = 1 - exp(-beta ||omega_base||^2)                      (eq. 14)
-    r_action_rate = mean_j (a_j - a_prev,j)^2                       (vkhex, not in eq. 15)
+    r_action_rate = mean_j d(a_j, a_prev,j)^2                       (vkhex, not in eq. 15)
     r_balance = lambda while alive, -alpha lambda on the decision that falls (eq. 10)
 
 The env evaluates them once per decision window (env ``decision``; a window of one
@@ -41,6 +41,12 @@ mechanical power, and r_joint, r_rp the window means of their per-tick values
 * ``scales.action_rate = -0.25``: a gait is a persistent choice; without it SAC's learned
   policies changed every entry by +-0.6 between decisions (measured), so the realized
   offsets never settled into any gait.
+* ``action_rate_circular = True``: d is a_j - a_prev,j, except on the action's angle
+  entries (the phase offsets, ``gait.periodic_entries``), where it is the difference the
+  short way round their circle (a = -1 and +1 are one offset), wrapped into [-1, 1). Else
+  an offset that moves 0.05 cycle across the seam counts as a change of 1.9, and a policy
+  that produces offsets without bounds (agents' ``periodic_entries``) would be charged
+  for crossing a seam that is not a change of gait.
 * ``fall_alpha = 1``: lambda (auto) now includes the new terms' bounds, and a fall already
   loses every later reward; with alpha = 10 the fall penalty (-55 per fall) dwarfed every
   gait difference (0.1-0.5 per decision) and SAC learned to take short, safe steps at every
@@ -102,6 +108,9 @@ def default_config() -> ml_collections.ConfigDict:
     # CoT divides by a speed; below this one the denominator is held (m/s) so a
     # standing robot is not punished without bound (SPEC §3).
     cfg.cot_speed_guard = 0.1
+    # r_action_rate on the offset entries: the circular difference (module docstring);
+    # False: the plain difference, as runs made before this key were trained.
+    cfg.action_rate_circular = True
     # Per-decision cap on the CoT term so one violent step cannot dominate a batch.
     cfg.cot_clip = 10.0
     return cfg
@@ -194,9 +203,16 @@ def roll_pitch(omega_base: jax.Array, beta: float) -> jax.Array:
     return 1.0 - jp.exp(-beta * jp.sum(jp.square(omega_base)))
 
 
-def action_rate(action: jax.Array, previous: jax.Array) -> jax.Array:
-    """Mean squared change of the [7] action since the previous decision, in [0, 4]."""
-    return jp.mean(jp.square(action - previous))
+def action_rate(
+    action: jax.Array, previous: jax.Array, periodic: tuple[int, ...] = ()
+) -> jax.Array:
+    """Mean squared change of the [7] action since the previous decision, in [0, 4]; on
+    the ``periodic`` entries the change the short way round (wrapped into [-1, 1))."""
+    d = action - previous
+    if periodic:
+        idx = jp.asarray(periodic)
+        d = d.at[idx].set(jp.mod(d[idx] + 1.0, 2.0) - 1.0)
+    return jp.mean(jp.square(d))
 
 
 def total(terms: dict[str, jax.Array], scales: Mapping) -> jax.Array:

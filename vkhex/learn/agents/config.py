@@ -80,6 +80,11 @@ class OffPolicyConfig:
     # (eval return 4082 -> 1700-2500 within 20k steps, no checkpoint tracks); with 0.5
     # every SAC checkpoint tracks 0.1-0.4 m/s and the return stays 3970-4170.
     actor_prior_weight: float = 0.0
+    # Not in Table 2: the action entries the actor produces as angles, wrapped onto
+    # [-1, 1) instead of squashed by tanh, which the critic reads as (cos, sin)
+    # (agents.networks). () = tanh on all (SB3's SAC / TD3, and every run before this
+    # key). The cpu/fast presets use PERIODIC_OFFSETS, the phase offsets (why: networks).
+    periodic_entries: tuple[int, ...] = ()
     # Not in Table 2: running mean/std normalization of observations (vkhex addition).
     normalize_observations: bool = True
     # Evaluation with the deterministic policy on a separate env, every eval_every env steps.
@@ -131,6 +136,10 @@ FAST_LEARNING_RATE = 1e-3
 # its duty still saturates at 0.15: one cause, not the only one (README).
 EXPLORATION_STD = 0.3
 
+# The action entries of the five phase offsets (vkhex.layout.ACTION_LAYOUT), the angles of
+# the env's default "legs" offset basis (gait.periodic_entries).
+PERIODIC_OFFSETS: tuple[int, ...] = tuple(range(1, 6))
+
 PRESETS: dict[str, OffPolicyConfig] = {
     # Table 2 with one env: exactly one gradient step of 256 samples per env step.
     "paper": OffPolicyConfig(),
@@ -150,6 +159,7 @@ PRESETS: dict[str, OffPolicyConfig] = {
         alpha=None,
         init_alpha=0.1,
         init_std=EXPLORATION_STD,
+        periodic_entries=PERIODIC_OFFSETS,
         eval_every=8_000,
         num_eval_envs=8,
     ),
@@ -171,6 +181,7 @@ PRESETS: dict[str, OffPolicyConfig] = {
         alpha=None,
         init_alpha=0.1,
         init_std=EXPLORATION_STD,
+        periodic_entries=PERIODIC_OFFSETS,
         eval_every=204_800,
         num_eval_envs=256,
     ),
@@ -211,4 +222,5 @@ def networks_from_config(
         actor_obs_size=actor_obs_size,
         actor_init_scale=config.actor_init_scale,
         init_std=config.init_std,
+        periodic_entries=config.periodic_entries,
     )

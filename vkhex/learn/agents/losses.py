@@ -12,7 +12,7 @@ from typing import Any
 import jax
 import jax.numpy as jp
 
-from vkhex.learn.agents.networks import NormalizerParams, OffPolicyNetworks, Params
+from vkhex.learn.agents.networks import NormalizerParams, OffPolicyNetworks, Params, perturb
 from vkhex.learn.agents.replay import Transition
 
 
@@ -88,10 +88,15 @@ def prior_penalty(q: jax.Array, action: jax.Array, weight: float) -> jax.Array:
 
 
 def smoothed_target_action(
-    action: jax.Array, noise: jax.Array, sigma: float, noise_clip: float
+    action: jax.Array,
+    noise: jax.Array,
+    sigma: float,
+    noise_clip: float,
+    periodic: tuple[int, ...] = (),
 ) -> jax.Array:
-    """TD3 target policy smoothing: clip(a + clip(sigma*eps, -c, c), -1, 1); [B, A]."""
-    return jp.clip(action + jp.clip(sigma * noise, -noise_clip, noise_clip), -1.0, 1.0)
+    """TD3 target policy smoothing: clip(a + clip(sigma*eps, -c, c), -1, 1); [B, A]; on
+    the ``periodic`` entries wrapped onto [-1, 1) instead of clipped."""
+    return perturb(action, jp.clip(sigma * noise, -noise_clip, noise_clip), periodic)
 
 
 def polyak(target: Params, online: Params, tau: float) -> Params:
@@ -167,7 +172,9 @@ def td3_critic_loss(
     """TD3 critic (twin-min, smoothing); with one critic and target_noise 0 it is DDPG."""
     next_mode = nets.mode(nets.actor_apply(normalizer, target_actor_params, batch.next_obs))
     noise = jax.random.normal(key, next_mode.shape)
-    next_action = smoothed_target_action(next_mode, noise, cfg.target_noise, cfg.target_noise_clip)
+    next_action = smoothed_target_action(
+        next_mode, noise, cfg.target_noise, cfg.target_noise_clip, nets.periodic_entries
+    )
     next_q = nets.critic_apply(normalizer, target_critic_params, batch.next_obs, next_action)
     y = td_target(batch.reward, batch.discount, next_q, cfg.gamma, cfg.reward_scale)
     q = nets.critic_apply(normalizer, critic_params, batch.obs, batch.action)

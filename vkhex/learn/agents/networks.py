@@ -1,6 +1,15 @@
 """Actor and critic networks shared by the off-policy agents (SAC, TD3, DDPG).
 
-Actions live in [-1, 1]^A (the env maps them to physical units). Observations are
+Actions live in [-1, 1]^A (the env maps them to physical units). The actor's outputs
+become actions through ``squash``: tanh, except on the ``periodic_entries`` (the env's
+angle entries, ``gait.periodic_entries``: the phase offsets), which are wrapped onto
+[-1, 1) instead, and the critic reads those as (cos pi a, sin pi a) (``action_features``).
+Why (issue 12): a tanh maps the offsets' circle onto an interval whose two saturated ends
+are the same offset (the seam) for every leg. From scratch, TD3 and DDPG ended with all
+five offset actions at those ends (every realized offset 0.08 = the seam: six legs in
+phase, stepping in place at 0.005 m/s) and SAC with all five within ~0.12 cycle of it
+(``eval/results/track_*_scratch_*.json``); a wrapped angle has no ends to saturate in,
+and no seam that a gradient step cannot cross. Observations are
 normalized inside every apply function with Brax's running statistics, so the
 replay buffer stores raw observations and the exported policy needs only
 `(normalizer_params, actor_params)`.
@@ -50,8 +59,37 @@ class MLP(nn.Module):
         return nn.Dense(self.out_size, kernel_init=init)(x)
 
 
+def wrap_unit(x: jax.Array) -> jax.Array:
+    """x onto [-1, 1) with period 2 (a sawtooth; its derivative is 1 almost everywhere)."""
+    return jp.mod(x + 1.0, 2.0) - 1.0
+
+
+def _mask(size: int, periodic: Sequence[int]) -> jax.Array:
+    return jp.zeros((size,), bool).at[jp.asarray(tuple(periodic), jp.int32)].set(True)
+
+
+def squash(u: jax.Array, periodic: Sequence[int] = ()) -> jax.Array:
+    """Action [..., A] of actor values u [..., A]: tanh(u), and wrap_unit(u) on the
+    ``periodic`` entries."""
+    if not periodic:
+        return jp.tanh(u)
+    return jp.where(_mask(u.shape[-1], periodic), wrap_unit(u), jp.tanh(u))
+
+
+def action_features(action: jax.Array, periodic: Sequence[int] = ()) -> jax.Array:
+    """What the critic reads of an action [..., A]: the bounded entries as they are, then
+    (cos pi a, sin pi a) of each ``periodic`` entry, so Q is continuous round the circle
+    (a = -1 and +1 are one action). [..., A + len(periodic)]."""
+    if not periodic:
+        return action
+    idx = jp.asarray(tuple(periodic), jp.int32)
+    keep = jp.asarray([i for i in range(action.shape[-1]) if i not in periodic], jp.int32)
+    angle = jp.pi * action[..., idx]
+    return jp.concatenate([action[..., keep], jp.cos(angle), jp.sin(angle)], axis=-1)
+
+
 class Critic(nn.Module):
-    """`num_critics` independent Q MLPs on concat(obs, action) -> [..., num_critics]."""
+    """`num_critics` independent Q MLPs on concat(obs, action features) -> [..., num_critics]."""
 
     hidden_sizes: Sequence[int]
     activation: ActivationFn
@@ -67,19 +105,26 @@ class Critic(nn.Module):
         return jp.stack(qs, axis=-1)
 
 
-def tanh_gaussian_log_prob(pre_tanh: jax.Array, mean: jax.Array, log_std: jax.Array) -> jax.Array:
-    """log pi(tanh(u)) of a tanh-squashed diagonal Gaussian.
+def tanh_gaussian_log_prob(
+    pre_tanh: jax.Array, mean: jax.Array, log_std: jax.Array, periodic: Sequence[int] = ()
+) -> jax.Array:
+    """log pi(squash(u)) of a squashed diagonal Gaussian.
 
     Args:
       pre_tanh: u, [..., A] sample before squashing.
       mean, log_std: [..., A] Gaussian parameters.
+      periodic: entries squashed by ``wrap_unit`` (Jacobian 1). Their density is the
+        Gaussian's, not the wrapped Gaussian's sum over windings: exact to within
+        exp(-2 / std^2) relative, i.e. 2e-9 at std 0.45, 2 % at std 0.7 (the period is 2).
     Returns:
-      [...] log density of a = tanh(u), including the tanh Jacobian.
+      [...] log density of a = squash(u), including the tanh Jacobian.
     """
     z = (pre_tanh - mean) * jp.exp(-log_std)
     gauss = -0.5 * z**2 - log_std - 0.5 * jp.log(2.0 * jp.pi)
     # log(1 - tanh(u)^2) written without cancellation for large |u|.
     log_det = 2.0 * (jp.log(2.0) - pre_tanh - jax.nn.softplus(-2.0 * pre_tanh))
+    if periodic:
+        log_det = jp.where(_mask(pre_tanh.shape[-1], periodic), 0.0, log_det)
     return jp.sum(gauss - log_det, axis=-1)
 
 
@@ -107,12 +152,14 @@ class OffPolicyNetworks:
     # Asymmetric actor-critic: the actor reads only the first actor_obs_size entries of
     # the observation (the policy's own input), the critic all obs_size. None: all.
     actor_obs_size: int | None = None
+    # Action entries squashed by wrap_unit instead of tanh (module docstring); () = all tanh.
+    periodic_entries: tuple[int, ...] = ()
 
     def init(self, key: jax.Array) -> tuple[Params, Params]:
         """Returns (actor_params, critic_params)."""
         k_actor, k_critic = jax.random.split(key)
         obs = jp.zeros((1, self.obs_size))
-        act = jp.zeros((1, self.action_size))
+        act = action_features(jp.zeros((1, self.action_size)), self.periodic_entries)
         return self.actor.init(k_actor, self._actor_input(obs)), self.critic.init(
             k_critic, obs, act
         )
@@ -138,7 +185,8 @@ class OffPolicyNetworks:
         self, normalizer: NormalizerParams, params: Params, obs: jax.Array, action: jax.Array
     ) -> jax.Array:
         """obs: [..., O] raw, action: [..., A] in [-1, 1] -> Q: [..., num_critics]."""
-        return self.critic.apply(params, self.preprocess(normalizer, obs), action)
+        features = action_features(action, self.periodic_entries)
+        return self.critic.apply(params, self.preprocess(normalizer, obs), features)
 
     def gaussian(self, out: jax.Array) -> tuple[jax.Array, jax.Array]:
         """Splits stochastic actor output [..., 2A] into (mean, clipped log_std)."""
@@ -149,14 +197,15 @@ class OffPolicyNetworks:
     def mode(self, out: jax.Array) -> jax.Array:
         """Deterministic action [..., A] in [-1, 1] from actor output."""
         if self.stochastic:
-            return jp.tanh(self.gaussian(out)[0])
-        return jp.tanh(out)
+            return squash(self.gaussian(out)[0], self.periodic_entries)
+        return squash(out, self.periodic_entries)
 
     def sample(self, out: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
         """Reparameterized SAC sample: (action [..., A], log_prob [...])."""
         mean, log_std = self.gaussian(out)
         u = mean + jp.exp(log_std) * jax.random.normal(key, mean.shape)
-        return jp.tanh(u), tanh_gaussian_log_prob(u, mean, log_std)
+        p = self.periodic_entries
+        return squash(u, p), tanh_gaussian_log_prob(u, mean, log_std, p)
 
     def explore(self, out: jax.Array, key: jax.Array) -> jax.Array:
         """Behaviour action [..., A]: SAC sample, or TD3/DDPG mode + N(0, sigma) clipped."""
@@ -165,10 +214,20 @@ class OffPolicyNetworks:
     def explore_with(self, out: jax.Array, eps: jax.Array) -> jax.Array:
         """``explore`` with its standard normal noise eps [..., A] given (correlated
         exploration draws eps outside)."""
+        p = self.periodic_entries
         if self.stochastic:
             mean, log_std = self.gaussian(out)
-            return jp.tanh(mean + jp.exp(log_std) * eps)
-        return jp.clip(jp.tanh(out) + self.exploration_noise * eps, -1.0, 1.0)
+            return squash(mean + jp.exp(log_std) * eps, p)
+        return perturb(squash(out, p), self.exploration_noise * eps, p)
+
+
+def perturb(action: jax.Array, noise: jax.Array, periodic: Sequence[int] = ()) -> jax.Array:
+    """action + noise, clipped to [-1, 1], or wrapped onto [-1, 1) on the ``periodic``
+    entries (TD3 / DDPG exploration and target smoothing)."""
+    moved = action + noise
+    if not periodic:
+        return jp.clip(moved, -1.0, 1.0)
+    return jp.where(_mask(action.shape[-1], periodic), wrap_unit(moved), jp.clip(moved, -1.0, 1.0))
 
 
 def make_networks(
@@ -188,12 +247,18 @@ def make_networks(
     actor_obs_size: int | None = None,
     actor_init_scale: float = 1.0,
     init_std: float = 1.0,
+    periodic_entries: Sequence[int] = (),
 ) -> OffPolicyNetworks:
     """Builds the actor/critic pair; activation names are keys of ACTIVATIONS.
 
     actor_init_scale: std of the actor's output layer at init relative to lecun
     normal; near 0 the initial policy is the zero action (a gait prior's gait).
-    init_std: SAC's pre-tanh std at init (``log_std_offset = log(init_std)``)."""
+    init_std: SAC's pre-tanh std at init (``log_std_offset = log(init_std)``).
+    periodic_entries: action entries wrapped instead of tanh-squashed (module docstring)."""
+    if any(not 0 <= int(i) < action_size for i in periodic_entries):
+        raise ValueError(
+            f"periodic_entries {tuple(periodic_entries)} outside {action_size} actions"
+        )
     actor_out = 2 * action_size if stochastic else action_size
     return OffPolicyNetworks(
         actor=MLP(
@@ -212,6 +277,7 @@ def make_networks(
         exploration_noise=exploration_noise,
         log_std_offset=math.log(init_std),
         actor_obs_size=actor_obs_size,
+        periodic_entries=tuple(int(i) for i in periodic_entries),
     )
 
 

@@ -159,6 +159,17 @@ def make_train(
     return trainer.init_fn, trainer.train_chunk
 
 
+def check_periodic(entries: tuple[int, ...], env: Any) -> None:
+    """Raises ValueError when an agent would wrap an action entry that the env does not
+    read as an angle (its ``periodic_entries``; an env without that attribute has none)."""
+    allowed = set(getattr(env, "periodic_entries", ()))
+    if not set(entries) <= allowed:
+        raise ValueError(
+            f"periodic_entries {tuple(entries)}: the env's angle entries are {sorted(allowed)} "
+            "(gait.periodic_entries; a 'waves' basis with offset_residual < 0.5 has two)"
+        )
+
+
 def make_trainer(
     env: Env,
     config: OffPolicyConfig,
@@ -188,6 +199,7 @@ def make_trainer(
     env_reset, env_step = parallel.sharded_env_fns(train_env, mesh)
     (obs_size, actor_obs_size), action_size = observation_sizes(env), env.action_size
     nets = networks_from_config(cfg, obs_size, action_size, actor_obs_size)
+    check_periodic(cfg.periodic_entries, env)
     is_sac = cfg.algorithm == "sac"
     rho = float(cfg.exploration_correlation)
     if not 0.0 <= rho < 1.0:
