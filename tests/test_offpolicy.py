@@ -28,7 +28,7 @@ from vkhex.learn.agents import (
     transition_from_step,
     wrap_env,
 )
-from vkhex.learn.agents.networks import tanh_gaussian_log_prob
+from vkhex.learn.agents.networks import PERIODIC_STD_MAX, tanh_gaussian_log_prob
 
 B, A, OBS, N = 32, 3, 5, 2
 GAMMA = 0.97
@@ -153,6 +153,10 @@ def test_periodic_networks_act_and_criticise_round_the_circle():
         raw = nets.gaussian(out)[0] if nets.stochastic else out
         mode = np.asarray(nets.mode(out))
         np.testing.assert_allclose(mode[:, 1:], (np.asarray(raw)[:, 1:] + 1) % 2 - 1, atol=1e-6)
+        if nets.stochastic:  # the periodic entries' std stops where a circle's entropy does
+            wide = nets.gaussian(jp.full((1, 2 * A), 10.0))[1]
+            np.testing.assert_allclose(np.exp(wide[0, 1:]), PERIODIC_STD_MAX, rtol=1e-6)
+            assert float(np.exp(wide[0, 0])) == pytest.approx(np.exp(cfg.log_std_max))
         a = jp.asarray([[0.2, -1.0, 0.5], [0.2, 1.0, 0.5]])
         q = np.asarray(nets.critic_apply(norm, critic, obs[:2] * 0 + obs[:1], a))
         np.testing.assert_allclose(q[0], q[1], rtol=1e-5, atol=1e-6)
@@ -166,6 +170,39 @@ def test_periodic_networks_act_and_criticise_round_the_circle():
         assert max(float(np.max(np.abs(g))) for g in jax.tree.leaves(grads)) > 0
     with pytest.raises(ValueError, match="periodic_entries"):
         networks_from_config(make_config("paper", "sac", periodic_entries=(7,)), OBS, A)
+
+
+def test_greedy_action_search_finds_another_hill_and_pull_to_matches_numpy():
+    """losses.greedy_action on a Q with two hills: from a mode on the low hill it returns
+    an action on the high one (gain > 0), and never one worse than the mode; pull_to is
+    the squared pre-squash distance (atanh on tanh entries, the short way round on
+    periodic ones)."""
+    periodic = (1,)
+    high = jp.asarray([0.6, -0.9, 0.0])
+    low = jp.asarray([-0.6, 0.5, 0.0])
+
+    def q_fn(a):
+        d_high = jp.sum(jp.square(wrap(a - high)), axis=-1)
+        d_low = jp.sum(jp.square(wrap(a - low)), axis=-1)
+        return jp.maximum(2.0 - 4.0 * d_high, 1.0 - 4.0 * d_low)
+
+    def wrap(d):
+        return d.at[..., 1].set((d[..., 1] + 1.0) % 2.0 - 1.0)
+
+    mode = jp.broadcast_to(low, (B, A))
+    best, gain = losses.greedy_action(q_fn, jax.random.PRNGKey(0), mode, 64, 0.1, periodic)
+    best, gain = np.asarray(best), np.asarray(gain)
+    assert np.all(gain >= 0.0)
+    on_high = np.asarray(q_fn(jp.asarray(best))) > 1.0  # above the low hill's top
+    assert np.mean(on_high) > 0.9 and np.all(gain[on_high] > 0.0)
+    r = _rng(12)
+    pre = 2.0 * r.normal(size=(B, A))
+    target = r.uniform(-1.0, 1.0, size=(B, A))
+    got = np.asarray(losses.pull_to(jp.asarray(pre), jp.asarray(target), periodic))
+    bounded = (pre - np.arctanh(np.clip(target, -0.995, 0.995))) ** 2
+    mode_p = (pre[:, 1] + 1.0) % 2.0 - 1.0
+    bounded[:, 1] = (((mode_p - target[:, 1]) + 1.0) % 2.0 - 1.0) ** 2
+    np.testing.assert_allclose(got, bounded.mean(-1), rtol=1e-4, atol=1e-5)
 
 
 # ---------------------------------------------------------------- network-level losses

@@ -85,6 +85,18 @@ class OffPolicyConfig:
     # (agents.networks). () = tanh on all (SB3's SAC / TD3, and every run before this
     # key). The cpu/fast presets use PERIODIC_OFFSETS, the phase offsets (why: networks).
     periodic_entries: tuple[int, ...] = ()
+    # Not in Table 2: greedy action search in the actor update (losses.search_penalty):
+    # per batch state, actor_search uniform candidates over the whole action space and
+    # actor_search perturbations (std actor_search_std) of the best; where the critic's
+    # min-Q ranks one above the actor's mode, the actor is pulled toward it with weight
+    # actor_search_weight (units of |Q|). 0 = the plain algorithms. Why (issue 12,
+    # eval.critic_probe on SAC from scratch with periodic offsets, 40k CPU decisions):
+    # its critic ranked a rhythmic gait above the policy's action at 0.1 / 0.3 / 0.5 m/s,
+    # while the gradient at the policy's action pointed to lower duty at every speed
+    # (dQ/d duty -0.5 to -0.7): the actor climbs its own hill of Q, not the critic's best.
+    actor_search: int = 0
+    actor_search_weight: float = 0.5
+    actor_search_std: float = 0.1
     # Not in Table 2: running mean/std normalization of observations (vkhex addition).
     normalize_observations: bool = True
     # Evaluation with the deterministic policy on a separate env, every eval_every env steps.

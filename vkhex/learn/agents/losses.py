@@ -12,7 +12,14 @@ from typing import Any
 import jax
 import jax.numpy as jp
 
-from vkhex.learn.agents.networks import NormalizerParams, OffPolicyNetworks, Params, perturb
+from vkhex.learn.agents.networks import (
+    NormalizerParams,
+    OffPolicyNetworks,
+    Params,
+    perturb,
+    squash,
+    wrap_unit,
+)
 from vkhex.learn.agents.replay import Transition
 
 
@@ -23,6 +30,11 @@ class LossConfig:
     target_entropy: float
     target_noise: float  # TD3 target policy smoothing sigma; 0 for DDPG
     target_noise_clip: float
+    # Greedy action search in the actor update (``search_penalty``): candidates per stage
+    # (0 = off), the pull's weight in units of |Q|, the local stage's std.
+    search: int = 0
+    search_weight: float = 0.0
+    search_std: float = 0.1
 
 
 def soft_target(
@@ -87,6 +99,87 @@ def prior_penalty(q: jax.Array, action: jax.Array, weight: float) -> jax.Array:
     return weight * scale * jp.mean(action**2)
 
 
+def search_candidates(
+    key: jax.Array, mode: jax.Array, num: int, periodic: tuple[int, ...] = ()
+) -> jax.Array:
+    """First-stage candidates [B, num + 1, A]: the mode action [B, A] and ``num`` actions
+    drawn uniformly on [-1, 1]^A per state (the whole action space: every gait)."""
+    uniform = jax.random.uniform(key, (mode.shape[0], num, mode.shape[-1]), minval=-1.0)
+    return jp.concatenate([mode[:, None, :], uniform], axis=1)
+
+
+def greedy_action(
+    q_fn: Any,
+    key: jax.Array,
+    mode: jax.Array,
+    num: int,
+    std: float,
+    periodic: tuple[int, ...] = (),
+) -> tuple[jax.Array, jax.Array]:
+    """(best action [B, A], its Q minus the mode's [B]) among the mode, ``num`` uniform
+    candidates and ``num`` perturbations (std ``std``, wrapped / clipped) of the best of
+    those: a two-stage cross-entropy-style search of q_fn([B, K, A]) -> [B, K]."""
+    k1, k2 = jax.random.split(key)
+    first = search_candidates(k1, mode, num, periodic)
+    q1 = q_fn(first)
+    best1 = jp.take_along_axis(first, jp.argmax(q1, axis=1)[:, None, None], axis=1)
+    noise = std * jax.random.normal(k2, (mode.shape[0], num, mode.shape[-1]))
+    second = perturb(jp.broadcast_to(best1, noise.shape), noise, periodic)
+    cand = jp.concatenate([first, second], axis=1)
+    q = jp.concatenate([q1, q_fn(second)], axis=1)
+    k = jp.argmax(q, axis=1)
+    best = jp.take_along_axis(cand, k[:, None, None], axis=1)[:, 0]
+    gain = jp.take_along_axis(q, k[:, None], axis=1)[:, 0] - q1[:, 0]
+    return best, gain
+
+
+def pull_to(pre: jax.Array, target: jax.Array, periodic: tuple[int, ...] = ()) -> jax.Array:
+    """[B] mean over A of the squared distance, in the actor's own (pre-squash) units,
+    from its outputs ``pre`` [B, A] to the action ``target`` [B, A]: atanh of the target
+    (clipped at +-0.995) on tanh entries, where a pull on the action would vanish with
+    tanh' at saturation; the short way round on periodic ones."""
+    bounded = jp.square(pre - jp.arctanh(jp.clip(target, -0.995, 0.995)))
+    if periodic:
+        circle = jp.square(wrap_unit(squash(pre, periodic) - target))
+        mask = jp.zeros(pre.shape[-1], bool).at[jp.asarray(periodic)].set(True)
+        bounded = jp.where(mask, circle, bounded)
+    return jp.mean(bounded, axis=-1)
+
+
+def search_penalty(
+    nets: OffPolicyNetworks,
+    critic_params: Params,
+    normalizer: NormalizerParams,
+    obs: jax.Array,
+    pre: jax.Array,
+    key: jax.Array,
+    cfg: LossConfig,
+) -> tuple[jax.Array, jax.Array]:
+    """Greedy policy improvement over the whole action space (vkhex; QT-Opt's CEM actor,
+    Kalashnikov et al. 2018, and the greedy actor-critic's percentile target, Neumann et
+    al. 2023, used as a pull): where the critic's min-Q ranks a searched action
+    (``greedy_action``) above the actor's mode, the actor is pulled toward it,
+    w |Q| mean_B[gain > 0] ``pull_to``, |Q| gradient-stopped. The gradient of Q at the
+    mode only climbs the mode's own hill; this moves the actor to another hill the critic
+    already values more. Returns (loss, fraction of states improved)."""
+    mode = squash(pre, nets.periodic_entries)
+    obs_k = obs[:, None, :]
+
+    def q_fn(actions: jax.Array) -> jax.Array:
+        o = jp.broadcast_to(obs_k, actions.shape[:-1] + obs.shape[-1:])
+        q = nets.critic_apply(normalizer, critic_params, o, actions)
+        return jp.min(jax.lax.stop_gradient(q), axis=-1)
+
+    best, gain = greedy_action(
+        q_fn, key, jax.lax.stop_gradient(mode), cfg.search, cfg.search_std, nets.periodic_entries
+    )
+    improved = (gain > 0.0).astype(jp.float32)
+    scale = jp.mean(jp.abs(q_fn(jax.lax.stop_gradient(mode)[:, None, :])))
+    dist = pull_to(pre, jax.lax.stop_gradient(best), nets.periodic_entries)
+    loss = cfg.search_weight * scale * jp.mean(improved * dist)
+    return loss, jp.mean(improved)
+
+
 def smoothed_target_action(
     action: jax.Array,
     noise: jax.Array,
@@ -135,15 +228,25 @@ def sac_actor_loss(
     obs: jax.Array,
     key: jax.Array,
     prior_weight: float = 0.0,
+    cfg: LossConfig | None = None,
 ) -> tuple[jax.Array, dict[str, Any]]:
-    """prior_weight: ``prior_penalty`` on the mode action tanh(mean); 0 = plain SAC."""
+    """prior_weight: ``prior_penalty`` on the mode action tanh(mean); 0 = plain SAC.
+    cfg.search > 0: plus ``search_penalty`` on the Gaussian's mean."""
     out = nets.actor_apply(normalizer, actor_params, obs)
-    action, log_prob = nets.sample(out, key)
+    k_sample, k_search = jax.random.split(key)
+    action, log_prob = nets.sample(out, k_sample)
     q = nets.critic_apply(normalizer, critic_params, obs, action)
     loss = sac_actor_objective(q, log_prob, alpha)
     if prior_weight:
         loss = loss + prior_penalty(q, nets.mode(out), prior_weight)
-    return loss, {"entropy": -jp.mean(log_prob)}
+    aux = {"entropy": -jp.mean(log_prob), "search_improved": jp.zeros((), jp.float32)}
+    if cfg is not None and cfg.search > 0:
+        pre = nets.gaussian(out)[0]
+        extra, aux["search_improved"] = search_penalty(
+            nets, critic_params, normalizer, obs, pre, k_search, cfg
+        )
+        loss = loss + extra
+    return loss, aux
 
 
 def sac_alpha_loss(
@@ -188,11 +291,17 @@ def deterministic_actor_loss(
     normalizer: NormalizerParams,
     obs: jax.Array,
     prior_weight: float = 0.0,
+    cfg: LossConfig | None = None,
+    key: jax.Array | None = None,
 ) -> jax.Array:
-    """prior_weight: ``prior_penalty`` on the actor's action; 0 = plain TD3 / DDPG."""
-    action = nets.mode(nets.actor_apply(normalizer, actor_params, obs))
+    """prior_weight: ``prior_penalty`` on the actor's action; 0 = plain TD3 / DDPG.
+    cfg.search > 0 (with a key): plus ``search_penalty``."""
+    out = nets.actor_apply(normalizer, actor_params, obs)
+    action = nets.mode(out)
     q = nets.critic_apply(normalizer, critic_params, obs, action)
     loss = deterministic_actor_objective(q)
     if prior_weight:
         loss = loss + prior_penalty(q, action, prior_weight)
+    if cfg is not None and cfg.search > 0 and key is not None:
+        loss = loss + search_penalty(nets, critic_params, normalizer, obs, out, key, cfg)[0]
     return loss

@@ -59,6 +59,16 @@ class MLP(nn.Module):
         return nn.Dense(self.out_size, kernel_init=init)(x)
 
 
+# Largest std of SAC's Gaussian on a periodic entry. Its entropy there is the Gaussian's,
+# 0.5 log(2 pi e) + log std, which grows without bound while a wrapped Gaussian's stops at
+# log 2 (uniform on the period-2 circle); at std 0.5 the two agree (0.73 vs 0.69) and the
+# density's error from ignoring the other windings is exp(-8), 3e-4. Measured without the
+# cap (SAC from scratch, cpu preset): the offsets' std went to log_std_max (7.4, uniform
+# offsets) within 8k decisions, entropy 14.8 against the target -7, and the automatic
+# alpha then fell for the rest of the run.
+PERIODIC_STD_MAX = 0.5
+
+
 def wrap_unit(x: jax.Array) -> jax.Array:
     """x onto [-1, 1) with period 2 (a sawtooth; its derivative is 1 almost everywhere)."""
     return jp.mod(x + 1.0, 2.0) - 1.0
@@ -189,10 +199,15 @@ class OffPolicyNetworks:
         return self.critic.apply(params, self.preprocess(normalizer, obs), features)
 
     def gaussian(self, out: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """Splits stochastic actor output [..., 2A] into (mean, clipped log_std)."""
+        """Splits stochastic actor output [..., 2A] into (mean, clipped log_std); on the
+        periodic entries log_std is clipped at log(PERIODIC_STD_MAX)."""
         mean, log_std = jp.split(out, 2, axis=-1)
         log_std = log_std + self.log_std_offset
-        return mean, jp.clip(log_std, self.log_std_min, self.log_std_max)
+        log_std = jp.clip(log_std, self.log_std_min, self.log_std_max)
+        if self.periodic_entries:
+            mask = _mask(log_std.shape[-1], self.periodic_entries)
+            log_std = jp.where(mask, jp.minimum(log_std, math.log(PERIODIC_STD_MAX)), log_std)
+        return mean, log_std
 
     def mode(self, out: jax.Array) -> jax.Array:
         """Deterministic action [..., A] in [-1, 1] from actor output."""

@@ -104,7 +104,7 @@ class TrainState:
 
 # Keys of the per-gradient-step metrics, and which update count each is averaged over.
 _CRITIC_KEYS = ("losses/critic", "losses/alpha", "charts/alpha", "charts/q_mean")
-_ACTOR_KEYS = ("losses/actor", "charts/entropy")
+_ACTOR_KEYS = ("losses/actor", "charts/entropy", "charts/search_improved")
 
 
 def _zero_update_metrics() -> dict[str, jax.Array]:
@@ -213,6 +213,9 @@ def make_trainer(
         ),
         target_noise=cfg.target_noise,
         target_noise_clip=cfg.target_noise_clip,
+        search=cfg.actor_search,
+        search_weight=cfg.actor_search_weight,
+        search_std=cfg.actor_search_std,
     )
     actor_tx = optax.adam(cfg.actor_learning_rate)
     critic_tx = optax.adam(cfg.critic_learning_rate)
@@ -294,6 +297,7 @@ def make_trainer(
             batch.obs,
             k_actor,
             cfg.actor_prior_weight,
+            loss_cfg,
         )
         actor_params, actor_opt_state = _apply_gradients(
             actor_tx, grad, ts.actor_opt_state, ts.actor_params
@@ -315,6 +319,7 @@ def make_trainer(
             "charts/q_mean": c_aux["q_mean"],
             "losses/actor": actor_loss,
             "charts/entropy": a_aux["entropy"],
+            "charts/search_improved": a_aux["search_improved"],
             "critic_updates": jp.ones((), jp.float32),
             "actor_updates": jp.ones((), jp.float32),
         }
@@ -346,6 +351,8 @@ def make_trainer(
                 ts.normalizer,
                 batch.obs,
                 cfg.actor_prior_weight,
+                loss_cfg,
+                jax.random.fold_in(k_critic, 1),
             )
             actor_params, actor_opt_state = _apply_gradients(
                 actor_tx, grad, ts.actor_opt_state, ts.actor_params
@@ -380,6 +387,7 @@ def make_trainer(
             "charts/q_mean": c_aux["q_mean"],
             "losses/actor": actor_loss * did_actor,
             "charts/entropy": jp.zeros((), jp.float32),
+            "charts/search_improved": jp.zeros((), jp.float32),
             "critic_updates": jp.ones((), jp.float32),
             "actor_updates": did_actor,
         }
