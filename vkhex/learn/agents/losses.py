@@ -233,8 +233,7 @@ def sac_actor_loss(
     """prior_weight: ``prior_penalty`` on the mode action tanh(mean); 0 = plain SAC.
     cfg.search > 0: plus ``search_penalty`` on the Gaussian's mean."""
     out = nets.actor_apply(normalizer, actor_params, obs)
-    k_sample, k_search = jax.random.split(key)
-    action, log_prob = nets.sample(out, k_sample)
+    action, log_prob = nets.sample(out, key)  # the key as before the search existed
     q = nets.critic_apply(normalizer, critic_params, obs, action)
     loss = sac_actor_objective(q, log_prob, alpha)
     if prior_weight:
@@ -243,7 +242,7 @@ def sac_actor_loss(
     if cfg is not None and cfg.search > 0:
         pre = nets.gaussian(out)[0]
         extra, aux["search_improved"] = search_penalty(
-            nets, critic_params, normalizer, obs, pre, k_search, cfg
+            nets, critic_params, normalizer, obs, pre, jax.random.fold_in(key, 1), cfg
         )
         loss = loss + extra
     return loss, aux
