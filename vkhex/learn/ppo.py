@@ -174,7 +174,6 @@ class PeriodicTanhDistribution(distribution.NormalTanhDistribution):
     def __init__(self, event_size: int, periodic: tuple[int, ...], var_scale: float = 1.0):
         super().__init__(event_size=event_size, var_scale=var_scale)
         self._postprocessor = PeriodicTanhBijector(periodic)
-        self._periodic = tuple(periodic)
 
     def entropy(self, parameters, seed):
         dist = self.create_dist(parameters)
