@@ -48,6 +48,7 @@ import jax.numpy as jp
 import numpy as np
 
 from eval.gait_landscape import fixed_gait_config, make_run
+from vkhex.learn.agents import networks
 from vkhex.robot import gait
 from vkhex.sim import env as env_lib
 from vkhex.sim import rollout
@@ -111,11 +112,10 @@ def sigma_at(sigma: float, final: float | None, g: int, generations: int) -> flo
     return float(sigma * (final / sigma) ** (g / (generations - 1)))
 
 
-def squash(z: np.ndarray, periodic: np.ndarray) -> np.ndarray:
-    """The action of pre-squash values z [..., A]: tanh, or the periodic wrap onto
-    [-1, 1) on the entries where ``periodic`` [A] is True."""
-    wrapped = np.mod(z + 1.0, 2.0) - 1.0
-    return np.where(periodic, wrapped, np.tanh(z))
+def squash(z: np.ndarray, periodic: tuple[int, ...]) -> np.ndarray:
+    """The action of pre-squash values z [..., A] as a policy's head makes it
+    (``agents.networks.squash``): tanh, wrapped onto [-1, 1) on the ``periodic`` entries."""
+    return np.asarray(networks.squash(jp.asarray(z, jp.float32), periodic), np.float64)
 
 
 def describe(env: env_lib.VkHexEnv, action: np.ndarray) -> dict[str, Any]:
@@ -144,9 +144,7 @@ def search(args: argparse.Namespace) -> dict[str, Any]:
     rng = np.random.default_rng(args.start_seed)
     dim = env.action_size
     starts = np.concatenate([np.zeros((1, dim)), rng.normal(size=(args.starts - 1, dim))])
-    periodic = np.zeros(dim, bool)
-    if args.offset_squash == "wrap":
-        periodic[1:-1] = True
+    periodic = env.periodic_entries if args.offset_squash == "wrap" else ()
     names = list(gait.RHYTHMIC_GAITS)
     refs = {
         v: np.stack([np.asarray(rollout.rhythmic_action_within_reach(env, n, v)) for n in names])

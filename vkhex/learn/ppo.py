@@ -37,7 +37,7 @@ from flax import linen
 
 from vkhex.learn import experiment, validate
 from vkhex.learn.agents.config import EXPLORATION_STD, PERIODIC_OFFSETS
-from vkhex.learn.agents.networks import squash
+from vkhex.learn.agents.networks import periodic_mask, squash
 from vkhex.learn.agents.offpolicy import check_periodic
 from vkhex.learn.agents.wrappers import decision_discount
 from vkhex.sim import env as vkenv
@@ -151,7 +151,7 @@ class PeriodicTanhBijector:
         self._periodic = tuple(periodic)
 
     def _mask(self, x):
-        return jp.zeros(x.shape[-1], bool).at[jp.asarray(self._periodic)].set(True)
+        return periodic_mask(x.shape[-1], self._periodic)
 
     def forward(self, x):
         return squash(x, self._periodic)

@@ -16,6 +16,7 @@ from vkhex.learn.agents.networks import (
     NormalizerParams,
     OffPolicyNetworks,
     Params,
+    periodic_mask,
     perturb,
     squash,
     wrap_unit,
@@ -99,9 +100,7 @@ def prior_penalty(q: jax.Array, action: jax.Array, weight: float) -> jax.Array:
     return weight * scale * jp.mean(action**2)
 
 
-def search_candidates(
-    key: jax.Array, mode: jax.Array, num: int, periodic: tuple[int, ...] = ()
-) -> jax.Array:
+def search_candidates(key: jax.Array, mode: jax.Array, num: int) -> jax.Array:
     """First-stage candidates [B, num + 1, A]: the mode action [B, A] and ``num`` actions
     drawn uniformly on [-1, 1]^A per state (the whole action space: every gait)."""
     uniform = jax.random.uniform(key, (mode.shape[0], num, mode.shape[-1]), minval=-1.0)
@@ -120,7 +119,7 @@ def greedy_action(
     candidates and ``num`` perturbations (std ``std``, wrapped / clipped) of the best of
     those: a two-stage cross-entropy-style search of q_fn([B, K, A]) -> [B, K]."""
     k1, k2 = jax.random.split(key)
-    first = search_candidates(k1, mode, num, periodic)
+    first = search_candidates(k1, mode, num)
     q1 = q_fn(first)
     best1 = jp.take_along_axis(first, jp.argmax(q1, axis=1)[:, None, None], axis=1)
     noise = std * jax.random.normal(k2, (mode.shape[0], num, mode.shape[-1]))
@@ -141,8 +140,7 @@ def pull_to(pre: jax.Array, target: jax.Array, periodic: tuple[int, ...] = ()) -
     bounded = jp.square(pre - jp.arctanh(jp.clip(target, -0.995, 0.995)))
     if periodic:
         circle = jp.square(wrap_unit(squash(pre, periodic) - target))
-        mask = jp.zeros(pre.shape[-1], bool).at[jp.asarray(periodic)].set(True)
-        bounded = jp.where(mask, circle, bounded)
+        bounded = jp.where(periodic_mask(pre.shape[-1], periodic), circle, bounded)
     return jp.mean(bounded, axis=-1)
 
 

@@ -74,7 +74,8 @@ def wrap_unit(x: jax.Array) -> jax.Array:
     return jp.mod(x + 1.0, 2.0) - 1.0
 
 
-def _mask(size: int, periodic: Sequence[int]) -> jax.Array:
+def periodic_mask(size: int, periodic: Sequence[int]) -> jax.Array:
+    """[size] bool, True on the ``periodic`` entries."""
     return jp.zeros((size,), bool).at[jp.asarray(tuple(periodic), jp.int32)].set(True)
 
 
@@ -83,7 +84,7 @@ def squash(u: jax.Array, periodic: Sequence[int] = ()) -> jax.Array:
     ``periodic`` entries."""
     if not periodic:
         return jp.tanh(u)
-    return jp.where(_mask(u.shape[-1], periodic), wrap_unit(u), jp.tanh(u))
+    return jp.where(periodic_mask(u.shape[-1], periodic), wrap_unit(u), jp.tanh(u))
 
 
 def action_features(action: jax.Array, periodic: Sequence[int] = ()) -> jax.Array:
@@ -134,7 +135,7 @@ def tanh_gaussian_log_prob(
     # log(1 - tanh(u)^2) written without cancellation for large |u|.
     log_det = 2.0 * (jp.log(2.0) - pre_tanh - jax.nn.softplus(-2.0 * pre_tanh))
     if periodic:
-        log_det = jp.where(_mask(pre_tanh.shape[-1], periodic), 0.0, log_det)
+        log_det = jp.where(periodic_mask(pre_tanh.shape[-1], periodic), 0.0, log_det)
     return jp.sum(gauss - log_det, axis=-1)
 
 
@@ -205,7 +206,7 @@ class OffPolicyNetworks:
         log_std = log_std + self.log_std_offset
         log_std = jp.clip(log_std, self.log_std_min, self.log_std_max)
         if self.periodic_entries:
-            mask = _mask(log_std.shape[-1], self.periodic_entries)
+            mask = periodic_mask(log_std.shape[-1], self.periodic_entries)
             log_std = jp.where(mask, jp.minimum(log_std, math.log(PERIODIC_STD_MAX)), log_std)
         return mean, log_std
 
@@ -242,7 +243,9 @@ def perturb(action: jax.Array, noise: jax.Array, periodic: Sequence[int] = ()) -
     moved = action + noise
     if not periodic:
         return jp.clip(moved, -1.0, 1.0)
-    return jp.where(_mask(action.shape[-1], periodic), wrap_unit(moved), jp.clip(moved, -1.0, 1.0))
+    return jp.where(
+        periodic_mask(action.shape[-1], periodic), wrap_unit(moved), jp.clip(moved, -1.0, 1.0)
+    )
 
 
 def make_networks(
