@@ -41,9 +41,10 @@ from typing import Any
 
 # The training function's compile, as (name of a compile that must have ended first, name):
 # Brax's PPO pmaps its training epoch (compiled as "_fun", like its pmapped init before
-# the step-0 evaluation's "generate_eval_unroll"); the off-policy chunk is "train_chunk".
+# the env's "reset"; the step-0 evaluation's "generate_eval_unroll", when the preset runs
+# it, compiles between the two); the off-policy chunk is "train_chunk".
 TRAIN_FN = {
-    "ppo": ("generate_eval_unroll", "_fun"),
+    "ppo": ("reset", "_fun"),
     "sac": (None, "train_chunk"),
     "td3": (None, "train_chunk"),
     "ddpg": (None, "train_chunk"),

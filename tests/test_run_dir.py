@@ -275,10 +275,13 @@ def test_ctrl_c_during_training_stops_at_the_next_checkpoint_and_twice_exits(mon
 
 
 def test_no_keyboard_interrupt_while_a_trainer_runs():
-    """The handler is installed (so SIGINT never raises KeyboardInterrupt inside a compile)."""
+    """The handler is installed (so SIGINT never raises KeyboardInterrupt inside a compile)
+    and uninstalling puts back the handler that was there (Python's default in a shell,
+    SIG_IGN under ``nohup ... &``)."""
+    before = signal.getsignal(signal.SIGINT)
     guard = interrupt.Interrupt(lambda: "").install()
     try:
-        assert signal.getsignal(signal.SIGINT) == guard.handle
+        assert signal.getsignal(signal.SIGINT) == guard.handle != before
     finally:
         guard.uninstall()
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) == before

@@ -48,6 +48,9 @@ TINY = {
         "--num_timesteps",
         "256",
         "--agent.num_evals=2",
+        # Both evaluations (the preset skips the step-0 one), so the test below sees
+        # the unroll's compile serve two calls.
+        "--agent.eval_at_start=True",
         "--agent.num_eval_envs=2",
         "--agent.batch_size=8",
         "--agent.num_minibatches=4",
@@ -355,3 +358,30 @@ def test_track_and_gait_returns_on_a_tiny_run(sac_tiny):
         if float(state.done):
             break
     assert res["results"]["zero"][0]["return"] == pytest.approx(total, rel=1e-4)
+
+
+def test_ppo_eval_at_start_false_skips_only_the_step0_evaluation(monkeypatch):
+    """``eval_at_start=False``: Brax's first run_evaluation call (step 0, before training)
+    returns no metrics and never reaches the evaluator; every later call does, as does the
+    first with the default ``True``."""
+    from brax.training import acting
+
+    from vkhex.learn import ppo
+
+    seen = []
+
+    def fake(self, policy_params, training_metrics, **kwargs):
+        seen.append(policy_params)
+        return {"eval/episode_reward": float(len(seen))}
+
+    monkeypatch.setattr(acting.Evaluator, "_eval_state_to_donate", None, raising=False)
+    monkeypatch.setattr(acting.Evaluator, "run_evaluation", fake)
+    ev = acting.Evaluator.__new__(acting.Evaluator)
+    with ppo._one_evaluation_compile(eval_at_start=False):
+        assert ev.run_evaluation({"w": 1.0}, {}) == {}
+        assert seen == []
+        assert ev.run_evaluation({"w": 2.0}, {}) == {"eval/episode_reward": 1.0}
+    assert acting.Evaluator.run_evaluation is fake
+    with ppo._one_evaluation_compile():
+        assert ev.run_evaluation({"w": 3.0}, {}) == {"eval/episode_reward": 2.0}
+    assert len(seen) == 2

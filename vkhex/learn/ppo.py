@@ -86,6 +86,13 @@ class PPOConfig:
     # evaluates the deterministic one, as the off-policy trainers and load_policy do,
     # so eval/episode_reward is comparable across the four algorithms (Fig. 8).
     deterministic_eval: bool = True
+    # Brax evaluates the untrained policy before the first training epoch (its step-0
+    # point): an evaluation-unroll compile and a full evaluation episode before training
+    # starts (measured on an H100, warm cache, fast preset: about 16 of the 43 s to the
+    # first training step). False skips that one evaluation, so training starts at once;
+    # the unroll then compiles at the first evaluation after training (the same compile,
+    # later), and the learning curve starts at the first epoch instead of step 0.
+    eval_at_start: bool = True
     seed: int = 0
     # w of ``prior_loss``: 0 = Brax's loss exactly (the paper has no such term). In
     # units of Brax's clipped surrogate on normalised advantages (O(1)). Why it
@@ -126,6 +133,7 @@ PRESETS: dict[str, PPOConfig] = {
         num_eval_envs=256,
         init_std=EXPLORATION_STD,
         periodic_entries=PERIODIC_OFFSETS,
+        eval_at_start=False,
     ),
     # The 2-core CPU default: few envs, short unrolls, about 15 minutes.
     "cpu": PPOConfig(
@@ -139,6 +147,7 @@ PRESETS: dict[str, PPOConfig] = {
         num_eval_envs=8,
         init_std=EXPLORATION_STD,
         periodic_entries=PERIODIC_OFFSETS,
+        eval_at_start=False,
     ),
 }
 
@@ -231,7 +240,7 @@ def _canonical(tree: Any) -> Any:
 
 
 @contextlib.contextmanager
-def _one_evaluation_compile():
+def _one_evaluation_compile(eval_at_start: bool = True):
     """Brax's ``Evaluator.run_evaluation`` with its inputs in one form at every call.
 
     Brax 0.14.2 compiled its evaluation unroll (the largest program of a PPO start) again
@@ -240,10 +249,16 @@ def _one_evaluation_compile():
     (SingleDeviceSharding) and a weak-typed ``std_eps`` in the normalizer, later calls the
     previous unroll's output state (a NamedSharding) and a strong ``std_eps``. Inside the
     block every call's policy params and donated state are put in the same form first
-    (``_canonical``), so the unroll compiles once. Values are unchanged."""
+    (``_canonical``), so the unroll compiles once. Values are unchanged.
+    ``eval_at_start=False``: the first call (Brax's step-0 evaluation, before any
+    training) returns no metrics without compiling or running the unroll."""
     original = acting.Evaluator.run_evaluation
+    calls = [0]
 
     def run_evaluation(self, policy_params, *args, **kwargs):
+        calls[0] += 1
+        if calls[0] == 1 and not eval_at_start:
+            return {}
         self._eval_state_to_donate = _canonical(self._eval_state_to_donate)
         return original(self, _canonical(policy_params), *args, **kwargs)
 
@@ -425,7 +440,7 @@ def train(ctx: experiment.RunContext) -> None:
         ctx.save(offset + step, params, _policy_item(params), must_be_finite=params)
 
     network_factory = functools.partial(make_networks, cfg)
-    with _loss_with_prior(cfg.actor_prior_weight), _one_evaluation_compile():
+    with _loss_with_prior(cfg.actor_prior_weight), _one_evaluation_compile(cfg.eval_at_start):
         brax_ppo.train(
             environment=env,
             num_timesteps=cfg.num_timesteps,
