@@ -181,3 +181,35 @@ def test_digest_survives_a_cast_to_the_templates_dtype(tmp_path):
         assert c.restore("policy", like)[0] == 1
     finally:
         c.close()
+
+
+def test_zero_size_leaves_beside_a_none_field_round_trip(tmp_path):
+    """A TrainState saved without its replay buffer (``--no-checkpoint-buffer``: the field
+    is None) that also holds zero-size arrays (mjx.Data's ``act`` of a model without
+    activations, stored as None): orbax hands such a state back as plain dicts without
+    the None entries, which the restore used to refuse ("does not match the expected
+    structure": eval.critic_probe on every such run). It is matched by path now."""
+    import flax.struct
+
+    @flax.struct.dataclass
+    class State:
+        params: dict
+        data: dict
+        buffer: object = None
+
+    state = State(
+        params={"w": jnp.arange(3.0), "b": jnp.ones(2)},
+        data={"qpos": jnp.arange(4.0), "act": jnp.zeros((0,)), "ten": jnp.zeros((2, 0))},
+    )
+    c = ckpt.Checkpointer(tmp_path)
+    c.save(5, state, {"w": jnp.arange(3.0)})
+    like = State(params=state.params, data=state.data)
+    step, got = c.restore("state", like)
+    c.close()
+    assert step == 5 and isinstance(got, State) and got.buffer is None
+    np.testing.assert_array_equal(got.params["w"], state.params["w"])
+    np.testing.assert_array_equal(got.data["qpos"], state.data["qpos"])
+    assert got.data["act"].shape == (0,) and got.data["ten"].shape == (2, 0)
+    wrong = State(params={"w": jnp.arange(3.0)}, data=state.data)  # a leaf short
+    with pytest.raises(ckpt.CheckpointError):
+        ckpt.Checkpointer(tmp_path).restore("state", wrong)

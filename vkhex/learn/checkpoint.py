@@ -107,11 +107,29 @@ def _drop_empty(tree: Any) -> Any:
     return jax.tree.map(lambda x: None if getattr(x, "size", 1) == 0 else x, tree)
 
 
+def _path_key(path: tuple) -> str:
+    """A leaf's path as "a/0/b", the same for a dataclass field, a dict key and a list
+    index (orbax may hand a dataclass back as dicts of its fields)."""
+    return "/".join(str(getattr(k, "name", getattr(k, "key", getattr(k, "idx", k)))) for k in path)
+
+
 def _refill_empty(like: Any, restored: Any) -> Any:
+    """``restored`` in ``like``'s structure, zero-size leaves (saved as None) rebuilt.
+
+    When ``like`` holds a None field (a state saved without its replay buffer) orbax
+    returns plain dicts without the None entries, so leaves are matched by path; a leaf
+    of ``like`` that is neither restored nor zero-size is an error."""
     leaves, treedef = jax.tree_util.tree_flatten(like)
     got = jax.tree_util.tree_leaves(restored, is_leaf=lambda x: x is None)
     if len(got) != len(leaves):
-        raise ValueError("restored checkpoint does not match the expected structure")
+        by_path = {_path_key(p): v for p, v in jax.tree_util.tree_flatten_with_path(restored)[0]}
+        got = [
+            by_path.pop(_path_key(p), None)
+            for p, _ in jax.tree_util.tree_flatten_with_path(like)[0]
+        ]
+        missing = [r is None and x.size > 0 for x, r in zip(leaves, got, strict=True)]
+        if any(missing) or by_path:
+            raise ValueError("restored checkpoint does not match the expected structure")
     filled = [
         jnp.zeros(x.shape, x.dtype) if r is None else r for x, r in zip(leaves, got, strict=True)
     ]
