@@ -98,3 +98,31 @@ def test_gait_search_recombines_the_best_quarter():
     expected = (children[3] + children[7]) / 2
     assert np.allclose(recombine(children, scores), expected)
     assert np.allclose(recombine(children[:2], scores[:2]), children[1])  # mu >= 1
+
+
+def test_gait_path_runs_the_short_way_round_and_matches_the_speed():
+    """eval.gait_path's straight path: both ends exact, offsets (period 2 in action units)
+    cross the seam the short way and stay in [-1, 1), and "speed_matched" sets each point's
+    step to s = v (1 - P) T of its own duty (the planner's speed at the command)."""
+    from eval import gait_path
+
+    a = np.array([-0.9, 0.9, -0.2, 0.0, 0.5, -0.95, 0.1])
+    b = np.array([0.5, -0.9, 0.2, 0.0, -0.5, 0.95, -0.3])
+    ts = np.linspace(0.0, 1.0, 5)
+    kw = dict(speed=0.4, duty_min=0.15, duty_max=0.55, cycle_time=0.7, step_length_max=0.25)
+    raw = gait_path.path_actions(a, b, ts, "raw", **kw)
+    np.testing.assert_allclose(raw[0], a, atol=1e-12)
+    np.testing.assert_allclose(raw[-1], b, atol=1e-12)
+    assert np.all(raw[:, 1:6] >= -1.0) and np.all(raw[:, 1:6] < 1.0)
+    # 0.9 -> -0.9 goes up through the seam (+0.2 in all), not down through 0 (-1.8)
+    np.testing.assert_allclose(raw[2, 1], -1.0, atol=1e-12)
+    np.testing.assert_allclose(raw[2, 5], -1.0, atol=1e-12)  # -0.95 -> 0.95 via -1 = +1
+    np.testing.assert_allclose(raw[2, 4], 0.0, atol=1e-12)  # 0.5 -> -0.5: half a circle
+    np.testing.assert_allclose(raw[2, [0, 6]], 0.5 * (a + b)[[0, 6]], atol=1e-12)
+    matched = gait_path.path_actions(a, b, ts, "speed_matched", **kw)
+    np.testing.assert_allclose(matched[:, :6], raw[:, :6], atol=1e-12)
+    duty = 0.15 + 0.5 * (matched[:, 0] + 1.0) * 0.4
+    step = 0.5 * (matched[:, 6] + 1.0) * 0.25
+    np.testing.assert_allclose(step, np.minimum(0.4 * (1.0 - duty) * 0.7, 0.25), atol=1e-12)
+    with pytest.raises(ValueError, match="mode"):
+        gait_path.path_actions(a, b, ts, "curved", **kw)

@@ -1,0 +1,169 @@
+"""Is there an uphill path from a trained policy's gait to a rhythmic gait? Held returns along it.
+
+    python -m eval.gait_path RUN_DIR [--gait tripod] [--speeds 0.3 0.5 0.6] [--points 11]
+        [--seeds 2] [--seconds 8] [--json PATH]
+
+A learner that improves its action a little at a time reaches a better gait only if the
+return rises on the way there. Per commanded speed (+x, nominal model, no noise or
+pushes) this takes the run's policy action A (its mean over the second half of an
+``--seconds`` rollout of the deterministic policy; the phase-offset entries as circular
+means) and the rhythmic gait's fixed action B at that speed, and holds, for the whole
+rollout, each action of the straight path A -> B (``path_actions``):
+
+- ``raw``: every entry linear in t, the offsets the short way round the circle;
+- ``speed_matched``: the same duty and offsets, the step length set so that the
+  planner's speed s / ((1 - P) T) is the command (clipped to ``step_length_max``): a
+  duty change that does not also change the speed.
+
+Reported per point: the return per decision over the rollout's second half (the
+env's reward, summed and divided by the decisions), the mean speed there, and whether
+it fell; with the seeds ``--seed`` .. ``--seed + seeds - 1`` (the nominal simulation is
+deterministic, so seeds differ only in the env's own draws). A held action is an
+open-loop gait, not the policy, so t = 0 is the policy's gait held, which is what an
+improvement from it starts from.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+from typing import Any
+
+import numpy as np
+
+MODES = ("raw", "speed_matched")
+
+
+def path_actions(
+    a: np.ndarray,
+    b: np.ndarray,
+    ts: np.ndarray,
+    mode: str,
+    *,
+    speed: float,
+    duty_min: float,
+    duty_max: float,
+    cycle_time: float,
+    step_length_max: float,
+    periodic: tuple[int, ...] = (1, 2, 3, 4, 5),
+) -> np.ndarray:
+    """[len(ts), 7] actions from a (t = 0) to b (t = 1): linear, ``periodic`` entries
+    (angles, period 2 in action units) the short way round and wrapped onto [-1, 1); with
+    ``mode`` "speed_matched" the last entry (the step, onto [0, step_length_max]) is the
+    step s = speed (1 - P) T of each point's duty P (onto [duty_min, duty_max])."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    idx = list(periodic)
+    d = b - a
+    d[idx] = np.mod(d[idx] + 1.0, 2.0) - 1.0
+    out = a[None] + np.asarray(ts, np.float64)[:, None] * d[None]
+    out[:, idx] = np.mod(out[:, idx] + 1.0, 2.0) - 1.0
+    if mode == "speed_matched":
+        duty = duty_min + 0.5 * (out[:, 0] + 1.0) * (duty_max - duty_min)
+        step = np.minimum(speed * (1.0 - duty) * cycle_time, step_length_max)
+        out[:, -1] = 2.0 * step / step_length_max - 1.0
+    return out
+
+
+def _policy_action(actions: np.ndarray, periodic: tuple[int, ...]) -> np.ndarray:
+    """[7] mean of [T, 7] actions, ``periodic`` entries as circular means (period 2)."""
+    a = actions.mean(0)
+    ang = np.pi * actions[:, list(periodic)]
+    a[list(periodic)] = np.arctan2(np.sin(ang).mean(0), np.cos(ang).mean(0)) / np.pi
+    return a
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    import jax
+    import jax.numpy as jp
+    import ml_collections
+
+    from vkhex.learn import experiment, policy
+    from vkhex.robot import gait
+    from vkhex.sim import rollout
+    from vkhex.sim.env import VkHexEnv
+
+    record = experiment.read_config(args.run_dir)
+    cfg = rollout.eval_config(randomize=False, base=ml_collections.ConfigDict(record["env"]))
+    env = VkHexEnv(cfg)
+    nets, like = policy.policy_networks(record)
+    decisions = rollout.num_decisions(env, args.seconds)
+    learned = rollout.make_rollout(env, policy.policy_apply(record, nets), decisions)
+    params = policy.restore_policy_params(args.run_dir, like, None)
+    fixed = rollout.make_rollout(env, None, decisions)
+    gp = gait.GaitParams.from_config(cfg.gait)
+    periodic = tuple(gait.periodic_entries(gp))
+    ts = np.linspace(0.0, 1.0, args.points)
+    out: dict[str, Any] = {
+        "run_dir": str(args.run_dir),
+        "gait": args.gait,
+        "seconds": decisions * env.dt,
+        "decisions": decisions,
+        "seeds": list(range(args.seed, args.seed + args.seeds)),
+        "speeds": {},
+    }
+    for v in args.speeds:
+        cmd = jp.array([[v, 0.0, 0.0]], jp.float32)
+        traj = jax.tree.map(
+            np.asarray, learned(rollout.rollout_keys(args.seed, 1), cmd, None, params)
+        )
+        acts = traj["action"][:, 0]
+        a = _policy_action(acts[len(acts) // 2 :], periodic)
+        b = np.asarray(rollout.rhythmic_action(env, args.gait, v), np.float64)
+        entry: dict[str, Any] = {"policy_action": a.tolist(), "gait_action": b.tolist()}
+        for mode in MODES:
+            A = path_actions(
+                a, b, ts, mode, speed=v, duty_min=gp.duty_min, duty_max=gp.duty_max,
+                cycle_time=gp.cycle_time, step_length_max=gp.step_length_max, periodic=periodic,
+            )  # fmt: skip
+            n = len(ts)
+            keys = jp.concatenate([rollout.rollout_keys(s, n) for s in out["seeds"]])
+            acts_b = jp.tile(jp.asarray(A, jp.float32), (args.seeds, 1))
+            tr = jax.tree.map(np.asarray, fixed(keys, jp.tile(cmd, (n * args.seeds, 1)), acts_b))
+            half = tr["reward"].shape[0] // 2
+            per_decision = tr["reward"][half:].sum(0) / (decisions - decisions // 2)
+            ret = per_decision.reshape(args.seeds, n)
+            speed = tr["speed"][half:].mean(0).reshape(args.seeds, n).mean(0)
+            fell = tr["done"].max(0).reshape(args.seeds, n).max(0) > 0
+            entry[mode] = [
+                {
+                    "t": float(t),
+                    "return_per_decision": float(ret[:, i].mean()),
+                    "return_sd": float(ret[:, i].std()),
+                    "speed": float(speed[i]),
+                    "fell": bool(fell[i]),
+                    "action": A[i].tolist(),
+                }
+                for i, t in enumerate(ts)
+            ]
+        out["speeds"][str(v)] = entry
+    return out
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    p = argparse.ArgumentParser(prog="python -m eval.gait_path", description=__doc__)
+    p.add_argument("run_dir")
+    p.add_argument("--gait", default="tripod", help="rhythmic gait at the path's end")
+    p.add_argument("--speeds", type=float, nargs="+", default=[0.3, 0.5, 0.6])
+    p.add_argument("--points", type=int, default=11)
+    p.add_argument("--seeds", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seconds", type=float, default=8.0)
+    p.add_argument("--json")
+    args = p.parse_args(argv)
+    out = run(args)
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps(out, indent=1))
+    for v, entry in out["speeds"].items():
+        for mode in MODES:
+            cells = " ".join(
+                f"{r['return_per_decision']:.2f}{'F' if r['fell'] else ''}" for r in entry[mode]
+            )
+            print(f"{float(v):.2f} m/s {mode:13s} return/decision t=0..1: {cells}", flush=True)
+    return out
+
+
+if __name__ == "__main__":
+    main()
