@@ -18,12 +18,12 @@ pattern), and each rhythmic gait B at the command is tried, from a state settled
 - ``commitK``: B for K decisions, then A;
 - ``hold``: B from then on,
 
-each as the return discounted with the env's per-decision discount (0.99 per 100 Hz
-tick) over ``--seconds``, minus A held (``stay``). Falls end a return. Each ``--variant``
-(env-config overrides of the planner or decision structure) builds its own env, so one
-run compares designs: a design in which ``once`` > 0 wherever ``hold`` > 0 lets one-step
-improvement find the better gait. Nominal model (no randomization, noise or pushes), the
-robot starting in A's gait.
+each as the return discounted with the env's per-decision discount (``--gamma`` per
+100 Hz tick, Table 2's 0.99 by default) over ``--seconds``, minus A held (``stay``).
+Falls end a return. Each ``--variant`` (env-config overrides of the planner or decision
+structure) builds its own env, so one run compares designs: a design in which ``once`` >
+0 wherever ``hold`` > 0 lets one-step improvement find the better gait. Nominal model
+(no randomization, noise or pushes), the robot starting in A's gait.
 """
 
 from __future__ import annotations
@@ -67,10 +67,11 @@ def make_env(overrides) -> VkHexEnv:
     return VkHexEnv(experiment.apply_overrides(cfg, overrides))
 
 
-def make_switch(env: VkHexEnv, warmup: int, horizon: int):
+def make_switch(env: VkHexEnv, warmup: int, horizon: int, gamma_tick: float = 0.99):
     """Jitted run(keys [S, 2], command [3], a [7], b [C, 7], k [K]) -> [S, C, K] returns
-    and [S, C, horizon] per-decision rewards of holding b (k = horizon)."""
-    gamma = decision_discount(0.99, env)
+    and [S, C, horizon] per-decision rewards of holding b (k = horizon); returns
+    discounted by ``gamma_tick`` per 100 Hz tick (Table 2's 0.99 by default)."""
+    gamma = decision_discount(gamma_tick, env)
 
     def one(key, command, a, b, k):
         state = env.set_command(env.reset(key), command)
@@ -98,12 +99,18 @@ def make_switch(env: VkHexEnv, warmup: int, horizon: int):
 def run(args: argparse.Namespace) -> dict:
     probe = json.loads(pathlib.Path(args.from_probe).read_text()) if args.from_probe else None
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.seeds)
-    out = {"seeds": args.seeds, "warmup": args.warmup, "seconds": args.seconds, "variants": {}}
+    out = {
+        "seeds": args.seeds,
+        "warmup": args.warmup,
+        "seconds": args.seconds,
+        "gamma_tick": args.gamma,
+        "variants": {},
+    }
     for text in args.variant:
         name, overrides = parse_variant(text)
         env = make_env(overrides)
         horizon = rollout.num_decisions(env, args.seconds)
-        switch, gamma = make_switch(env, args.warmup, horizon)
+        switch, gamma = make_switch(env, args.warmup, horizon, args.gamma)
         commits = jp.asarray([1, *COMMITS, horizon])
         rows = []
         for v in args.speeds:
@@ -147,6 +154,9 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--warmup", type=int, default=4, help="decisions of A before the switch")
     p.add_argument("--seconds", type=float, default=6.0, help="of each return")
+    p.add_argument(
+        "--gamma", type=float, default=0.99, help="discount per 100 Hz tick (Table 2: 0.99)"
+    )
     p.add_argument("--json")
     a = p.parse_args(argv)
     out = run(a)
