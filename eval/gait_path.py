@@ -68,10 +68,13 @@ def path_actions(
 
 
 def _policy_action(actions: np.ndarray, periodic: tuple[int, ...]) -> np.ndarray:
-    """[7] mean of [T, 7] actions, ``periodic`` entries as circular means (period 2)."""
+    """[7] mean of [T, 7] actions, ``periodic`` entries (period 2) as circular means
+    (``vkhex.sim.rollout``'s, in cycles), wrapped onto [-1, 1)."""
+    from vkhex.sim.rollout import _circular_mean
+
     a = actions.mean(0)
-    ang = np.pi * actions[:, list(periodic)]
-    a[list(periodic)] = np.arctan2(np.sin(ang).mean(0), np.cos(ang).mean(0)) / np.pi
+    idx = list(periodic)
+    a[idx] = np.mod(2.0 * _circular_mean(0.5 * actions[:, idx]) + 1.0, 2.0) - 1.0
     return a
 
 
