@@ -1,7 +1,7 @@
 """Is there an uphill path from a trained policy's gait to a rhythmic gait? Held returns along it.
 
     python -m eval.gait_path RUN_DIR [--gait tripod] [--speeds 0.3 0.5 0.6] [--points 11]
-        [--seeds 2] [--seconds 8] [--json PATH]
+        [--seeds 2] [--seconds 8] [--modes raw ...] [--json PATH]
 
 A learner that improves its action a little at a time reaches a better gait only if the
 return rises on the way there. Per commanded speed (+x, nominal model, no noise or
@@ -14,6 +14,12 @@ rollout, each action of the straight path A -> B (``path_actions``):
 - ``speed_matched``: the same duty and offsets, the step length set so that the
   planner's speed s / ((1 - P) T) is the command (clipped to ``step_length_max``): a
   duty change that does not also change the speed.
+- ``duty_only``: only the duty entry moves (from A's to B's), every other entry is A's:
+  the one-entry direction a learner explores under the step-length action (a duty change
+  at a held step also changes the planner's speed);
+- ``duty_only_speed_matched``: the same duty, A's offsets, the step set so that the
+  planner's speed stays A's own: the one-entry direction under ``gait.planned_speed_max``,
+  where a duty change keeps the planned speed.
 
 Reported per point: the return per decision over the rollout's second half (the
 env's reward, summed and divided by the decisions), the mean speed there, and whether
@@ -32,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-MODES = ("raw", "speed_matched")
+MODES = ("raw", "speed_matched", "duty_only", "duty_only_speed_matched")
 
 
 def path_actions(
@@ -49,19 +55,26 @@ def path_actions(
     periodic: tuple[int, ...] = (1, 2, 3, 4, 5),
 ) -> np.ndarray:
     """[len(ts), 7] actions from a (t = 0) to b (t = 1): linear, ``periodic`` entries
-    (angles, period 2 in action units) the short way round and wrapped onto [-1, 1); with
-    ``mode`` "speed_matched" the last entry (the step, onto [0, step_length_max]) is the
-    step s = speed (1 - P) T of each point's duty P (onto [duty_min, duty_max])."""
+    (angles, period 2 in action units) the short way round and wrapped onto [-1, 1); in
+    the "duty_only" modes b is a with b's duty; in the "speed_matched" ones the last entry
+    (the step, onto [0, step_length_max]) is the step s = v (1 - P) T of each point's duty
+    P (onto [duty_min, duty_max]), with v = ``speed``, or in "duty_only_speed_matched"
+    a's own planned speed s_a / ((1 - P_a) T) (so t = 0 is a)."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if mode.startswith("duty_only"):
+        b = np.concatenate([b[:1], a[1:]])  # B's duty, A's offsets and step entries
     idx = list(periodic)
     d = b - a
     d[idx] = np.mod(d[idx] + 1.0, 2.0) - 1.0
     out = a[None] + np.asarray(ts, np.float64)[:, None] * d[None]
     out[:, idx] = np.mod(out[:, idx] + 1.0, 2.0) - 1.0
-    if mode == "speed_matched":
+    if mode.endswith("speed_matched"):
         duty = duty_min + 0.5 * (out[:, 0] + 1.0) * (duty_max - duty_min)
+        if mode == "duty_only_speed_matched":
+            duty_a = duty_min + 0.5 * (a[0] + 1.0) * (duty_max - duty_min)
+            speed = 0.5 * (a[-1] + 1.0) * step_length_max / ((1.0 - duty_a) * cycle_time)
         step = np.minimum(speed * (1.0 - duty) * cycle_time, step_length_max)
         out[:, -1] = 2.0 * step / step_length_max - 1.0
     return out
@@ -116,7 +129,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         a = _policy_action(acts[len(acts) // 2 :], periodic)
         b = np.asarray(rollout.rhythmic_action(env, args.gait, v), np.float64)
         entry: dict[str, Any] = {"policy_action": a.tolist(), "gait_action": b.tolist()}
-        for mode in MODES:
+        for mode in args.modes:
             A = path_actions(
                 a, b, ts, mode, speed=v, duty_min=gp.duty_min, duty_max=gp.duty_max,
                 cycle_time=gp.cycle_time, step_length_max=gp.step_length_max, periodic=periodic,
@@ -154,13 +167,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--seeds", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--seconds", type=float, default=8.0)
+    p.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
     p.add_argument("--json")
     args = p.parse_args(argv)
     out = run(args)
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps(out, indent=1))
     for v, entry in out["speeds"].items():
-        for mode in MODES:
+        for mode in args.modes:
             cells = " ".join(
                 f"{r['return_per_decision']:.2f}{'F' if r['fell'] else ''}" for r in entry[mode]
             )

@@ -124,5 +124,16 @@ def test_gait_path_runs_the_short_way_round_and_matches_the_speed():
     duty = 0.15 + 0.5 * (matched[:, 0] + 1.0) * 0.4
     step = 0.5 * (matched[:, 6] + 1.0) * 0.25
     np.testing.assert_allclose(step, np.minimum(0.4 * (1.0 - duty) * 0.7, 0.25), atol=1e-12)
+    # duty_only: only the duty moves, to b's; the rest stays a's
+    only = gait_path.path_actions(a, b, ts, "duty_only", **kw)
+    np.testing.assert_allclose(only[:, 1:], np.tile(a[1:], (5, 1)), atol=1e-12)
+    np.testing.assert_allclose(only[:, 0], np.linspace(a[0], b[0], 5), atol=1e-12)
+    # duty_only_speed_matched: the step keeps a's planned speed s_a / ((1 - P_a) T)
+    held = gait_path.path_actions(a, b, ts, "duty_only_speed_matched", **kw)
+    np.testing.assert_allclose(held[:, :6], only[:, :6], atol=1e-12)
+    np.testing.assert_allclose(held[0], a, atol=1e-12)
+    duty = 0.15 + 0.5 * (held[:, 0] + 1.0) * 0.4
+    planned = 0.5 * (held[:, 6] + 1.0) * 0.25 / ((1.0 - duty) * 0.7)
+    np.testing.assert_allclose(planned, planned[0], atol=1e-12)
     with pytest.raises(ValueError, match="mode"):
         gait_path.path_actions(a, b, ts, "curved", **kw)
