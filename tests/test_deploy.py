@@ -50,12 +50,14 @@ def _variant_config(variant: str):
     cfg.initial_gait = "tripod"  # both runs start from the same rhythmic standing start
     if variant == "pd":
         cfg.controller = "pd"
-    elif variant == "live_mean":
+    elif variant == "live_mean":  # with the other planner options, in one variant
         cfg.gait.live_support_speed = True
         cfg.gait.latch = "mean"
-    elif variant == "prior":  # the cpu / fast presets' action mapping
+        cfg.gait.duty_basis = "neighbour"
+    elif variant == "prior":  # the gait-prior option, with the paper preset's latching
         cfg.gait.step_residual = 0.05
         cfg.gait.offset_prior = "tripod"
+        cfg.gait.latch = "instant"
     return cfg
 
 

@@ -404,13 +404,22 @@ def _np_phase(clock: np.ndarray, duty: np.ndarray) -> np.ndarray:
     return np.where(clock < duty, clock / duty, 1.0 + (clock - duty) / (1.0 - duty))
 
 
+def _variant(gp: gait.GaitParams, variant: str) -> gait.GaitParams:
+    """The planner of a test variant: "instant" latching (the paper preset's), live support
+    speed (with instant latching), or "latch_mean" (the default config's latching)."""
+    if variant == "latch_mean":
+        return dataclasses.replace(gp, latch_mean=True)
+    gp = dataclasses.replace(gp, latch_mean=False)
+    return gp if variant == "instant" else dataclasses.replace(gp, **{variant: True})
+
+
 @pytest.mark.parametrize(
-    "variant", ["default", "live_support_speed", "latch_mean"], ids=lambda v: v
+    "variant", ["instant", "live_support_speed", "latch_mean"], ids=lambda v: v
 )
 def test_matches_numpy_reference(gp, run_actions, variant):
     """One-step comparison along jitted, vmapped random-action rollouts."""
-    if variant != "default":
-        gp = dataclasses.replace(gp, **{variant: True})
+    if _variant(gp, variant) != gp:
+        gp = _variant(gp, variant)
         run_actions = _make_run_actions(gp)
     actions, headings = _random_actions(np.random.default_rng(3), batch=4, ticks=100)
     states, cmds = run_actions(actions, headings)
@@ -445,13 +454,12 @@ def test_matches_numpy_reference(gp, run_actions, variant):
 
 
 @pytest.mark.parametrize(
-    "variant", ["default", "live_support_speed", "latch_mean"], ids=lambda v: v
+    "variant", ["instant", "live_support_speed", "latch_mean"], ids=lambda v: v
 )
 def test_numpy_backend_matches_numpy_reference(gp, variant):
     """The same gait.step on float64 NumPy (the robot's backend), step by step against the
     plain-Python reference, over random actions with latches and slews."""
-    if variant != "default":
-        gp = dataclasses.replace(gp, **{variant: True})
+    gp = _variant(gp, variant)
     actions, headings = (
         np.asarray(x, np.float64) for x in _random_actions(np.random.default_rng(4), 2, 200)
     )
@@ -534,6 +542,10 @@ def test_wave_offset_basis_puts_the_rhythmic_gaits_on_two_lags():
         assert np.max(np.abs(a[1:6])) <= 5.0 / 6.0 + 1e-9  # inside the tanh range
     rng = np.random.default_rng(1)
     actions = rng.uniform(-1.0, 1.0, (64, gait.ACTION_SIZE)).astype(np.float32)
+    # Half near the rhythmic gaits (uniform offsets mostly have bounds under duty_min)
+    near = [gait.rhythmic_action(n, 0.1, gp, np)[1:6] for n in gait.RHYTHMIC_GAITS]
+    actions[::2, 1:6] = np.asarray(near)[np.arange(32) % 3] + 0.06 * rng.normal(size=(32, 5))
+    actions[:, 1:6] = np.mod(actions[:, 1:6] + 1.0, 2.0) - 1.0
     to_cmd = jax.vmap(gait.action_to_command, in_axes=(0, None, None))
     cmds = to_cmd(actions, jp.asarray(heading), gp)
     back = jax.vmap(gait.command_to_action, in_axes=(0, None))(cmds, gp)
@@ -581,3 +593,79 @@ def test_periodic_entries_are_the_entries_whose_ends_meet(basis, residual, prior
             )
         meets.append(same)
     assert gait.periodic_entries(gp) == tuple(i for i, m in enumerate(meets) if m)
+
+
+def _swing_masks_of(offsets: np.ndarray, duty: float, gp: gait.GaitParams) -> np.ndarray:
+    """[GRID, 6] the planner's swing masks over one cycle of a constant command (as
+    _cycle_masks, for any offsets and duty)."""
+    cmd = gait.GaitCommand(
+        duty=jp.float32(duty), offsets=jp.asarray(offsets, jp.float32),
+        step_length=jp.float32(0.05), heading=jp.array([1.0, 0.0]),
+    )  # fmt: skip
+    state = gait.init_state(cmd, gp)
+    ref = (jp.arange(GRID) + 0.5) / GRID
+    at = lambda c1: gait.in_swing(state.replace(clock=gait.wrap01(c1 + state.offsets)))  # noqa: E731
+    return np.asarray(jax.vmap(at)(ref))
+
+
+def _neighbours_overlap(masks: np.ndarray) -> bool:
+    return any(np.any(masks[:, IDX[a]] & masks[:, IDX[b]]) for a, b in NEIGHBOURS)
+
+
+def test_neighbour_bound_is_the_longest_swing_without_two_neighbours_in_the_air(gp):
+    """gait.neighbour_bound against the planner's own swing masks: at P = bound no two
+    neighbouring legs (this file's NEIGHBOURS, by name) swing together, 2 grid cells above
+    it some pair does; for the rhythmic gaits it is their own duty (NumPy and JAX)."""
+    for duty, offsets in gait.RHYTHMIC_GAITS.values():
+        np.testing.assert_allclose(gait.neighbour_bound(np.asarray(offsets)), duty, atol=1e-12)
+        np.testing.assert_allclose(gait.neighbour_bound(jp.asarray(offsets)), duty, atol=1e-6)
+    # The planner clips P_swing to [duty_min, duty_max]: widened here so that any bound
+    # can be tried (uniform offsets mostly have bounds under the default duty_min, 0.15).
+    wide = dataclasses.replace(gp, duty_min=0.01, duty_max=0.6)
+    rng = np.random.default_rng(3)
+    tested = 0
+    for k in range(12):
+        offsets = rng.uniform(size=5)
+        if k % 2:  # near a rhythmic gait: bounds up to 1/2
+            name = list(gait.RHYTHMIC_GAITS)[k % 3]
+            offsets = np.mod(gait.RHYTHMIC_GAITS[name][1] + 0.03 * rng.normal(size=5), 1.0)
+        bound = float(gait.neighbour_bound(offsets))
+        if not 3.0 / GRID < bound < 0.5 - 3.0 / GRID:
+            continue
+        tested += 1
+        assert not _neighbours_overlap(_swing_masks_of(offsets, bound - 1.0 / GRID, wide))
+        assert _neighbours_overlap(_swing_masks_of(offsets, bound + 2.0 / GRID, wide))
+    assert tested >= 8
+
+
+def test_neighbour_duty_basis_maps_the_duty_entry_onto_the_offsets_bound():
+    """duty_basis "neighbour": a = +1 is the offsets' neighbour bound (clipped to
+    [duty_min, duty_max]), a = -1 duty_min, linear between; the inverse round-trips and
+    each rhythmic gait is a = +1 at its own duty."""
+    cfg = gait.default_config()
+    cfg.duty_basis = "neighbour"
+    gp = gait.GaitParams.from_config(cfg)
+    heading = jp.array([1.0, 0.0])
+    rng = np.random.default_rng(1)
+    actions = rng.uniform(-1.0, 1.0, (64, gait.ACTION_SIZE)).astype(np.float32)
+    # Half near the rhythmic gaits (uniform offsets mostly have bounds under duty_min)
+    near = [gait.rhythmic_action(n, 0.1, gp, np)[1:6] for n in gait.RHYTHMIC_GAITS]
+    actions[::2, 1:6] = np.asarray(near)[np.arange(32) % 3] + 0.06 * rng.normal(size=(32, 5))
+    actions[:, 1:6] = np.mod(actions[:, 1:6] + 1.0, 2.0) - 1.0
+    to_cmd = jax.vmap(gait.action_to_command, in_axes=(0, None, None))
+    cmds = to_cmd(actions, heading, gp)
+    bounds = np.asarray(jax.vmap(gait.neighbour_bound)(cmds.offsets))
+    hi = np.clip(bounds, gp.duty_min, gp.duty_max)
+    u = 0.5 * (actions[:, 0] + 1.0)
+    np.testing.assert_allclose(cmds.duty, gp.duty_min + u * (hi - gp.duty_min), atol=1e-6)
+    back = np.asarray(jax.vmap(gait.command_to_action, in_axes=(0, None))(cmds, gp))
+    free = hi > gp.duty_min + 1e-3  # where the duty entry moves the duty at all
+    assert free.sum() >= 16
+    np.testing.assert_allclose(back[free], actions[free], atol=2e-4)
+    np.testing.assert_allclose(back[:, 1:], actions[:, 1:], atol=1e-5)
+    for name, (duty, _) in gait.RHYTHMIC_GAITS.items():
+        a = gait.command_to_action(gait.rhythmic_command(name, 0.1, np.array([1.0, 0.0])), gp)
+        np.testing.assert_allclose(a[0], 1.0, atol=1e-9)
+        np.testing.assert_allclose(gait.action_to_command(a, np.array([1.0, 0.0]), gp).duty, duty)
+    with pytest.raises(ValueError, match="duty_basis"):
+        gait.GaitParams.from_config({**gait.default_config().to_dict(), "duty_basis": "x"})

@@ -262,9 +262,11 @@ def _max_jump(feet) -> float:
     return float(np.linalg.norm(np.diff(np.asarray(feet), axis=1), axis=-1).max())
 
 
-@pytest.mark.parametrize("variant", ["default", "live_support_speed", "latch_mean"])
+@pytest.mark.parametrize("variant", ["instant", "live_support_speed", "latch_mean"])
 def test_random_actions_keep_foot_targets_continuous(gp, tp, random_actions, variant):
-    if variant != "default":
+    # "instant" latching in the first two (the default is "mean", the third)
+    gp = dataclasses.replace(gp, latch_mean=False)
+    if variant != "instant":
         gp = dataclasses.replace(gp, **{variant: True})
     feet, states = _make_rollout(gait.step, gp, tp)(*random_actions)
     bound = _jump_bound(gp, tp, DT)

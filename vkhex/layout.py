@@ -62,6 +62,18 @@ RHYTHMIC_GAITS: Mapping[str, tuple[float, tuple[float, ...]]] = {
 }
 
 
+# Pairs of neighbouring legs (indices into vkhex.constants.LEGS = RF, RM, RR, LR, LM, LF):
+# the four ipsilateral neighbours and the three contralateral pairs. Two legs whose phase
+# offsets are d cycles apart (the short way round) swing at once unless P_swing <= d, so
+# the longest swing with no two neighbours in the air together is the smallest such d
+# over these pairs (vkhex.robot.gait.neighbour_bound): 1/2 for the tripod, 1/3 for the
+# quadruped and 1/6 for the wave, each gait's own P_swing.
+NEIGHBOUR_PAIRS: tuple[tuple[int, int], ...] = (
+    (0, 1), (1, 2), (5, 4), (4, 3),  # RF-RM, RM-RR, LF-LM, LM-LR
+    (0, 5), (1, 4), (2, 3),  # RF-LF, RM-LM, RR-LR
+)  # fmt: skip
+
+
 def offset_center(seam: float, prior: str | None) -> tuple[float, ...]:
     """Offsets of legs 2..6 at a zero offset action, cycles (``gait.offset_prior``):
     seam + 1/2 for every leg (the paper's mapping), or the prior gait's offsets."""

@@ -448,7 +448,8 @@ class RunContext:
 # cpu/fast presets train on it from scratch (no gait prior: the action maps onto the
 # paper's ranges, offsets centred on the seam, no step residual). "paper" restores the
 # printed MDP: one decision per 100 Hz tick, the last reading, the 17-D observation,
-# eq. 15's reward (rewards.PAPER_OVERRIDES), one command per episode, a tripod start.
+# eq. 15's reward (rewards.PAPER_OVERRIDES), one command per episode, a tripod start, and
+# the planner's first latching (each leg takes the command of its lift-off tick).
 # The gait prior of earlier versions stays available as an option, off by default:
 # --env.gait.step_residual=0.05 --env.gait.offset_prior=tripod (README, "gait prior").
 def preset_env_overrides(preset: str) -> tuple[tuple[str, Any], ...]:
@@ -464,6 +465,7 @@ def preset_env_overrides(preset: str) -> tuple[tuple[str, Any], ...]:
         ("obs.planner_state", False),
         ("initial_gait", "tripod"),
         ("command.resample_seconds", None),
+        ("gait.latch", "instant"),
         *((f"reward.{key}", value) for key, value in rewards.PAPER_OVERRIDES),
     )
 

@@ -140,9 +140,15 @@ def default_config() -> ml_collections.ConfigDict:
     # step and duty a leg walks with depend on the one policy tick that happened to
     # coincide with its lift-off (2.5 % of tripod ticks); with "mean" every tick of
     # the last cycle counts equally, so every action has a (1/N) effect of the same
-    # sign on the coming steps: an experiment for RL's credit assignment. Both keep
-    # every foot target continuous.
-    cfg.latch = "instant"
+    # sign on the coming steps. Both keep every foot target continuous. Default "mean"
+    # (issue 12; the paper preset keeps "instant", the first mapping): measured on one
+    # H100, SAC fast preset, 2048 envs, seed 0 each, alone, the same budget: with "mean"
+    # the first checkpoint walking 0.1-0.6 m/s within 15 % came at 614k decisions / 278 s
+    # (instant: 819k / 327 s), and its duty rose with speed (0.154 at 0.1 m/s to 0.228 at
+    # 0.6, 10-cycle report; instant: 0.154-0.158 at every speed). In eval.switch_value
+    # from the instant policy's gait, one decision of the tripod pays at 0.5 / 0.6 m/s
+    # with "mean" (+0.67 / +0.25) and loses with "instant" (-0.16 / -0.42).
+    cfg.latch = "mean"
     # How the action's last entry becomes a step length. None (the paper): a in
     # [-1, 1] maps onto [0, step_length_max]. A number r (m): a residual on the step
     # that walks at the commanded speed, s = |v_cmd| (1 - P) T + a r, so a = 0 tracks
@@ -163,6 +169,20 @@ def default_config() -> ml_collections.ConfigDict:
     # at duty_min (pre-tanh -2.1 to -2.7, tanh' 0.03) under both mappings; not shown to
     # help yet, so off by default.
     cfg.planned_speed_max = None
+    # Option (issue 12), off by default: what the duty entry of the action means. "range"
+    # (the paper): a in [-1, 1] maps onto [duty_min, duty_max]. "neighbour": onto
+    # [duty_min, P_nb], where P_nb = neighbour_bound(commanded offsets) is the longest
+    # swing with which no two neighbouring legs (vkhex.layout.NEIGHBOUR_PAIRS) are in the
+    # air together, clipped to [duty_min, duty_max]; a = 1 is then exactly the tripod's,
+    # the quadruped's and the wave's own P_swing at their offsets. Why: measured in the
+    # fixed-gait landscape (eval/results/gait_landscape.json, randomized, 4 seeds), the
+    # return falls with duty for uncoordinated offsets at every speed (random offsets:
+    # 5.79 -> 5.03 per decision from P = 0.15 to 0.5 at 0.1 m/s, 5.95 -> 5.48 at 0.3) and
+    # rises with it only on coordinated ones (tripod: 5.93 -> 6.55 at 0.3 m/s); SAC from
+    # random offsets drove the duty to duty_min within 200k decisions in every GPU run and
+    # kept it there, where offset precision is worth nothing. With "neighbour" a duty
+    # action's meaning no longer depends on how well the offsets are coordinated.
+    cfg.duty_basis = "range"
     # Standing start (vkhex; the paper does not say how a gait starts): every leg stands on
     # its foothold, foot down, until its own first lift-off, where it takes the command and
     # joins the gait. The start is then the same pose whatever the initial phase offsets,
@@ -205,6 +225,7 @@ class GaitParams:
     planned_speed_max: float | None = None
     offset_basis: str = "legs"
     offset_residual: float = 0.5
+    duty_basis: str = "range"
 
     @property
     def offset_center(self) -> tuple[float, ...]:
@@ -231,7 +252,10 @@ class GaitParams:
             planned_speed_max=_optional_float(cfg.get("planned_speed_max", None)),
             offset_basis=str(cfg.get("offset_basis", "legs")),
             offset_residual=float(cfg.get("offset_residual", 0.5)),
+            duty_basis=str(cfg.get("duty_basis", "range")),
         )
+        if params.duty_basis not in DUTY_BASES:
+            raise ValueError(f"duty_basis must be one of {DUTY_BASES}, got {params.duty_basis!r}")
         if params.offset_basis not in OFFSET_BASES:
             raise ValueError(
                 f"offset_basis must be one of {OFFSET_BASES}, got {params.offset_basis!r}"
@@ -349,7 +373,10 @@ def _wrap_half(x: Array, xp: ModuleType) -> Array:
 
 def _full_offsets(cmd: GaitCommand, xp: ModuleType) -> Array:
     """[NUM_LEGS] commanded offsets with leg 1's fixed 0, wrapped into [0, 1)."""
-    offsets = xp.asarray(cmd.offsets)
+    return _full_offsets_of(xp.asarray(cmd.offsets), xp)
+
+
+def _full_offsets_of(offsets: Array, xp: ModuleType) -> Array:
     return xp.concatenate([xp.zeros((1,), offsets.dtype), _wrap01(offsets, xp)])
 
 
@@ -532,6 +559,26 @@ def feedforward_step(speed: Array | float, duty: Array | float, params: GaitPara
 
 
 OFFSET_BASES = ("legs", "waves")
+DUTY_BASES = ("range", "neighbour")
+
+
+def neighbour_bound(offsets: Array) -> Array:
+    """[] the longest P_swing with which no two neighbouring legs swing at once, cycles in
+    [0, 1/2]: the smallest circular distance between the phase offsets of a pair in
+    ``vkhex.layout.NEIGHBOUR_PAIRS``. offsets: [NUM_LEGS - 1] of legs 2..6, cycles."""
+    xp = namespace(offsets)
+    full = _full_offsets_of(xp.asarray(offsets), xp)
+    i, j = (np.asarray(ix) for ix in zip(*layout.NEIGHBOUR_PAIRS, strict=True))
+    d = _wrap01(full[i] - full[j], xp)
+    return xp.min(xp.minimum(d, 1.0 - d))
+
+
+def _duty_high(offsets: Array, params: GaitParams, xp: ModuleType) -> Array:
+    """[] the duty at a = +1: duty_max, or with ``duty_basis`` "neighbour" the neighbour
+    bound of the offsets clipped to [duty_min, duty_max]."""
+    if params.duty_basis == "range":
+        return xp.asarray(params.duty_max)
+    return clip(neighbour_bound(offsets), params.duty_min, params.duty_max, xp)
 
 
 def periodic_entries(params: GaitParams) -> tuple[int, ...]:
@@ -590,7 +637,8 @@ def action_to_command(
     action: [ACTION_SIZE] in [-1, 1] (clipped): duty, offsets of legs 2..6, step length.
     heading: [2] body-frame unit xy direction of the commanded velocity.
     speed: [] commanded planar speed |v_cmd|, m/s; read only with ``step_residual``.
-    Duty maps linearly onto [duty_min, duty_max], offsets to wrap(center + a / 2)
+    Duty maps linearly onto [duty_min, duty_max] (with ``duty_basis`` "neighbour" onto
+    [duty_min, the offsets' neighbour bound]), offsets to wrap(center + a / 2)
     (center = offset_seam + 1/2, so a = -1 and a = 1 both give offset_seam, or the
     ``offset_prior`` gait's), step length onto [0, step_length_max] m, or with
     ``step_residual`` r to feedforward_step + a r, or with ``planned_speed_max`` v_max
@@ -599,7 +647,8 @@ def action_to_command(
     xp = namespace(action, heading, speed)
     a = clip(xp.asarray(action), -1.0, 1.0, xp)
     u = 0.5 * (a + 1.0)
-    duty = params.duty_min + u[0] * (params.duty_max - params.duty_min)
+    offsets = _offsets_of_action(a[1:NUM_LEGS], params, xp)
+    duty = params.duty_min + u[0] * (_duty_high(offsets, params, xp) - params.duty_min)
     if params.planned_speed_max is not None:
         planned = feedforward_step(u[NUM_LEGS] * params.planned_speed_max, duty, params)
         step_length = xp.minimum(planned, params.step_length_max)
@@ -609,7 +658,7 @@ def action_to_command(
         step_length = feedforward_step(speed, duty, params) + a[NUM_LEGS] * params.step_residual
     return GaitCommand(
         duty=duty,
-        offsets=_offsets_of_action(a[1:NUM_LEGS], params, xp),
+        offsets=offsets,
         step_length=step_length,
         heading=xp.asarray(heading),
     )
@@ -621,9 +670,9 @@ def command_to_action(cmd: GaitCommand, params: GaitParams, speed: Array | float
     A command outside the configured ranges is clipped to them; speed as there.
     """
     xp = namespace(*cmd, speed)
-    duty_span = max(params.duty_max - params.duty_min, 1e-12)
+    duty_span = xp.maximum(_duty_high(xp.asarray(cmd.offsets), params, xp) - params.duty_min, 1e-12)
     duty_clipped = clip(cmd.duty, params.duty_min, params.duty_max, xp)
-    duty = (duty_clipped - params.duty_min) / duty_span
+    duty = clip((duty_clipped - params.duty_min) / duty_span, 0.0, 1.0, xp)
     step = clip(cmd.step_length, 0.0, params.step_length_max, xp)
     if params.planned_speed_max is not None:
         planned = step / ((1.0 - duty_clipped) * params.cycle_time)
