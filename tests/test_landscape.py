@@ -137,3 +137,20 @@ def test_gait_path_runs_the_short_way_round_and_matches_the_speed():
     np.testing.assert_allclose(planned, planned[0], atol=1e-12)
     with pytest.raises(ValueError, match="mode"):
         gait_path.path_actions(a, b, ts, "curved", **kw)
+
+
+def test_coordination_path_runs_the_short_way_round_each_circle():
+    """eval.coordination_path's offsets: both ends exact, each leg's offset moves the short
+    way round (0.9 -> 0.1 through 1, not back through 0.5), everything in [0, 1)."""
+    from eval import coordination_path
+
+    start = np.array([0.9, 0.2, 0.5, 0.0, 0.75])
+    end = np.array([0.1, 0.4, 0.5, 0.5, 0.25])
+    ts = np.linspace(0.0, 1.0, 5)
+    path = coordination_path.offset_path(start, end, ts)
+    np.testing.assert_allclose(path[0], start, atol=1e-12)
+    np.testing.assert_allclose(np.mod(path[-1] - end + 0.5, 1.0) - 0.5, 0.0, atol=1e-12)
+    assert np.all((path >= 0.0) & (path < 1.0))
+    np.testing.assert_allclose(path[2, :3], [0.0, 0.3, 0.5], atol=1e-12)  # 0.9 -> 0.1 via 1
+    steps = np.mod(np.diff(path, axis=0) + 0.5, 1.0) - 0.5
+    assert np.all(np.abs(steps) <= 0.5 / 4 + 1e-12)  # never more than half a circle in all
