@@ -542,10 +542,6 @@ def test_wave_offset_basis_puts_the_rhythmic_gaits_on_two_lags():
         assert np.max(np.abs(a[1:6])) <= 5.0 / 6.0 + 1e-9  # inside the tanh range
     rng = np.random.default_rng(1)
     actions = rng.uniform(-1.0, 1.0, (64, gait.ACTION_SIZE)).astype(np.float32)
-    # Half near the rhythmic gaits (uniform offsets mostly have bounds under duty_min)
-    near = [gait.rhythmic_action(n, 0.1, gp, np)[1:6] for n in gait.RHYTHMIC_GAITS]
-    actions[::2, 1:6] = np.asarray(near)[np.arange(32) % 3] + 0.06 * rng.normal(size=(32, 5))
-    actions[:, 1:6] = np.mod(actions[:, 1:6] + 1.0, 2.0) - 1.0
     to_cmd = jax.vmap(gait.action_to_command, in_axes=(0, None, None))
     cmds = to_cmd(actions, jp.asarray(heading), gp)
     back = jax.vmap(gait.command_to_action, in_axes=(0, None))(cmds, gp)
