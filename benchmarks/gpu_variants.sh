@@ -17,13 +17,15 @@ export PYTHONPATH=/tmp/site:$PWD
 export VKHEX_COMPILE_CACHE=/tmp/vkcache
 nvidia-smi -L
 SECS=${SECS:-400}  # + TRACK_SECS: inside one 10-minute device call
-# name:job:extra flags (comma-separated)
+# name:job:extra flags (comma-separated; FLAG_SEP=";" for flags whose values hold commas,
+# e.g. --agent.periodic_entries=(1,2))
+SEP=${FLAG_SEP:-,}
 VARIANTS=${VARIANTS:-"sac_cycle1:sac:--env.decision.cycles=1.0 sac_c1_rho:sac:--env.decision.cycles=1.0,--agent.exploration_correlation=0.8"}
 n=$(echo $VARIANTS | wc -w)
 frac=$(python3 -c "print(round(0.9/$n,3))"); half=$(python3 -c "print(round(0.45/$n,3))")
 start=$(date +%s)
 for v in $VARIANTS; do
-  name=${v%%:*}; rest=${v#*:}; job=${rest%%:*}; flags=${rest#*:}; flags=${flags//,/ }
+  name=${v%%:*}; rest=${v#*:}; job=${rest%%:*}; flags=${rest#*:}; flags=${flags//$SEP/ }
   nt=20000000; [ "$job" = ppo ] && nt=4000000
   ( OUT=$OUT/$name RUNS=/tmp/r_$name MODE=parallel JOBS=$job MEM_FRACTION=$frac SECONDS_EACH=$SECS \
       NUM_TIMESTEPS=$nt EVAL_EVERY=204800 EXTRA_ARGS="$flags" bash benchmarks/gpu_train.sh > $OUT/$name.train.log 2>&1
