@@ -67,9 +67,9 @@ def _policy_offsets(run_dir: str, speeds: list[float], seconds: float, seed: int
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    import jax
     import jax.numpy as jp
 
+    from eval import gait_path
     from vkhex import layout
     from vkhex.robot import gait
     from vkhex.sim import rollout
@@ -116,15 +116,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                         {"start": name, "t": float(t), "duty": which, "P": p,
                          "neighbour_bound": bound, "offsets": offs.tolist()}
                     )  # fmt: skip
-        n = len(acts)
-        keys = jp.concatenate([rollout.rollout_keys(s, n) for s in seeds])
-        a = jp.tile(jp.asarray(np.stack(acts), jp.float32), (len(seeds), 1))
-        cmds = jp.tile(jp.array([[v, 0.0, 0.0]], jp.float32), (n * len(seeds), 1))
-        tr = jax.tree.map(np.asarray, fixed(keys, cmds, a))
-        half = tr["reward"].shape[0] // 2
-        ret = (tr["reward"][half:].sum(0) / (decisions - decisions // 2)).reshape(len(seeds), n)
-        speed = tr["speed"][half:].mean(0).reshape(len(seeds), n).mean(0)
-        fell = tr["done"].max(0).reshape(len(seeds), n).max(0) > 0
+        cmd = jp.array([[v, 0.0, 0.0]], jp.float32)
+        ret, speed, fell = gait_path.held_returns(fixed, cmd, np.stack(acts), seeds, decisions)
         for i, row in enumerate(rows):
             row.update(
                 return_per_decision=float(ret[:, i].mean()), return_sd=float(ret[:, i].std()),

@@ -91,6 +91,30 @@ def _policy_action(actions: np.ndarray, periodic: tuple[int, ...]) -> np.ndarray
     return a
 
 
+def held_returns(
+    fixed: Any, command: Any, actions: np.ndarray, seeds: list[int], decisions: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each of ``actions`` [n, 7] held for a whole rollout of ``fixed`` (a
+    ``rollout.make_rollout(env, None, decisions)``) at ``command`` [1, 3], once per seed.
+
+    Returns the return per decision over the rollout's second half [len(seeds), n], the
+    mean speed there [n] (over seeds) and whether any seed fell [n]."""
+    import jax
+    import jax.numpy as jp
+
+    from vkhex.sim import rollout
+
+    n = len(actions)
+    keys = jp.concatenate([rollout.rollout_keys(s, n) for s in seeds])
+    acts = jp.tile(jp.asarray(actions, jp.float32), (len(seeds), 1))
+    tr = jax.tree.map(np.asarray, fixed(keys, jp.tile(command, (n * len(seeds), 1)), acts))
+    half = tr["reward"].shape[0] // 2
+    per_decision = tr["reward"][half:].sum(0) / (decisions - decisions // 2)
+    speed = tr["speed"][half:].mean(0).reshape(len(seeds), n).mean(0)
+    fell = tr["done"].max(0).reshape(len(seeds), n).max(0) > 0
+    return per_decision.reshape(len(seeds), n), speed, fell
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     import jax
     import jax.numpy as jp
@@ -134,15 +158,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 a, b, ts, mode, speed=v, duty_min=gp.duty_min, duty_max=gp.duty_max,
                 cycle_time=gp.cycle_time, step_length_max=gp.step_length_max, periodic=periodic,
             )  # fmt: skip
-            n = len(ts)
-            keys = jp.concatenate([rollout.rollout_keys(s, n) for s in out["seeds"]])
-            acts_b = jp.tile(jp.asarray(A, jp.float32), (args.seeds, 1))
-            tr = jax.tree.map(np.asarray, fixed(keys, jp.tile(cmd, (n * args.seeds, 1)), acts_b))
-            half = tr["reward"].shape[0] // 2
-            per_decision = tr["reward"][half:].sum(0) / (decisions - decisions // 2)
-            ret = per_decision.reshape(args.seeds, n)
-            speed = tr["speed"][half:].mean(0).reshape(args.seeds, n).mean(0)
-            fell = tr["done"].max(0).reshape(args.seeds, n).max(0) > 0
+            ret, speed, fell = held_returns(fixed, cmd, A, out["seeds"], decisions)
             entry[mode] = [
                 {
                     "t": float(t),

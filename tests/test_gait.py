@@ -285,8 +285,14 @@ def test_duty_fraction_over_one_cycle(gp, run_constant, seed):
 
 
 def _cycle_masks(name: str, gp: gait.GaitParams) -> np.ndarray:
-    """[GRID, 6] swing masks at reference clocks (k + 1/2) / GRID, away from every boundary."""
-    state = gait.init_state(gait.rhythmic_command(name, 0.1, jp.array([1.0, 0.0])), gp)
+    """[GRID, 6] swing masks of a rhythmic gait (``_command_masks``)."""
+    return _command_masks(gait.rhythmic_command(name, 0.1, jp.array([1.0, 0.0])), gp)
+
+
+def _command_masks(cmd: gait.GaitCommand, gp: gait.GaitParams) -> np.ndarray:
+    """[GRID, 6] swing masks of a constant command at reference clocks (k + 1/2) / GRID,
+    away from every boundary."""
+    state = gait.init_state(cmd, gp)
     ref = (jp.arange(GRID) + 0.5) / GRID
 
     def at(c1):
@@ -592,16 +598,12 @@ def test_periodic_entries_are_the_entries_whose_ends_meet(basis, residual, prior
 
 
 def _swing_masks_of(offsets: np.ndarray, duty: float, gp: gait.GaitParams) -> np.ndarray:
-    """[GRID, 6] the planner's swing masks over one cycle of a constant command (as
-    _cycle_masks, for any offsets and duty)."""
+    """[GRID, 6] swing masks of any offsets and duty (``_command_masks``)."""
     cmd = gait.GaitCommand(
         duty=jp.float32(duty), offsets=jp.asarray(offsets, jp.float32),
         step_length=jp.float32(0.05), heading=jp.array([1.0, 0.0]),
     )  # fmt: skip
-    state = gait.init_state(cmd, gp)
-    ref = (jp.arange(GRID) + 0.5) / GRID
-    at = lambda c1: gait.in_swing(state.replace(clock=gait.wrap01(c1 + state.offsets)))  # noqa: E731
-    return np.asarray(jax.vmap(at)(ref))
+    return _command_masks(cmd, gp)
 
 
 def _neighbours_overlap(masks: np.ndarray) -> bool:

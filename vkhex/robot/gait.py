@@ -568,16 +568,18 @@ def neighbour_bound(offsets: Array) -> Array:
     ``vkhex.layout.NEIGHBOUR_PAIRS``. offsets: [NUM_LEGS - 1] of legs 2..6, cycles."""
     xp = namespace(offsets)
     full = _full_offsets_of(xp.asarray(offsets), xp)
-    i, j = (np.asarray(ix) for ix in zip(*layout.NEIGHBOUR_PAIRS, strict=True))
-    d = _wrap01(full[i] - full[j], xp)
+    d = _wrap01(full[_NEIGHBOUR_I] - full[_NEIGHBOUR_J], xp)
     return xp.min(xp.minimum(d, 1.0 - d))
 
 
-def _duty_high(offsets: Array, params: GaitParams, xp: ModuleType) -> Array:
+_NEIGHBOUR_I, _NEIGHBOUR_J = np.asarray(layout.NEIGHBOUR_PAIRS).T
+
+
+def _duty_high(offsets: Array, params: GaitParams, xp: ModuleType) -> Array | float:
     """[] the duty at a = +1: duty_max, or with ``duty_basis`` "neighbour" the neighbour
     bound of the offsets clipped to [duty_min, duty_max]."""
     if params.duty_basis == "range":
-        return xp.asarray(params.duty_max)
+        return params.duty_max
     return clip(neighbour_bound(offsets), params.duty_min, params.duty_max, xp)
 
 
