@@ -35,15 +35,25 @@ if _choice is None:
     os.environ["VKHEX_TEST_COMPILE_CACHE"] = _choice
 os.environ["VKHEX_COMPILE_CACHE"] = _choice
 
-# The suite is mostly XLA compiling small batches that then run for a few steps: LLVM at
-# optimisation level 0 compiles about 2x faster and runs slower, a net gain here (2-core
-# CPU, 2026-12-22: test_env + test_decisions + test_rollout_cli + test_paper_eval 196 s
-# against 247 s, the same 69 passes; a tiny td3 training run 137 s against 159 s). The
-# programs are the same, less optimised. Workers and trainer subprocesses inherit it; a
-# user's own --xla_backend_optimization_level wins.
-FAST_COMPILE = "--xla_backend_optimization_level=0"
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}".strip()
+# The suite is mostly XLA compiling small batches that then run for a few steps, so it
+# trades run speed for compile speed (2-core CPU, 2026-12-22, the same programs, less
+# optimised):
+# - LLVM at optimisation level 0: about 2x faster compiles (test_env + test_decisions +
+#   test_rollout_cli + test_paper_eval 196 s against 247 s, the same 69 passes; a tiny td3
+#   training run 137 s against 159 s);
+# - XLA:CPU's older loop emitters instead of its fusion emitters, and LLVM's expensive passes
+#   off: XLA's share of the tiny td3 run's three compiles 17.0 s against 30.6 s, the run
+#   44.9 s against 60.8 s (sixth session; fusion emitters off alone 46.8 and 48.5 s, the
+#   baseline 59.8-72.1 s over three runs).
+# Workers and trainer subprocesses inherit them; a flag the user sets wins.
+FAST_COMPILE = (
+    "--xla_backend_optimization_level=0",
+    "--xla_cpu_use_fusion_emitters=false",
+    "--xla_llvm_disable_expensive_passes=true",
+)
+for _flag in FAST_COMPILE:
+    if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}".strip()
 
 if "vkhex" in sys.modules:  # imported before this file (a plugin): point JAX there now
     from vkhex import compile_cache
