@@ -154,3 +154,30 @@ def test_coordination_path_runs_the_short_way_round_each_circle():
     np.testing.assert_allclose(path[2, :3], [0.0, 0.3, 0.5], atol=1e-12)  # 0.9 -> 0.1 via 1
     steps = np.mod(np.diff(path, axis=0) + 0.5, 1.0) - 0.5
     assert np.all(np.abs(steps) <= 0.5 / 4 + 1e-12)  # never more than half a circle in all
+
+
+def test_spacing_pushes_neighbours_apart_and_reports_where_it_stalls():
+    """eval.spacing_path.space_offsets: offsets already spaced stay as they are; two triples
+    0.35 cycle apart (an H100 SAC gait) reach each asked duty up to the tripod's 1/2, where
+    they become the tripod; from random starts it sometimes stalls, and says so (its
+    returned bound)."""
+    from eval import spacing_path
+
+    tripod = np.asarray(gait.RHYTHMIC_GAITS["tripod"][1], np.float64)
+    same, bound = spacing_path.space_offsets(tripod, 0.5)
+    np.testing.assert_allclose(same, tripod, atol=1e-12)
+    assert bound == pytest.approx(0.5)
+    triples = np.array([0.31, 0.98, 0.34, 0.90, 0.29])  # RM RR LR LM LF; RF = 0
+    for duty in (0.2, 0.3, 0.4, 0.45, 0.5):
+        spaced, bound = spacing_path.space_offsets(triples, duty)
+        assert bound >= duty - 1e-9 and bound == pytest.approx(float(gait.neighbour_bound(spaced)))
+        assert np.all((spaced >= 0.0) & (spaced < 1.0))
+    full = np.concatenate([[0.0], spaced])
+    assert np.allclose(np.mod(full - full[0] + 0.25, 1.0) - 0.25, [0, 0.5, 0, 0.5, 0, 0.5])
+    # From random starts it may stall below the duty (pushes round a cycle of neighbours
+    # that winds round the circle); the bound it returns is then the one it reached.
+    rng = np.random.default_rng(5)
+    bounds = [spacing_path.space_offsets(rng.uniform(0, 1, 5), 0.3) for _ in range(40)]
+    assert all(b == pytest.approx(float(gait.neighbour_bound(o))) for o, b in bounds)
+    reached = [b >= 0.3 - 1e-9 for _, b in bounds]
+    assert any(reached) and not all(reached)

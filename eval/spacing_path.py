@@ -1,0 +1,160 @@
+"""Held returns along the duty when the offsets are spaced for it: a landscape probe.
+
+    python -m eval.spacing_path RUN_DIR --starts TRACK_JSON [--random 2] [--speeds 0.1 0.3 0.5]
+        [--duties 0.15 0.2 ... 0.5] [--seeds 2] [--seconds 8] [--json PATH]
+
+Why (issue 12): from the gaits learners reach (two triples, short swings), raising the duty
+alone is flat or downhill at every speed, also with ``gait.duty_basis = "neighbour"``
+(``eval.gait_path --modes duty_only``), because the triples' separation, worth nothing at
+short swings, stays where it is. This probes an action design before building it: at each
+duty P the start's offsets are first pushed apart (``space_offsets``) until no two
+neighbouring legs (``vkhex.layout.NEIGHBOUR_PAIRS``) are closer than P on the phase circle,
+the standard no-two-neighbours-swing-together rule, so that raising P itself moves the
+offsets. Each (start, P) is held for a whole rollout (nominal model, +x command), the step
+length set so that the planner's speed is the command (clipped to ``step_length_max``), and
+scored as ``eval.gait_path`` does: the return per decision over the rollout's second half.
+
+Starts: the policy's phase offsets in an ``eval.track`` JSON's rows (``--starts``, rows at
+the probed speeds) and ``--random`` uniform offset sets. The spacing is a fixed-point
+iteration of pairwise pushes, not a projection, and it may stall below P where the start's
+offsets wind round the circle along a cycle of neighbours (a winding 4-cycle allows at most
+1/4): from 200 uniform random starts it reached 0.2 and 0.5 from all, 0.3 from 55 %, 0.4
+from 82 %. The JSON says which P each start reached (``bound``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+from typing import Any
+
+import numpy as np
+
+from vkhex import layout
+from vkhex.constants import NUM_LEGS
+
+_PAIRS = np.asarray(layout.NEIGHBOUR_PAIRS)
+
+
+def space_offsets(offsets: np.ndarray, duty: float, sweeps: int = 200) -> tuple[np.ndarray, float]:
+    """Offsets of legs 2..6 [5] pushed apart until every neighbouring pair is at least
+    ``duty`` apart on the circle (each violating pair moves apart symmetrically by its
+    shortfall, pairs in turn, up to ``sweeps`` sweeps). Returns the offsets (relative to
+    leg 1 again, in [0, 1)) and their neighbour bound (below ``duty`` where it stalled)."""
+    from vkhex.robot import gait
+
+    phi = np.concatenate([[0.0], np.asarray(offsets, np.float64)])
+    for _ in range(sweeps):
+        moved = 0.0
+        for i, j in _PAIRS:
+            d = (phi[j] - phi[i] + 0.5) % 1.0 - 0.5
+            gap = duty - abs(d)
+            if gap > 1e-12:
+                push = 0.5 * gap * (1.0 if d >= 0 else -1.0)
+                phi[j] += push
+                phi[i] -= push
+                moved += gap
+        if moved < 1e-12:
+            break
+    out = (phi[1:] - phi[0]) % 1.0
+    return out, float(gait.neighbour_bound(out))
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    import jax.numpy as jp
+    import ml_collections
+
+    from eval.gait_path import held_returns
+    from vkhex.learn import experiment
+    from vkhex.robot import gait
+    from vkhex.sim import rollout
+    from vkhex.sim.env import VkHexEnv
+
+    record = experiment.read_config(args.run_dir)
+    cfg = rollout.eval_config(randomize=False, base=ml_collections.ConfigDict(record["env"]))
+    cfg.gait.duty_basis = "range"  # the probe sets the duty itself
+    env = VkHexEnv(cfg)
+    gp = gait.GaitParams.from_config(cfg.gait)
+    starts: dict[str, list[float]] = {}
+    if args.starts:
+        for row in json.loads(pathlib.Path(args.starts).read_text())["rows"]:
+            if row["cmd"] in args.speeds:
+                starts[f"policy@{row['cmd']}"] = row["phase_offsets"]
+    rng = np.random.default_rng(args.seed)
+    for k in range(args.random):
+        starts[f"random{k}"] = rng.uniform(0.0, 1.0, NUM_LEGS - 1).tolist()
+    decisions = rollout.num_decisions(env, args.seconds)
+    fixed = rollout.make_rollout(env, None, decisions)
+    seeds = list(range(args.seed, args.seed + args.seeds))
+    out: dict[str, Any] = {
+        "run_dir": str(args.run_dir),
+        "duties": args.duties,
+        "starts": starts,
+        "seconds": decisions * env.dt,
+        "seeds": seeds,
+        "speeds": {},
+    }
+    for v in args.speeds:
+        acts, meta = [], []
+        for name, off in starts.items():
+            for duty in args.duties:
+                spaced, bound = space_offsets(np.asarray(off), duty)
+                step = min(float(gait.feedforward_step(v, duty, gp)), gp.step_length_max)
+                cmd = gait.GaitCommand(
+                    duty=np.float64(duty), offsets=spaced, step_length=np.float64(step),
+                    heading=np.array([1.0, 0.0]),
+                )  # fmt: skip
+                acts.append(np.asarray(gait.command_to_action(cmd, gp, v)))
+                meta.append((name, duty, bound, spaced.tolist()))
+        ret, speed, fell = held_returns(
+            fixed, jp.array([[v, 0.0, 0.0]], jp.float32), np.stack(acts), seeds, decisions
+        )
+        out["speeds"][str(v)] = [
+            {
+                "start": name,
+                "duty": duty,
+                "bound": bound,
+                "offsets": spaced,
+                "return_per_decision": float(ret[:, i].mean()),
+                "return_sd": float(ret[:, i].std()),
+                "speed": float(speed[i]),
+                "fell": bool(fell[i]),
+            }
+            for i, (name, duty, bound, spaced) in enumerate(meta)
+        ]
+    return out
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    p = argparse.ArgumentParser(prog="python -m eval.spacing_path", description=__doc__)
+    p.add_argument("run_dir", help="run whose env config is probed")
+    p.add_argument("--starts", help="eval.track JSON whose rows' phase offsets start paths")
+    p.add_argument("--random", type=int, default=2, help="uniform random starts")
+    p.add_argument("--speeds", type=float, nargs="+", default=[0.1, 0.3, 0.5])
+    p.add_argument(
+        "--duties", type=float, nargs="+", default=[0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5]
+    )
+    p.add_argument("--seeds", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seconds", type=float, default=8.0)
+    p.add_argument("--json")
+    args = p.parse_args(argv)
+    out = run(args)
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps(out, indent=1))
+    for v, rows in out["speeds"].items():
+        for name in out["starts"]:
+            cells = " ".join(
+                f"{r['return_per_decision']:.2f}{'F' if r['fell'] else ''}"
+                for r in rows
+                if r["start"] == name
+            )
+            print(
+                f"{float(v):.2f} m/s {name:12s} duty {args.duties[0]}..{args.duties[-1]}: {cells}"
+            )
+    return out
+
+
+if __name__ == "__main__":
+    main()
