@@ -3,7 +3,7 @@
     python -m eval.spacing_path RUN_DIR --starts TRACK_JSON [--random 2] [--speeds 0.1 0.3 0.5]
         [--duties 0.15 0.2 ... 0.5] [--seeds 2] [--seconds 8] [--json PATH]
 
-Why (issue 12): from the gaits learners reach (two triples, short swings), raising the duty
+Why: from the gaits learners reach (two triples, short swings), raising the duty
 alone is flat or downhill at every speed, also with ``gait.duty_basis = "neighbour"``
 (``eval.gait_path --modes duty_only``), because the triples' separation, worth nothing at
 short swings, stays where it is. This probes an action design before building it: at each
