@@ -64,6 +64,30 @@ def test_import_sets_jax_env_without_importing_jax(tmp_path):
     assert run.stdout.split() == ["None", "False"]
 
 
+def test_import_picks_the_cpu_loop_emitters_unless_the_user_chose(tmp_path):
+    """``import vkhex`` adds XLA:CPU's loop-emitter flag to XLA_FLAGS (faster compiles,
+    benchmarks/README.md "Compile flags"), keeping the user's flags, and leaves a user's own
+    setting of that flag alone."""
+    import vkhex
+
+    code = "import os, vkhex\nprint(os.environ.get('XLA_FLAGS'))"
+    env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "PYTHONPATH": str(ROOT)}
+    got = {}
+    for name, flags in {
+        "none": None,
+        "other": "--xla_dump_to=/d",
+        "own": "--xla_cpu_use_fusion_emitters=true",
+    }.items():
+        e = env if flags is None else {**env, "XLA_FLAGS": flags}
+        run = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=e
+        )
+        got[name] = run.stdout.strip()
+    assert got["none"] == vkhex.CPU_COMPILE_FLAG == "--xla_cpu_use_fusion_emitters=false"
+    assert got["other"] == f"--xla_dump_to=/d {vkhex.CPU_COMPILE_FLAG}"
+    assert got["own"] == "--xla_cpu_use_fusion_emitters=true"
+
+
 def _heavy(x):
     import jax.numpy as jp
 

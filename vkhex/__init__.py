@@ -29,6 +29,16 @@ IMPORTED_AT = time.time()
 # creates its CPU client; a user's own setting wins.
 os.environ.setdefault("PJRT_NPROC", str(max(16, os.cpu_count() or 1)))
 
+# XLA:CPU compiles vkhex's programs faster with its older loop emitters than with the
+# fusion emitters jaxlib 0.10 uses by default, and they run as fast (2-core CPU, sixth
+# 2026-12-22 session, `python -m train.sac`, cpu preset, cold cache: its three compiles
+# 63.0 and 73.7 s in two runs against 85.4 s, the same decisions/s; benchmarks/README.md,
+# "Compile flags"). An XLA:CPU flag only: GPU programs are not affected. Takes effect only
+# if set before JAX creates its CPU client; a user's own setting of the flag wins.
+CPU_COMPILE_FLAG = "--xla_cpu_use_fusion_emitters=false"
+if CPU_COMPILE_FLAG.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {CPU_COMPILE_FLAG}".strip()
+
 # MJX prints "Failed to import warp" on import without the optional Warp backend.
 quiet.install()
 
