@@ -25,11 +25,11 @@ whether it fell.
 from __future__ import annotations
 
 import argparse
-import json
-import pathlib
 from typing import Any
 
 import numpy as np
+
+from eval import gait_path
 
 DUTIES = ("duty_min", "neighbour")
 
@@ -69,7 +69,6 @@ def _policy_offsets(run_dir: str, speeds: list[float], seconds: float, seed: int
 def run(args: argparse.Namespace) -> dict[str, Any]:
     import jax.numpy as jp
 
-    from eval import gait_path
     from vkhex import layout
     from vkhex.robot import gait
     from vkhex.sim import rollout
@@ -134,14 +133,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--speeds", type=float, nargs="+", default=[0.1, 0.3, 0.5])
     p.add_argument("--starts", type=int, default=3, help="random offset patterns")
     p.add_argument("--points", type=int, default=6)
-    p.add_argument("--seeds", type=int, default=2)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--seconds", type=float, default=8.0)
-    p.add_argument("--json")
+    gait_path.add_held_options(p)
     args = p.parse_args(argv)
-    out = run(args)
-    if args.json:
-        pathlib.Path(args.json).write_text(json.dumps(out, indent=1))
+    out = gait_path.run_and_write(run, args)
     for v, rows in out["speeds"].items():
         for start in dict.fromkeys(r["start"] for r in rows):
             for which in DUTIES:

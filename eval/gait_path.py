@@ -174,21 +174,33 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
+def add_held_options(p: argparse.ArgumentParser) -> None:
+    """The held-rollout options of the landscape probes (this module, coordination_path,
+    spacing_path): seeds, first seed, rollout seconds, JSON path."""
+    p.add_argument("--seeds", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seconds", type=float, default=8.0)
+    p.add_argument("--json")
+
+
+def run_and_write(run: Any, args: argparse.Namespace) -> dict[str, Any]:
+    """``run(args)``, written to ``args.json`` when given."""
+    out = run(args)
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps(out, indent=1))
+    return out
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(prog="python -m eval.gait_path", description=__doc__)
     p.add_argument("run_dir")
     p.add_argument("--gait", default="tripod", help="rhythmic gait at the path's end")
     p.add_argument("--speeds", type=float, nargs="+", default=[0.3, 0.5, 0.6])
     p.add_argument("--points", type=int, default=11)
-    p.add_argument("--seeds", type=int, default=2)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--seconds", type=float, default=8.0)
     p.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
-    p.add_argument("--json")
+    add_held_options(p)
     args = p.parse_args(argv)
-    out = run(args)
-    if args.json:
-        pathlib.Path(args.json).write_text(json.dumps(out, indent=1))
+    out = run_and_write(run, args)
     for v, entry in out["speeds"].items():
         for mode in args.modes:
             cells = " ".join(

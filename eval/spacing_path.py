@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from eval import gait_path
 from vkhex import layout
 from vkhex.constants import NUM_LEGS
 
@@ -65,7 +66,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     import jax.numpy as jp
     import ml_collections
 
-    from eval.gait_path import held_returns
     from vkhex.learn import experiment
     from vkhex.robot import gait
     from vkhex.sim import rollout
@@ -107,7 +107,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 )  # fmt: skip
                 acts.append(np.asarray(gait.command_to_action(cmd, gp, v)))
                 meta.append((name, duty, bound, spaced.tolist()))
-        ret, speed, fell = held_returns(
+        ret, speed, fell = gait_path.held_returns(
             fixed, jp.array([[v, 0.0, 0.0]], jp.float32), np.stack(acts), seeds, decisions
         )
         out["speeds"][str(v)] = [
@@ -135,14 +135,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument(
         "--duties", type=float, nargs="+", default=[0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5]
     )
-    p.add_argument("--seeds", type=int, default=2)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--seconds", type=float, default=8.0)
-    p.add_argument("--json")
+    gait_path.add_held_options(p)
     args = p.parse_args(argv)
-    out = run(args)
-    if args.json:
-        pathlib.Path(args.json).write_text(json.dumps(out, indent=1))
+    out = gait_path.run_and_write(run, args)
     for v, rows in out["speeds"].items():
         for name in out["starts"]:
             cells = " ".join(
