@@ -14,7 +14,7 @@ if [ ! -f "$V/.ok" ]; then
   rm -rf "$V"
   "$PY" -m venv --system-site-packages "$V" >&2
   "$V/bin/pip" install -q --no-deps playground==0.2.0 lxml tqdm >&2
-  SP=$("$V/bin/python" -c "import mujoco_playground, os; print(os.path.dirname(mujoco_playground.__file__))")
+  SP=$("$V/bin/python" -c "import mujoco_playground, os; print(os.path.dirname(mujoco_playground.__file__))" | tail -n 1)  # MJX prints a warp notice on stdout
   sed -i '/<mesh /d; /mesh="/d' "$SP"/_src/locomotion/go1/xmls/*.xml
   mkdir -p "$SP"/external_deps/mujoco_menagerie/unitree_go1/assets
   touch "$V/.ok"
