@@ -91,21 +91,40 @@ def _policy_action(actions: np.ndarray, periodic: tuple[int, ...]) -> np.ndarray
     return a
 
 
+def held_keys(seeds: list[int], n: int, paired: bool) -> Any:
+    """[len(seeds) * n, 2] rollout keys of ``held_returns``, seed-major: each seed's ``n``
+    keys of ``rollout.rollout_keys``, or with ``paired`` its first key n times."""
+    import jax.numpy as jp
+
+    from vkhex.sim import rollout
+
+    if paired:
+        return jp.concatenate([jp.tile(rollout.rollout_keys(s, 1), (n, 1)) for s in seeds])
+    return jp.concatenate([rollout.rollout_keys(s, n) for s in seeds])
+
+
 def held_returns(
-    fixed: Any, command: Any, actions: np.ndarray, seeds: list[int], decisions: int
+    fixed: Any,
+    command: Any,
+    actions: np.ndarray,
+    seeds: list[int],
+    decisions: int,
+    paired: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each of ``actions`` [n, 7] held for a whole rollout of ``fixed`` (a
     ``rollout.make_rollout(env, None, decisions)``) at ``command`` [1, 3], once per seed.
+    ``paired``: every action of a seed gets the seed's one rollout key (with a randomized
+    ``fixed``, the same model, noise and pushes), so actions compare within a seed;
+    otherwise each its own.
 
     Returns the return per decision over the rollout's second half [len(seeds), n], the
     mean speed there [n] (over seeds) and whether any seed fell [n]."""
     import jax
     import jax.numpy as jp
 
-    from vkhex.sim import rollout
 
     n = len(actions)
-    keys = jp.concatenate([rollout.rollout_keys(s, n) for s in seeds])
+    keys = held_keys(seeds, n, paired)
     acts = jp.tile(jp.asarray(actions, jp.float32), (len(seeds), 1))
     tr = jax.tree.map(np.asarray, fixed(keys, jp.tile(command, (n * len(seeds), 1)), acts))
     half = tr["reward"].shape[0] // 2

@@ -10,8 +10,10 @@ short swings, stays where it is. This probes an action design before building it
 duty P the start's offsets are first pushed apart (``space_offsets``) until no two
 neighbouring legs (``vkhex.layout.NEIGHBOUR_PAIRS``) are closer than P on the phase circle,
 the standard no-two-neighbours-swing-together rule, so that raising P itself moves the
-offsets. Each (start, P) is held for a whole rollout (nominal model, +x command), the step
-length set so that the planner's speed is the command (clipped to ``step_length_max``), and
+offsets. Each (start, P) is held for a whole rollout (nominal model, or with ``--randomize``
+one Table 3 model, noise and pushes per seed, the same for every (start, P) of the seed; +x
+command), the step length set so that the planner's speed is the command (clipped to
+``step_length_max``), and
 scored as ``eval.gait_path`` does: the return per decision over the rollout's second half.
 
 Starts: the policy's phase offsets in an ``eval.track`` JSON's rows (``--starts``, rows at
@@ -72,7 +74,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     from vkhex.sim.env import VkHexEnv
 
     record = experiment.read_config(args.run_dir)
-    cfg = rollout.eval_config(randomize=False, base=ml_collections.ConfigDict(record["env"]))
+    cfg = rollout.eval_config(
+        randomize=args.randomize, base=ml_collections.ConfigDict(record["env"])
+    )
     cfg.gait.duty_basis = "range"  # the probe sets the duty itself
     env = VkHexEnv(cfg)
     gp = gait.GaitParams.from_config(cfg.gait)
@@ -85,13 +89,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     for k in range(args.random):
         starts[f"random{k}"] = rng.uniform(0.0, 1.0, NUM_LEGS - 1).tolist()
     decisions = rollout.num_decisions(env, args.seconds)
-    fixed = rollout.make_rollout(env, None, decisions)
+    fixed = rollout.make_rollout(env, None, decisions, randomize=args.randomize)
     seeds = list(range(args.seed, args.seed + args.seeds))
     out: dict[str, Any] = {
         "run_dir": str(args.run_dir),
         "duties": args.duties,
         "starts": starts,
         "seconds": decisions * env.dt,
+        "randomize": args.randomize,
         "seeds": seeds,
         "speeds": {},
     }
@@ -108,7 +113,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 acts.append(np.asarray(gait.command_to_action(cmd, gp, v)))
                 meta.append((name, duty, bound, spaced.tolist()))
         ret, speed, fell = gait_path.held_returns(
-            fixed, jp.array([[v, 0.0, 0.0]], jp.float32), np.stack(acts), seeds, decisions
+            fixed,
+            jp.array([[v, 0.0, 0.0]], jp.float32),
+            np.stack(acts),
+            seeds,
+            decisions,
+            paired=args.randomize,
         )
         out["speeds"][str(v)] = [
             {
@@ -135,6 +145,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument(
         "--duties", type=float, nargs="+", default=[0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5]
     )
+    p.add_argument("--randomize", action="store_true", help="Table 3 models, noise, pushes")
     gait_path.add_held_options(p)
     args = p.parse_args(argv)
     out = gait_path.run_and_write(run, args)

@@ -181,3 +181,18 @@ def test_spacing_pushes_neighbours_apart_and_reports_where_it_stalls():
     assert all(b == pytest.approx(float(gait.neighbour_bound(o))) for o, b in bounds)
     reached = [b >= 0.3 - 1e-9 for _, b in bounds]
     assert any(reached) and not all(reached)
+
+
+def test_held_keys_pair_the_actions_of_a_seed_only_when_asked():
+    """eval.gait_path.held_keys: seed-major; unpaired, each seed's rollout_keys; paired, the
+    seed's first key for every action (one randomized model per seed for all of them)."""
+    from eval import gait_path
+    from vkhex.sim import rollout
+
+    free = np.asarray(gait_path.held_keys([3, 4], 5, paired=False))
+    want = np.concatenate([np.asarray(rollout.rollout_keys(s, 5)) for s in (3, 4)])
+    np.testing.assert_array_equal(free, want)
+    paired = np.asarray(gait_path.held_keys([3, 4], 5, paired=True)).reshape(2, 5, -1)
+    for k, s in enumerate((3, 4)):
+        assert (paired[k] == np.asarray(rollout.rollout_keys(s, 1))[0]).all()
+    assert not (paired[0] == paired[1]).all()
