@@ -122,7 +122,6 @@ def held_returns(
     import jax
     import jax.numpy as jp
 
-
     n = len(actions)
     keys = held_keys(seeds, n, paired)
     acts = jp.tile(jp.asarray(actions, jp.float32), (len(seeds), 1))
