@@ -424,9 +424,9 @@ def _variant(gp: gait.GaitParams, variant: str) -> gait.GaitParams:
 )
 def test_matches_numpy_reference(gp, run_actions, variant):
     """One-step comparison along jitted, vmapped random-action rollouts."""
-    if _variant(gp, variant) != gp:
-        gp = _variant(gp, variant)
-        run_actions = _make_run_actions(gp)
+    varied = _variant(gp, variant)
+    if varied != gp:  # another planner: its own jitted rollout
+        gp, run_actions = varied, _make_run_actions(varied)
     actions, headings = _random_actions(np.random.default_rng(3), batch=4, ticks=100)
     states, cmds = run_actions(actions, headings)
     states = jax.tree.map(np.asarray, states)
