@@ -64,6 +64,24 @@ def space_offsets(offsets: np.ndarray, duty: float, sweeps: int = 200) -> tuple[
     return out, float(gait.neighbour_bound(out))
 
 
+def held_entries_offsets(
+    offsets: list[float], start_duty: float, duty: float, gp: Any
+) -> np.ndarray:
+    """``gait.offset_basis = "spaced"``: the offsets [5] that the action's offset entries of
+    ``offsets`` at ``start_duty`` (read through the mapping's inverse, off-arc lags to the
+    arc's nearest end) give at ``duty``, the entries held: the learner's one-entry move."""
+    from vkhex.robot import gait
+
+    heading = np.array([1.0, 0.0])
+    start = gait.GaitCommand(
+        duty=np.float64(start_duty), offsets=np.asarray(offsets, np.float64),
+        step_length=np.float64(0.0), heading=heading,
+    )  # fmt: skip
+    a = np.asarray(gait.command_to_action(start, gp), np.float64)
+    a[0] = 2.0 * (duty - gp.duty_min) / (gp.duty_max - gp.duty_min) - 1.0
+    return np.asarray(gait.action_to_command(a, heading, gp).offsets, np.float64)
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     import jax.numpy as jp
     import ml_collections
@@ -78,13 +96,17 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         randomize=args.randomize, base=ml_collections.ConfigDict(record["env"])
     )
     cfg.gait.duty_basis = "range"  # the probe sets the duty itself
+    if args.mapping == "spaced":
+        cfg.gait.offset_basis = "spaced"
     env = VkHexEnv(cfg)
     gp = gait.GaitParams.from_config(cfg.gait)
     starts: dict[str, list[float]] = {}
+    start_duty: dict[str, float] = {}  # "spaced": the duty at which a start's entries are read
     if args.starts:
         for row in json.loads(pathlib.Path(args.starts).read_text())["rows"]:
             if row["cmd"] in args.speeds:
                 starts[f"policy@{row['cmd']}"] = row["phase_offsets"]
+                start_duty[f"policy@{row['cmd']}"] = row["duty_factor"]
     rng = np.random.default_rng(args.seed)
     for k in range(args.random):
         starts[f"random{k}"] = rng.uniform(0.0, 1.0, NUM_LEGS - 1).tolist()
@@ -97,6 +119,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "starts": starts,
         "seconds": decisions * env.dt,
         "randomize": args.randomize,
+        "mapping": args.mapping,
         "seeds": seeds,
         "speeds": {},
     }
@@ -104,7 +127,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         acts, meta = [], []
         for name, off in starts.items():
             for duty in args.duties:
-                spaced, bound = space_offsets(np.asarray(off), duty)
+                if args.mapping == "push":
+                    spaced, bound = space_offsets(np.asarray(off), duty)
+                else:
+                    spaced = held_entries_offsets(off, start_duty.get(name, gp.duty_min), duty, gp)
+                    bound = float(gait.neighbour_bound(spaced))
                 step = min(float(gait.feedforward_step(v, duty, gp)), gp.step_length_max)
                 cmd = gait.GaitCommand(
                     duty=np.float64(duty), offsets=spaced, step_length=np.float64(step),
@@ -146,6 +173,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "--duties", type=float, nargs="+", default=[0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5]
     )
     p.add_argument("--randomize", action="store_true", help="Table 3 models, noise, pushes")
+    p.add_argument(
+        "--mapping",
+        choices=("push", "spaced"),
+        default="push",
+        help="push: offsets pushed apart per duty (the probe); spaced: the env's "
+        "gait.offset_basis 'spaced' with the start's offset entries held",
+    )
     gait_path.add_held_options(p)
     args = p.parse_args(argv)
     out = gait_path.run_and_write(run, args)

@@ -48,8 +48,9 @@ ROBOT_PATH = [p for p in ROBOT_PATH if p.name != "mjcf.py"]
 def _variant_config(variant: str):
     cfg = vkenv.default_config()
     cfg.initial_gait = "tripod"  # both runs start from the same rhythmic standing start
-    if variant == "pd":
+    if variant == "pd":  # with the spaced offset basis (an option), to share its compile
         cfg.controller = "pd"
+        cfg.gait.offset_basis = "spaced"
     elif variant == "live_mean":  # with the other planner options, in one variant
         cfg.gait.live_support_speed = True
         cfg.gait.latch = "mean"

@@ -566,9 +566,75 @@ def test_wave_offset_basis_puts_the_rhythmic_gaits_on_two_lags():
             gait.GaitParams.from_config(c)
 
 
+def test_spaced_offset_basis_keeps_every_neighbour_pair_apart_by_the_duty():
+    """gait.offset_basis = "spaced": for every action, no two neighbouring legs (the seven
+    pairs, named here, not read from vkhex.layout) are closer than min(P, 1/2) on the
+    phase circle, P the action's own duty; NumPy float64 and vmapped JAX float32 agree;
+    command -> action -> command is the identity on the rhythmic gaits (which sit at the
+    ends of their arcs, both sides of the cut) and on random actions below P = 1/2; at
+    P = 1/2 every action is the tripod; the zero action is none of the rhythmic gaits."""
+    cfg = gait.default_config()
+    cfg.offset_basis = "spaced"
+    gp = gait.GaitParams.from_config(cfg)
+    heading = np.array([1.0, 0.0])
+    legs = ["RF", "RM", "RR", "LR", "LM", "LF"]  # constants.LEGS order
+    pairs = [("RF", "RM"), ("RM", "RR"), ("LF", "LM"), ("LM", "LR"),
+             ("RF", "LF"), ("RM", "LM"), ("RR", "LR")]  # fmt: skip
+    ii, jj = (np.array([legs.index(p[k]) for p in pairs]) for k in (0, 1))
+
+    def closest(offsets: np.ndarray) -> np.ndarray:  # [N, 5] -> [N]
+        full = np.concatenate([np.zeros((len(offsets), 1)), offsets], axis=1)
+        d = (full[:, ii] - full[:, jj]) % 1.0
+        return np.minimum(d, 1.0 - d).min(axis=1)
+
+    rng = np.random.default_rng(3)
+    actions = rng.uniform(-1.0, 1.0, (512, gait.ACTION_SIZE))
+    actions[:64, 1:6] = rng.choice([-1.0, 1.0, 5.0 / 6.0, 0.0], (64, 5))  # ends, the cut
+    ref = [gait.action_to_command(a, heading, gp) for a in actions]
+    offsets = np.stack([np.asarray(c.offsets) for c in ref])
+    duty = np.array([float(c.duty) for c in ref])
+    assert np.all(closest(offsets) >= np.minimum(duty, 0.5) - 1e-9)
+    to_cmd = jax.vmap(gait.action_to_command, in_axes=(0, None, None))
+    cmds = to_cmd(jp.asarray(actions, jp.float32), jp.asarray(heading, jp.float32), gp)
+    d32 = (np.asarray(cmds.offsets, np.float64) - offsets + 0.5) % 1.0 - 0.5
+    assert np.max(np.abs(d32)) < 1e-5
+    assert np.all(closest(np.asarray(cmds.offsets, np.float64)) >= np.minimum(duty, 0.5) - 1e-5)
+    # The mapping's inverse: commands of random actions below P = 1/2 come back.
+    below = duty < 0.5 - 1e-3
+    for c in [r for r, b in zip(ref, below) if b][:64]:
+        again = gait.action_to_command(gait.command_to_action(c, gp), heading, gp)
+        d = (np.asarray(again.offsets) - np.asarray(c.offsets) + 0.5) % 1.0 - 0.5
+        assert np.max(np.abs(d)) < 1e-6 and abs(float(again.duty) - float(c.duty)) < 1e-12
+    for name, (p_swing, want) in gait.RHYTHMIC_GAITS.items():
+        a = gait.command_to_action(gait.rhythmic_command(name, 0.1, heading), gp)
+        back = gait.action_to_command(a, heading, gp)
+        d = (np.asarray(back.offsets) - np.asarray(want) + 0.5) % 1.0 - 0.5
+        assert np.max(np.abs(d)) < 1e-4, name
+        assert float(back.duty) == pytest.approx(p_swing)
+    top = actions.copy()
+    top[:, 0] = 2.0 * (0.5 - gp.duty_min) / (gp.duty_max - gp.duty_min) - 1.0  # P = 1/2
+    tripod = np.asarray(gait.RHYTHMIC_GAITS["tripod"][1])
+    for a in top[:32]:
+        got = np.asarray(gait.action_to_command(a, heading, gp).offsets)
+        assert np.max(np.abs((got - tripod + 0.5) % 1.0 - 0.5)) < 1e-9
+    for duty_entry in (-1.0, 0.0):
+        zero = np.zeros(gait.ACTION_SIZE)
+        zero[0] = duty_entry
+        got = np.asarray(gait.action_to_command(zero, heading, gp).offsets)
+        for _, want in gait.RHYTHMIC_GAITS.values():
+            assert np.max(np.abs((got - np.asarray(want) + 0.5) % 1.0 - 0.5)) > 0.02
+    for bad in ({"offset_basis": "spaced", "duty_basis": "neighbour"},
+                {"offset_basis": "spaced", "offset_prior": "tripod"}):  # fmt: skip
+        c = gait.default_config()
+        c.update(bad)
+        with pytest.raises(ValueError):
+            gait.GaitParams.from_config(c)
+
+
 @pytest.mark.parametrize(
     "basis, residual, prior",
-    [("legs", 0.5, None), ("legs", 0.5, "tripod"), ("waves", 0.5, None), ("waves", 0.1, None)],
+    [("legs", 0.5, None), ("legs", 0.5, "tripod"), ("waves", 0.5, None), ("waves", 0.1, None),
+     ("spaced", 0.5, None)],  # fmt: skip
 )
 def test_periodic_entries_are_the_entries_whose_ends_meet(basis, residual, prior):
     """gait.periodic_entries lists exactly the action entries where a = -1 and a = +1 give

@@ -122,6 +122,25 @@ def default_config() -> ml_collections.ConfigDict:
     # decision below the tripod's return at 0.3-0.5 m/s. Measured in these coordinates,
     # the same search did no better (with residuals of 0.5 or 0.1 cycle), within its
     # selection noise; not yet trained with RL, so not the default.
+    #
+    # "spaced" (issue 12, off by default): the "waves" coordinates with both lags kept on
+    # the arc where neighbouring legs never swing together at the action's own duty P.
+    # Each lag entry is a circle (as in "waves", zero action at offset_seam + 1/2) cut at
+    # lag 0, where neighbours lift off together, and pressed linearly onto the arc
+    # [P, 1 - P] (P taken at most 1/2): lag = P + (1 - 2 P) raw, raw in [0, 1). The three
+    # residuals are scaled to half the lags' slack to the arc's ends (and at most
+    # offset_residual), so every one of the 7 neighbour pairs stays at least P apart:
+    # neighbour_bound(offsets) >= min(P, 1/2) for every action (tests/test_gait.py). Not a
+    # target gait: at a short swing nearly every wave is allowed, at P = 1/2 only the
+    # tripod is (the one offset pattern with all neighbours half a cycle apart), and the
+    # zero action is no rhythmic gait at any duty (at the duty entry's centre, P = 0.35,
+    # the arc is only [0.35, 0.65], so it lies 0.025 cycle from the tripod's lags there).
+    # Why: measured (eval.spacing_path, fixed gaits, nominal and randomized), with the
+    # offsets spaced by the duty the duty entry alone points the paper's way (low duty best
+    # at 0.1 m/s, rising to the tripod from 0.3 m/s), where at the learners' unspaced
+    # offsets every one-entry move was flat or downhill (eval.gait_path, coordination_path).
+    # Unlike that probe's pushes (a fixed-point iteration that stalls where offsets wind
+    # round a 4-cycle of neighbours), this mapping meets the bound by construction.
     cfg.offset_basis = "legs"
     cfg.offset_residual = 0.5
     # Option, off by default: support feet move back at the CURRENT command's rate
@@ -260,8 +279,10 @@ class GaitParams:
             raise ValueError(
                 f"offset_basis must be one of {OFFSET_BASES}, got {params.offset_basis!r}"
             )
-        if params.offset_basis == "waves" and params.offset_prior is not None:
+        if params.offset_basis != "legs" and params.offset_prior is not None:
             raise ValueError("offset_prior applies to the 'legs' offset basis only")
+        if params.offset_basis == "spaced" and params.duty_basis != "range":
+            raise ValueError("offset_basis 'spaced' keeps neighbours apart itself: duty_basis 'range'")
         if not 0.0 <= params.offset_residual <= 0.5:
             raise ValueError(
                 f"offset_residual must be in [0, 0.5] cycles, got {params.offset_residual}"
@@ -558,7 +579,7 @@ def feedforward_step(speed: Array | float, duty: Array | float, params: GaitPara
     return speed * (1.0 - duty) * params.cycle_time
 
 
-OFFSET_BASES = ("legs", "waves")
+OFFSET_BASES = ("legs", "waves", "spaced")
 DUTY_BASES = ("range", "neighbour")
 
 
@@ -590,9 +611,11 @@ def periodic_entries(params: GaitParams) -> tuple[int, ...]:
     ``offset_residual`` = 1/2 (a residual of +-1/2 cycle is one offset). A policy may then
     produce those entries without bounds (vkhex.learn.agents.networks' periodic squash)."""
     lags = tuple(range(1, NUM_LEGS))
-    if params.offset_basis == "legs" or params.offset_residual == 0.5:
+    if params.offset_basis == "legs" or (
+        params.offset_basis == "waves" and params.offset_residual == 0.5
+    ):
         return lags
-    return lags[:2]
+    return lags[:2]  # "spaced": its residuals are bounded by the lags' slack
 
 
 def _wave_offsets(psi: Array, chi: Array, xp: ModuleType) -> Array:
@@ -600,13 +623,40 @@ def _wave_offsets(psi: Array, chi: Array, xp: ModuleType) -> Array:
     return xp.stack([psi, 2.0 * psi, 2.0 * psi - chi, psi - chi, -chi])
 
 
-def _offsets_of_action(a: Array, params: GaitParams, xp: ModuleType) -> Array:
-    """[5] offsets of legs 2..6, cycles in [0, 1), from the action's offset entries [5]."""
+# "spaced": the arc's position of a lag is kept this far below 1 by the inverse, so that a
+# lag at the arc's upper end (1 - P, where the quadruped's chi sits at its own duty) maps
+# back to an action on the same side of the cut (float32-safe).
+_ARC_TOP = 1.0 - 1e-5
+
+
+def _spacing(duty: Array, xp: ModuleType) -> tuple[Array, Array]:
+    """"spaced": the lags' arc [P, 1 - P] at duty P (P at most 1/2), as (P, 1 - 2 P)."""
+    p = xp.minimum(duty, 0.5)
+    return p, 1.0 - 2.0 * p
+
+
+def _spaced_residual_scale(raw: Array, width: Array, params: GaitParams, xp: ModuleType) -> Array:
+    """[] cycles per unit residual entry: half the lags' least slack to the arc's ends, at
+    most offset_residual. raw: [2] the lags' arc positions in [0, 1)."""
+    slack = width * xp.min(xp.minimum(raw, 1.0 - raw))
+    return xp.minimum(params.offset_residual, 0.5 * slack)
+
+
+def _offsets_of_action(a: Array, duty: Array, params: GaitParams, xp: ModuleType) -> Array:
+    """[5] offsets of legs 2..6, cycles in [0, 1), from the action's offset entries [5] and
+    the command's duty (read by the "spaced" basis only)."""
     circle = xp.asarray(params.offset_center) + 0.5 * a  # the "legs" mapping, per entry
     if params.offset_basis == "legs":
         return wrap01(circle)
-    base = _wave_offsets(circle[0], circle[1], xp)
-    residual = params.offset_residual * a[2:]
+    if params.offset_basis == "waves":
+        lags = circle[:2]
+        residual = params.offset_residual * a[2:]
+    else:  # "spaced"
+        low, width = _spacing(duty, xp)
+        raw = wrap01(circle[:2])
+        lags = low + width * raw
+        residual = _spaced_residual_scale(raw, width, params, xp) * a[2:]
+    base = _wave_offsets(lags[0], lags[1], xp)
     return wrap01(base + _scatter_residual(residual, xp))
 
 
@@ -617,18 +667,29 @@ def _scatter_residual(residual: Array, xp: ModuleType) -> Array:
     return xp.concatenate([z, residual, z])
 
 
-def _action_of_offsets(offsets: Array, params: GaitParams, xp: ModuleType) -> Array:
+def _action_of_offsets(offsets: Array, duty: Array, params: GaitParams, xp: ModuleType) -> Array:
     """Inverse of _offsets_of_action: [5] offset entries in [0, 1) (as ``u``, the action
-    mapped to [0, 1]) from the offsets of legs 2..6."""
+    mapped to [0, 1]) from the offsets of legs 2..6 and the duty. With "spaced", offsets
+    off the duty's arc map to the nearest end of it."""
     center = xp.asarray(params.offset_center)
     if params.offset_basis == "legs":
         return wrap01(offsets - center + 0.5)
     psi, chi = offsets[0], -offsets[4]
     residual = wrap01(offsets - _wave_offsets(psi, chi, xp) + 0.5) - 0.5  # [-1/2, 1/2)
-    scale = max(params.offset_residual, 1e-12)
-    r = clip(residual[1:4] / scale, -1.0, 1.0, xp)
-    lags = wrap01(xp.stack([psi, chi]) - center[:2] + 0.5)
-    return xp.concatenate([lags, 0.5 * (r + 1.0)])
+    lags = xp.stack([psi, chi])
+    if params.offset_basis == "waves":
+        scale = max(params.offset_residual, 1e-12)
+    else:  # "spaced"
+        lags = wrap01(lags)
+        low, width = _spacing(duty, xp)
+        open_arc = width > 1e-9  # at P = 1/2 only the tripod's lags exist: any raw
+        raw = xp.where(open_arc, (lags - low) / xp.maximum(width, 1e-9), 0.5)
+        lags = clip(raw, 0.0, _ARC_TOP, xp)
+        scale = _spaced_residual_scale(lags, width, params, xp)
+    # Where the scale vanishes (a lag at an end of its arc) no residual is expressible: 0.
+    r = residual[1:4] / xp.maximum(scale, 1e-9)
+    r = xp.where(scale > 1e-9, clip(r, -1.0, 1.0, xp), 0.0)
+    return xp.concatenate([wrap01(lags - center[:2] + 0.5), 0.5 * (r + 1.0)])
 
 
 def action_to_command(
@@ -642,15 +703,20 @@ def action_to_command(
     Duty maps linearly onto [duty_min, duty_max] (with ``duty_basis`` "neighbour" onto
     [duty_min, the offsets' neighbour bound]), offsets to wrap(center + a / 2)
     (center = offset_seam + 1/2, so a = -1 and a = 1 both give offset_seam, or the
-    ``offset_prior`` gait's), step length onto [0, step_length_max] m, or with
+    ``offset_prior`` gait's; ``offset_basis`` "waves" and "spaced" as in default_config),
+    step length onto [0, step_length_max] m, or with
     ``step_residual`` r to feedforward_step + a r, or with ``planned_speed_max`` v_max
     to the step of a planned speed in [0, v_max] (clipped to step_length_max).
     """
     xp = namespace(action, heading, speed)
     a = clip(xp.asarray(action), -1.0, 1.0, xp)
     u = 0.5 * (a + 1.0)
-    offsets = _offsets_of_action(a[1:NUM_LEGS], params, xp)
-    duty = params.duty_min + u[0] * (_duty_high(offsets, params, xp) - params.duty_min)
+    if params.duty_basis == "range":
+        duty = params.duty_min + u[0] * (params.duty_max - params.duty_min)
+        offsets = _offsets_of_action(a[1:NUM_LEGS], duty, params, xp)
+    else:  # "neighbour": the duty's top is the offsets' neighbour bound
+        offsets = _offsets_of_action(a[1:NUM_LEGS], None, params, xp)
+        duty = params.duty_min + u[0] * (_duty_high(offsets, params, xp) - params.duty_min)
     if params.planned_speed_max is not None:
         planned = feedforward_step(u[NUM_LEGS] * params.planned_speed_max, duty, params)
         step_length = xp.minimum(planned, params.step_length_max)
@@ -687,7 +753,7 @@ def command_to_action(cmd: GaitCommand, params: GaitParams, speed: Array | float
     u = xp.concatenate(
         [
             xp.atleast_1d(duty),
-            _action_of_offsets(xp.asarray(cmd.offsets), params, xp),
+            _action_of_offsets(xp.asarray(cmd.offsets), duty_clipped, params, xp),
             xp.atleast_1d(length),
         ]
     )
