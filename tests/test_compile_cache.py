@@ -67,10 +67,20 @@ def test_import_sets_jax_env_without_importing_jax(tmp_path):
 def test_import_picks_the_cpu_loop_emitters_unless_the_user_chose(tmp_path):
     """``import vkhex`` adds XLA:CPU's loop-emitter flag to XLA_FLAGS (faster compiles,
     benchmarks/README.md "Compile flags"), keeping the user's flags, and leaves a user's own
-    setting of that flag alone."""
+    setting of that flag alone; only with the jaxlib series that accepts the flag (the
+    pinned one), since XLA aborts on flags it does not know; and the process that imports
+    vkhex then runs a JAX computation (XLA accepted the flags)."""
+    from importlib import metadata
+
     import vkhex
 
-    code = "import os, vkhex\nprint(os.environ.get('XLA_FLAGS'))"
+    assert vkhex._jaxlib_series() in vkhex.CPU_COMPILE_FLAG_JAXLIB
+    assert vkhex._jaxlib_series() == tuple(int(x) for x in metadata.version("jaxlib").split(".")[:2])
+
+    code = (
+        "import os, vkhex\nflags = os.environ.get('XLA_FLAGS')\n"
+        "import jax.numpy as jp\nassert float(jp.ones(2).sum()) == 2.0\nprint(flags)"
+    )
     env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "PYTHONPATH": str(ROOT)}
     got = {}
     for name, flags in {
@@ -86,6 +96,16 @@ def test_import_picks_the_cpu_loop_emitters_unless_the_user_chose(tmp_path):
     assert got["none"] == vkhex.CPU_COMPILE_FLAG == "--xla_cpu_use_fusion_emitters=false"
     assert got["other"] == f"--xla_dump_to=/d {vkhex.CPU_COMPILE_FLAG}"
     assert got["own"] == "--xla_cpu_use_fusion_emitters=true"
+    # A jaxlib series the flag is not known to (0.11.2 refuses it): XLA_FLAGS untouched.
+    newer = (
+        "import importlib.metadata as m\nreal = m.version\n"
+        "m.version = lambda n: '0.11.2' if n == 'jaxlib' else real(n)\n"
+        "import os, vkhex\nprint(os.environ.get('XLA_FLAGS'))"
+    )
+    run = subprocess.run(
+        [sys.executable, "-c", newer], capture_output=True, text=True, timeout=60, env=env
+    )
+    assert run.stdout.strip() == "None", run.stderr
 
 
 def _heavy(x):

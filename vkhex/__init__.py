@@ -35,8 +35,28 @@ os.environ.setdefault("PJRT_NPROC", str(max(16, os.cpu_count() or 1)))
 # 63.0 and 73.7 s in two runs against 85.4 s, the same decisions/s; benchmarks/README.md,
 # "Compile flags"). An XLA:CPU flag only: GPU programs are not affected. Takes effect only
 # if set before JAX creates its CPU client; a user's own setting of the flag wins.
+# Only for the jaxlib series that knows the flag: XLA aborts the process on an unknown
+# flag in XLA_FLAGS, and jaxlib 0.11.2 (the GPU machine's) does not know this one
+# (measured, seventh 2026-12-22 session: "Unknown flag in XLA_FLAGS", every trainer died
+# at its first JAX call).
 CPU_COMPILE_FLAG = "--xla_cpu_use_fusion_emitters=false"
-if CPU_COMPILE_FLAG.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+CPU_COMPILE_FLAG_JAXLIB = ((0, 10),)  # (major, minor) series measured to accept it
+
+
+def _jaxlib_series() -> tuple[int, ...] | None:
+    """(major, minor) of the installed jaxlib, read from its metadata (no import)."""
+    from importlib import metadata
+
+    try:
+        return tuple(int(x) for x in metadata.version("jaxlib").split(".")[:2])
+    except (metadata.PackageNotFoundError, ValueError):
+        return None
+
+
+if (
+    CPU_COMPILE_FLAG.split("=")[0] not in os.environ.get("XLA_FLAGS", "")
+    and _jaxlib_series() in CPU_COMPILE_FLAG_JAXLIB
+):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {CPU_COMPILE_FLAG}".strip()
 
 # MJX prints "Failed to import warp" on import without the optional Warp backend.
