@@ -75,6 +75,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     from vkhex.sim.env import VkHexEnv
 
     cfg = rollout.eval_config(randomize=False)
+    cfg.gait.offset_basis = "legs"  # the path sets the offsets itself (any, not only spaced)
     env = VkHexEnv(cfg)
     gp = gait.GaitParams.from_config(cfg.gait)
     decisions = rollout.num_decisions(env, args.seconds)

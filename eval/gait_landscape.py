@@ -249,6 +249,9 @@ def fixed_gait_config(decision_cycles: float | None, randomize: bool) -> ml_coll
     command per episode, decisions of ``decision_cycles`` (None: the default's), training
     conditions (randomization, noise, pushes) when ``randomize``."""
     cfg = env_lib.default_config()
+    # The grid sets each gait's offsets itself: the paper's free mapping expresses any (the
+    # default "spaced" basis would move offsets closer than the duty allows).
+    cfg.gait.offset_basis = "legs"
     cfg.initial_gait = "action"
     cfg.command.resample_seconds = None
     if decision_cycles is not None:

@@ -1,7 +1,7 @@
 """Held returns along the duty when the offsets are spaced for it: a landscape probe.
 
     python -m eval.spacing_path RUN_DIR --starts TRACK_JSON [--random 2] [--speeds 0.1 0.3 0.5]
-        [--duties 0.15 0.2 ... 0.5] [--seeds 2] [--seconds 8] [--json PATH]
+        [--duties 0.15 0.2 ... 0.5] [--mapping push|spaced] [--seeds 2] [--seconds 8] [--json PATH]
 
 Why: from the gaits learners reach (two triples, short swings), raising the duty
 alone is flat or downhill at every speed, also with ``gait.duty_basis = "neighbour"``
@@ -15,6 +15,11 @@ one Table 3 model, noise and pushes per seed, the same for every (start, P) of t
 command), the step length set so that the planner's speed is the command (clipped to
 ``step_length_max``), and
 scored as ``eval.gait_path`` does: the return per decision over the rollout's second half.
+
+``--mapping spaced`` probes the mapping built from this (``gait.offset_basis = "spaced"``,
+the default now) instead of the pushes: each start's offsets are read as that mapping's
+offset entries at the start's own duty (the track row's; duty_min for random starts), and
+those entries are held while the duty entry moves, the learner's one-entry move.
 
 Starts: the policy's phase offsets in an ``eval.track`` JSON's rows (``--starts``, rows at
 the probed speeds) and ``--random`` uniform offset sets. The spacing is a fixed-point
@@ -96,8 +101,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         randomize=args.randomize, base=ml_collections.ConfigDict(record["env"])
     )
     cfg.gait.duty_basis = "range"  # the probe sets the duty itself
-    if args.mapping == "spaced":
-        cfg.gait.offset_basis = "spaced"
+    # push: the probe sets the offsets itself (the free "legs" mapping expresses any);
+    # spaced: the env's spaced mapping with the start's entries held.
+    cfg.gait.offset_basis = "spaced" if args.mapping == "spaced" else "legs"
     env = VkHexEnv(cfg)
     gp = gait.GaitParams.from_config(cfg.gait)
     starts: dict[str, list[float]] = {}

@@ -75,7 +75,8 @@ def test_import_picks_the_cpu_loop_emitters_unless_the_user_chose(tmp_path):
     import vkhex
 
     assert vkhex._jaxlib_series() in vkhex.CPU_COMPILE_FLAG_JAXLIB
-    assert vkhex._jaxlib_series() == tuple(int(x) for x in metadata.version("jaxlib").split(".")[:2])
+    pinned = metadata.version("jaxlib").split(".")[:2]
+    assert vkhex._jaxlib_series() == tuple(int(x) for x in pinned)
 
     code = (
         "import os, vkhex\nflags = os.environ.get('XLA_FLAGS')\n"

@@ -48,16 +48,18 @@ ROBOT_PATH = [p for p in ROBOT_PATH if p.name != "mjcf.py"]
 def _variant_config(variant: str):
     cfg = vkenv.default_config()
     cfg.initial_gait = "tripod"  # both runs start from the same rhythmic standing start
-    if variant == "pd":  # with the spaced offset basis (an option), to share its compile
+    if variant == "pd":  # with the paper's "legs" offset basis, to share its compile
         cfg.controller = "pd"
-        cfg.gait.offset_basis = "spaced"
+        cfg.gait.offset_basis = "legs"
     elif variant == "live_mean":  # with the other planner options, in one variant
         cfg.gait.live_support_speed = True
         cfg.gait.latch = "mean"
         cfg.gait.duty_basis = "neighbour"
+        cfg.gait.offset_basis = "legs"
     elif variant == "prior":  # the gait-prior option, with the paper preset's latching
         cfg.gait.step_residual = 0.05
         cfg.gait.offset_prior = "tripod"
+        cfg.gait.offset_basis = "legs"
         cfg.gait.latch = "instant"
     return cfg
 

@@ -74,8 +74,9 @@ def _head_input(bundle, obs):
 
 
 def test_periodic_presets_wrap_the_offsets_only(run):
-    """cpu-preset runs mark the five phase offsets periodic; paper runs none."""
-    want = (1, 2, 3, 4, 5) if "cpu" in str(run["dir"]) else ()
+    """cpu-preset runs mark the env's angle entries periodic (the default "spaced" basis's
+    two lags); paper runs none."""
+    want = (1, 2) if "cpu" in str(run["dir"]) else ()
     assert tuple(run["bundle"]["periodic_entries"]) == want
 
 

@@ -48,6 +48,7 @@ CONFIGS = {"default": vkenv.default_config().to_dict()}
 _prior = vkenv.default_config()
 _prior.gait.step_residual = 0.05
 _prior.gait.offset_prior = "tripod"
+_prior.gait.offset_basis = "legs"
 CONFIGS["prior"] = _prior.to_dict()
 _live = vkenv.default_config()
 _live.gait.live_support_speed = True

@@ -108,6 +108,7 @@ def test_rollout_of_a_policy_uses_the_runs_env_config(tmp_path):
     cfg = vkenv.default_config()
     cfg.gait.step_residual = 0.05
     cfg.gait.offset_prior = "tripod"
+    cfg.gait.offset_basis = "legs"
     run = export.write_random_run(tmp_path / "run", "sac", env_config=cfg)
     got = rollout_cli.env_config(rollout_cli.parse_args(["--policy", str(run)]))
     assert got.gait.step_residual == 0.05 and got.gait.offset_prior == "tripod"

@@ -30,11 +30,19 @@ NEIGHBOURS = [
 IDX = {name: i for i, name in enumerate(LEGS)}
 
 
+def _legs_config():
+    """The planner config with the paper's five free offsets (gait.offset_basis "legs"): the
+    action mapping most tests here check; the default "spaced" basis has tests of its own."""
+    cfg = gait.default_config()
+    cfg.offset_basis = "legs"
+    return cfg
+
+
 @pytest.fixture(scope="module")
 def gp() -> gait.GaitParams:
     # The planner as it walks: legs take the command from the first substep. The standing
     # start (the default) has tests of its own (test_standing_start_*).
-    cfg = gait.default_config()
+    cfg = _legs_config()
     cfg.standing_start = False
     return gait.GaitParams.from_config(cfg)
 
@@ -142,7 +150,7 @@ def test_action_command_roundtrip(gp):
 
 def test_step_residual_is_a_correction_on_the_speed_matched_step():
     """gait.step_residual r: s = |v| (1 - P) T + a r, a = 0 walks at the command."""
-    cfg = gait.default_config()
+    cfg = _legs_config()
     cfg.step_residual = 0.05
     gp = gait.GaitParams.from_config(cfg)
     heading = jp.array([1.0, 0.0])
@@ -171,7 +179,7 @@ def test_planned_speed_maps_the_last_entry_onto_a_body_speed():
     """gait.planned_speed_max v_max: a -> v in [0, v_max], s = v (1 - P) T for the action's
     duty (clipped to step_length_max); the inverse gives the action back; the command
     plays no part."""
-    cfg = gait.default_config()
+    cfg = _legs_config()
     cfg.planned_speed_max = 0.8
     gp = gait.GaitParams.from_config(cfg)
     heading = jp.array([1.0, 0.0])
@@ -209,7 +217,7 @@ def test_planned_speed_maps_the_last_entry_onto_a_body_speed():
 
 def test_offset_prior_centres_the_action_on_a_rhythmic_gait():
     """gait.offset_prior: a = 0 is the gait's offsets; a in [-1, 1) still covers the circle."""
-    cfg = gait.default_config()
+    cfg = _legs_config()
     cfg.offset_prior = "tripod"
     gp = gait.GaitParams.from_config(cfg)
     heading = jp.array([1.0, 0.0])
@@ -601,7 +609,7 @@ def test_spaced_offset_basis_keeps_every_neighbour_pair_apart_by_the_duty():
     assert np.all(closest(np.asarray(cmds.offsets, np.float64)) >= np.minimum(duty, 0.5) - 1e-5)
     # The mapping's inverse: commands of random actions below P = 1/2 come back.
     below = duty < 0.5 - 1e-3
-    for c in [r for r, b in zip(ref, below) if b][:64]:
+    for c in [r for r, b in zip(ref, below, strict=True) if b][:64]:
         again = gait.action_to_command(gait.command_to_action(c, gp), heading, gp)
         d = (np.asarray(again.offsets) - np.asarray(c.offsets) + 0.5) % 1.0 - 0.5
         assert np.max(np.abs(d)) < 1e-6 and abs(float(again.duty) - float(c.duty)) < 1e-12
@@ -633,8 +641,13 @@ def test_spaced_offset_basis_keeps_every_neighbour_pair_apart_by_the_duty():
 
 @pytest.mark.parametrize(
     "basis, residual, prior",
-    [("legs", 0.5, None), ("legs", 0.5, "tripod"), ("waves", 0.5, None), ("waves", 0.1, None),
-     ("spaced", 0.5, None)],  # fmt: skip
+    [
+        ("legs", 0.5, None),
+        ("legs", 0.5, "tripod"),
+        ("waves", 0.5, None),
+        ("waves", 0.1, None),
+        ("spaced", 0.5, None),
+    ],  # fmt: skip
 )
 def test_periodic_entries_are_the_entries_whose_ends_meet(basis, residual, prior):
     """gait.periodic_entries lists exactly the action entries where a = -1 and a = +1 give
@@ -706,7 +719,7 @@ def test_neighbour_duty_basis_maps_the_duty_entry_onto_the_offsets_bound():
     """duty_basis "neighbour": a = +1 is the offsets' neighbour bound (clipped to
     [duty_min, duty_max]), a = -1 duty_min, linear between; the inverse round-trips and
     each rhythmic gait is a = +1 at its own duty."""
-    cfg = gait.default_config()
+    cfg = _legs_config()
     cfg.duty_basis = "neighbour"
     gp = gait.GaitParams.from_config(cfg)
     heading = jp.array([1.0, 0.0])

@@ -183,6 +183,26 @@ def test_spacing_pushes_neighbours_apart_and_reports_where_it_stalls():
     assert any(reached) and not all(reached)
 
 
+def test_spaced_probe_holds_the_offset_entries_and_moves_the_duty():
+    """eval.spacing_path --mapping spaced: a start's offsets read at its own duty come back
+    there (when on that duty's arcs); at every other duty the held entries give offsets
+    whose neighbour bound is at least min(P, 1/2), and at P = 1/2 the tripod's."""
+    from eval import spacing_path
+
+    cfg = gait.default_config()
+    cfg.offset_basis = "spaced"
+    gp = gait.GaitParams.from_config(cfg)
+    start = np.array([0.4, 0.8, 0.3, 0.9, 0.5])  # RM RR LR LM LF: psi 0.4, chi 0.5 + residuals
+    same = spacing_path.held_entries_offsets(start.tolist(), 0.15, 0.15, gp)
+    d = (same - start + 0.5) % 1.0 - 0.5
+    assert np.max(np.abs(d[[0, 4]])) < 1e-9  # the lags (RM, LF) are on the arc: unchanged
+    for duty in (0.2, 0.3, 0.4, 0.5):
+        got = spacing_path.held_entries_offsets(start.tolist(), 0.15, duty, gp)
+        assert float(gait.neighbour_bound(got)) >= min(duty, 0.5) - 1e-9
+    tripod = np.asarray(gait.RHYTHMIC_GAITS["tripod"][1])
+    assert np.max(np.abs((got - tripod + 0.5) % 1.0 - 0.5)) < 1e-9
+
+
 def test_held_keys_pair_the_actions_of_a_seed_only_when_asked():
     """eval.gait_path.held_keys: seed-major; unpaired, each seed's rollout_keys; paired, the
     seed's first key for every action (one randomized model per seed for all of them)."""

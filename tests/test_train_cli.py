@@ -99,6 +99,9 @@ def test_env_overrides_parse_and_reject_typos():
         vkenv.default_config(), experiment.preset_env_overrides("paper")
     )
     assert paper.reward.vel_kernel == "gauss" and paper.obs.planner_state is False
+    # The paper's five free offsets; the default task spaces them by the duty.
+    assert paper.gait.offset_basis == "legs"
+    assert vkenv.default_config().gait.offset_basis == "spaced"
 
 
 def _train(algo, out, *extra, env=None):
@@ -116,6 +119,7 @@ SAC_TINY = [
     "cpu",
     "--keep_checkpoints",
     "5",
+    "--env.gait.offset_basis=legs",  # the prior's offsets are the paper's five
     "--env.gait.step_residual=0.05",
     "--env.gait.offset_prior=tripod",
 ]

@@ -449,9 +449,11 @@ class RunContext:
 # paper's ranges, offsets centred on the seam, no step residual). "paper" restores the
 # printed MDP: one decision per 100 Hz tick, the last reading, the 17-D observation,
 # eq. 15's reward (rewards.PAPER_OVERRIDES), one command per episode, a tripod start, and
-# the planner's first latching (each leg takes the command of its lift-off tick).
+# the planner's first latching (each leg takes the command of its lift-off tick) and the
+# paper's five free offsets (gait.offset_basis "legs").
 # The gait prior of earlier versions stays available as an option, off by default:
-# --env.gait.step_residual=0.05 --env.gait.offset_prior=tripod (README, "gait prior").
+# --env.gait.offset_basis=legs --env.gait.step_residual=0.05 --env.gait.offset_prior=tripod
+# (README, "gait prior").
 def preset_env_overrides(preset: str) -> tuple[tuple[str, Any], ...]:
     """The env-config overrides of a preset (see above); imports the reward module (JAX),
     so it is called only after the flags parse."""
@@ -466,6 +468,7 @@ def preset_env_overrides(preset: str) -> tuple[tuple[str, Any], ...]:
         ("initial_gait", "tripod"),
         ("command.resample_seconds", None),
         ("gait.latch", "instant"),
+        ("gait.offset_basis", "legs"),
         *((f"reward.{key}", value) for key, value in rewards.PAPER_OVERRIDES),
     )
 

@@ -123,25 +123,31 @@ def default_config() -> ml_collections.ConfigDict:
     # the same search did no better (with residuals of 0.5 or 0.1 cycle), within its
     # selection noise; not yet trained with RL, so not the default.
     #
-    # "spaced" (issue 12, off by default): the "waves" coordinates with both lags kept on
-    # the arc where neighbouring legs never swing together at the action's own duty P.
-    # Each lag entry is a circle (as in "waves", zero action at offset_seam + 1/2) cut at
-    # lag 0, where neighbours lift off together, and pressed linearly onto the arc
-    # [P, 1 - P] (P taken at most 1/2): lag = P + (1 - 2 P) raw, raw in [0, 1). The three
-    # residuals are scaled to half the lags' slack to the arc's ends (and at most
-    # offset_residual), so every one of the 7 neighbour pairs stays at least P apart:
-    # neighbour_bound(offsets) >= min(P, 1/2) for every action (tests/test_gait.py). Not a
-    # target gait: at a short swing nearly every wave is allowed, at P = 1/2 only the
-    # tripod is (the one offset pattern with all neighbours half a cycle apart), and the
-    # zero action is no rhythmic gait at any duty (at the duty entry's centre, P = 0.35,
-    # the arc is only [0.35, 0.65], so it lies 0.025 cycle from the tripod's lags there).
-    # Why: measured (eval.spacing_path, fixed gaits, nominal and randomized), with the
-    # offsets spaced by the duty the duty entry alone points the paper's way (low duty best
-    # at 0.1 m/s, rising to the tripod from 0.3 m/s), where at the learners' unspaced
-    # offsets every one-entry move was flat or downhill (eval.gait_path, coordination_path).
-    # Unlike that probe's pushes (a fixed-point iteration that stalls where offsets wind
-    # round a 4-cycle of neighbours), this mapping meets the bound by construction.
-    cfg.offset_basis = "legs"
+    # "spaced" (issue 12, the default; the paper preset keeps "legs"): the "waves"
+    # coordinates with both lags kept on the arc where neighbouring legs never swing
+    # together at the action's own duty P. Each lag entry is a circle (as in "waves", zero
+    # action at offset_seam + 1/2) cut at lag 0, where neighbours lift off together, and
+    # pressed linearly onto the arc [P, 1 - P] (P taken at most 1/2): lag = P + (1 - 2 P)
+    # raw, raw in [0, 1). The three residuals are scaled to half the lags' slack to the
+    # arc's ends (and at most offset_residual), so every one of the 7 neighbour pairs stays
+    # at least P apart: neighbour_bound(offsets) >= min(P, 1/2) for every action
+    # (tests/test_gait.py). Not a target gait: at a short swing nearly every wave is
+    # allowed, at P = 1/2 only the tripod is (the one offset pattern with all neighbours
+    # half a cycle apart), and the zero action is no rhythmic gait at any duty (at the duty
+    # entry's centre, P = 0.35, the arc is only [0.35, 0.65], so it lies 0.025 cycle from
+    # the tripod's lags there). Why: measured (eval.spacing_path, fixed gaits, nominal and
+    # randomized), with the offsets spaced by the duty the duty entry alone points the
+    # paper's way (low duty best at 0.1 m/s, rising to the tripod from 0.3 m/s), where at
+    # the learners' unspaced offsets every one-entry move was flat or downhill
+    # (eval.gait_path, coordination_path). Unlike that probe's pushes (a fixed-point
+    # iteration that stalls where offsets wind round a 4-cycle of neighbours), this mapping
+    # meets the bound by construction.
+    # Measured (one H100, SAC fast preset, 2048 envs, alone, seeds 0 / 1 / 2, from scratch):
+    # first checkpoint walking 0.1-0.6 m/s within 15 % (nominal, 8 s) at 409,600 / 614,400 /
+    # 614,400 decisions, 259 / 300 / 297 s compile included, and the duty adapts: 0.152 at
+    # 0.1 m/s in every seed, 0.52 / 0.41 / 0.15 at 0.2, 0.54-0.55 from 0.3 m/s; with "legs"
+    # every run sat at 0.15-0.23 at every speed (benchmarks/README.md).
+    cfg.offset_basis = "spaced"
     cfg.offset_residual = 0.5
     # Option, off by default: support feet move back at the CURRENT command's rate
     # s / T_st instead of the step latched at touchdown (eq. 5's support from +s/2 to
@@ -280,9 +286,14 @@ class GaitParams:
                 f"offset_basis must be one of {OFFSET_BASES}, got {params.offset_basis!r}"
             )
         if params.offset_basis != "legs" and params.offset_prior is not None:
-            raise ValueError("offset_prior applies to the 'legs' offset basis only")
+            raise ValueError(
+                "offset_prior applies to the 'legs' offset basis only (gait.offset_basis = 'legs')"
+            )
         if params.offset_basis == "spaced" and params.duty_basis != "range":
-            raise ValueError("offset_basis 'spaced' keeps neighbours apart itself: duty_basis 'range'")
+            raise ValueError(
+                "offset_basis 'spaced' keeps neighbours apart itself: duty_basis 'range' "
+                "(or gait.offset_basis = 'legs' for the 'neighbour' duty basis)"
+            )
         if not 0.0 <= params.offset_residual <= 0.5:
             raise ValueError(
                 f"offset_residual must be in [0, 0.5] cycles, got {params.offset_residual}"
@@ -630,7 +641,7 @@ _ARC_TOP = 1.0 - 1e-5
 
 
 def _spacing(duty: Array, xp: ModuleType) -> tuple[Array, Array]:
-    """"spaced": the lags' arc [P, 1 - P] at duty P (P at most 1/2), as (P, 1 - 2 P)."""
+    """ "spaced": the lags' arc [P, 1 - P] at duty P (P at most 1/2), as (P, 1 - 2 P)."""
     p = xp.minimum(duty, 0.5)
     return p, 1.0 - 2.0 * p
 

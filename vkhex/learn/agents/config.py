@@ -148,9 +148,11 @@ FAST_LEARNING_RATE = 1e-3
 # its duty still saturates at 0.15: one cause, not the only one (README).
 EXPLORATION_STD = 0.3
 
-# The action entries of the five phase offsets (vkhex.layout.ACTION_LAYOUT), the angles of
-# the env's default "legs" offset basis (gait.periodic_entries).
-PERIODIC_OFFSETS: tuple[int, ...] = tuple(range(1, 6))
+# The action entries that are angles under the env's default "spaced" offset basis: its
+# two lags (gait.periodic_entries; its residuals are bounded). With
+# --env.gait.offset_basis=legs all five offsets are angles: --agent.periodic_entries='(1,2,3,4,5)'
+# wraps them all (these two alone are allowed too).
+PERIODIC_OFFSETS: tuple[int, ...] = (1, 2)
 
 PRESETS: dict[str, OffPolicyConfig] = {
     # Table 2 with one env: exactly one gradient step of 256 samples per env step.
