@@ -37,7 +37,10 @@ PLANNER_LAYOUT: tuple[tuple[str, int], ...] = (
 )
 
 # Paper §3.2: the 7-D action, each component in [-1, 1] and mapped by
-# vkhex.robot.gait.action_to_command onto its physical range from config.
+# vkhex.robot.gait.action_to_command onto its physical range from config. The five
+# "phase_offsets" entries are the legs' offsets themselves under gait.offset_basis "legs"
+# (the paper preset), and two lags and three residuals under "waves" and "spaced" (the
+# default: the lags kept on the arc of the action's own duty).
 ACTION_LAYOUT: tuple[tuple[str, int], ...] = (
     ("duty_factor", 1),
     ("phase_offsets", 5),

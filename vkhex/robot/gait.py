@@ -687,20 +687,19 @@ def _action_of_offsets(offsets: Array, duty: Array, params: GaitParams, xp: Modu
         return wrap01(offsets - center + 0.5)
     psi, chi = offsets[0], -offsets[4]
     residual = wrap01(offsets - _wave_offsets(psi, chi, xp) + 0.5) - 0.5  # [-1/2, 1/2)
-    lags = xp.stack([psi, chi])
+    circle = xp.stack([psi, chi])  # the lags' circle positions ("waves": the lags)
     if params.offset_basis == "waves":
         scale = max(params.offset_residual, 1e-12)
-    else:  # "spaced"
-        lags = wrap01(lags)
+    else:  # "spaced": from the lags on the duty's arc back to their circle positions
         low, width = _spacing(duty, xp)
         open_arc = width > 1e-9  # at P = 1/2 only the tripod's lags exist: any raw
-        raw = xp.where(open_arc, (lags - low) / xp.maximum(width, 1e-9), 0.5)
-        lags = clip(raw, 0.0, _ARC_TOP, xp)
-        scale = _spaced_residual_scale(lags, width, params, xp)
+        raw = xp.where(open_arc, (wrap01(circle) - low) / xp.maximum(width, 1e-9), 0.5)
+        circle = clip(raw, 0.0, _ARC_TOP, xp)
+        scale = _spaced_residual_scale(circle, width, params, xp)
     # Where the scale vanishes (a lag at an end of its arc) no residual is expressible: 0.
     r = residual[1:4] / xp.maximum(scale, 1e-9)
     r = xp.where(scale > 1e-9, clip(r, -1.0, 1.0, xp), 0.0)
-    return xp.concatenate([wrap01(lags - center[:2] + 0.5), 0.5 * (r + 1.0)])
+    return xp.concatenate([wrap01(circle - center[:2] + 0.5), 0.5 * (r + 1.0)])
 
 
 def action_to_command(
