@@ -192,10 +192,11 @@ def test_spaced_probe_holds_the_offset_entries_and_moves_the_duty():
     cfg = gait.default_config()
     cfg.offset_basis = "spaced"
     gp = gait.GaitParams.from_config(cfg)
-    start = np.array([0.4, 0.8, 0.3, 0.9, 0.5])  # RM RR LR LM LF: psi 0.4, chi 0.5 + residuals
+    # RM RR LR LM LF: the wave (psi, chi) = (0.4, 0.5) with a residual of 0.02 on RR
+    start = np.array([0.4, 0.82, 0.3, 0.9, 0.5])
     same = spacing_path.held_entries_offsets(start.tolist(), 0.15, 0.15, gp)
     d = (same - start + 0.5) % 1.0 - 0.5
-    assert np.max(np.abs(d[[0, 4]])) < 1e-9  # the lags (RM, LF) are on the arc: unchanged
+    assert np.max(np.abs(d)) < 1e-9  # on the arcs, residual within the slack: unchanged
     for duty in (0.2, 0.3, 0.4, 0.5):
         got = spacing_path.held_entries_offsets(start.tolist(), 0.15, duty, gp)
         assert float(gait.neighbour_bound(got)) >= min(duty, 0.5) - 1e-9
