@@ -1,7 +1,8 @@
 """Held returns along the duty when the offsets are spaced for it: a landscape probe.
 
     python -m eval.spacing_path RUN_DIR --starts TRACK_JSON [--random 2] [--speeds 0.1 0.3 0.5]
-        [--duties 0.15 0.2 ... 0.5] [--mapping push|spaced] [--seeds 2] [--seconds 8] [--json PATH]
+        [--duties 0.15 0.2 ... 0.5] [--mapping push|spaced] [--match-speed N] [--seeds 2]
+        [--seconds 8] [--json PATH]
 
 Why: from the gaits learners reach (two triples, short swings), raising the duty
 alone is flat or downhill at every speed, also with ``gait.duty_basis = "neighbour"``
@@ -13,7 +14,8 @@ the standard no-two-neighbours-swing-together rule, so that raising P itself mov
 offsets. Each (start, P) is held for a whole rollout (nominal model, or with ``--randomize``
 one Table 3 model, noise and pushes per seed, the same for every (start, P) of the seed; +x
 command), the step length set so that the planner's speed is the command (clipped to
-``step_length_max``), and
+``step_length_max``; with ``--match-speed N``, then N times rescaled by command / measured
+speed, so that points that slip or overshoot compare at the speed they walk), and
 scored as ``eval.gait_path`` does: the return per decision over the rollout's second half.
 
 ``--mapping spaced`` probes the mapping built from this (``gait.offset_basis = "spaced"``,
@@ -126,11 +128,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "seconds": decisions * env.dt,
         "randomize": args.randomize,
         "mapping": args.mapping,
+        "match_speed": args.match_speed,
         "seeds": seeds,
         "speeds": {},
     }
     for v in args.speeds:
-        acts, meta = [], []
+        meta = []
         for name, off in starts.items():
             for duty in args.duties:
                 if args.mapping == "push":
@@ -138,34 +141,38 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 else:
                     spaced = held_entries_offsets(off, start_duty.get(name, gp.duty_min), duty, gp)
                     bound = float(gait.neighbour_bound(spaced))
-                step = min(float(gait.feedforward_step(v, duty, gp)), gp.step_length_max)
-                cmd = gait.GaitCommand(
-                    duty=np.float64(duty), offsets=spaced, step_length=np.float64(step),
+                step = float(gait.feedforward_step(v, duty, gp))
+                meta.append((name, duty, bound, spaced, step))
+        steps = np.array([m[4] for m in meta])
+        command = jp.array([[v, 0.0, 0.0]], jp.float32)
+        for _ in range(1 + args.match_speed):  # then rescale each step by command / speed
+            steps = np.minimum(steps, gp.step_length_max)
+            acts = [
+                np.asarray(gait.command_to_action(gait.GaitCommand(
+                    duty=np.float64(duty), offsets=spaced, step_length=np.float64(s),
                     heading=np.array([1.0, 0.0]),
-                )  # fmt: skip
-                acts.append(np.asarray(gait.command_to_action(cmd, gp, v)))
-                meta.append((name, duty, bound, spaced.tolist()))
-        ret, speed, fell = gait_path.held_returns(
-            fixed,
-            jp.array([[v, 0.0, 0.0]], jp.float32),
-            np.stack(acts),
-            seeds,
-            decisions,
-            paired=args.randomize,
-        )
+                ), gp, v))
+                for (_, duty, _, spaced, _), s in zip(meta, steps, strict=True)
+            ]  # fmt: skip
+            ret, speed, fell = gait_path.held_returns(
+                fixed, command, np.stack(acts), seeds, decisions, paired=args.randomize
+            )
+            steps = steps * v / np.maximum(speed, 0.05 * v)
         out["speeds"][str(v)] = [
             {
                 "start": name,
                 "duty": duty,
                 "bound": bound,
-                "offsets": spaced,
+                "offsets": spaced.tolist(),
+                "step_length": float(np.asarray(gait.action_to_command(
+                    acts[i], np.array([1.0, 0.0]), gp, v).step_length)),
                 "return_per_decision": float(ret[:, i].mean()),
                 "return_sd": float(ret[:, i].std()),
                 "speed": float(speed[i]),
                 "fell": bool(fell[i]),
             }
-            for i, (name, duty, bound, spaced) in enumerate(meta)
-        ]
+            for i, (name, duty, bound, spaced, _) in enumerate(meta)
+        ]  # fmt: skip
     return out
 
 
@@ -179,6 +186,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "--duties", type=float, nargs="+", default=[0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5]
     )
     p.add_argument("--randomize", action="store_true", help="Table 3 models, noise, pushes")
+    p.add_argument(
+        "--match-speed",
+        type=int,
+        default=0,
+        help="passes that rescale each point's step by command / measured speed (0: the "
+        "planner's step s = v (1 - P) T), so points compare at the speed they walk",
+    )
     p.add_argument(
         "--mapping",
         choices=("push", "spaced"),
