@@ -89,6 +89,14 @@ def held_entries_offsets(
     return np.asarray(gait.action_to_command(a, heading, gp).offsets, np.float64)
 
 
+def rescaled_steps(steps: np.ndarray, command: float, speed: np.ndarray) -> np.ndarray:
+    """``--match-speed``'s pass: steps [n] m scaled by command / measured speed [n] m/s (a
+    point that walked 10 % slow gets a 1/0.9 longer step), a speed below 5 % of the
+    command counted as 5 % (standing points get 20x, not infinity). The caller clips the
+    result to step_length_max."""
+    return np.asarray(steps) * command / np.maximum(np.asarray(speed), 0.05 * command)
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     import jax.numpy as jp
     import ml_collections
@@ -157,7 +165,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             ret, speed, fell = gait_path.held_returns(
                 fixed, command, np.stack(acts), seeds, decisions, paired=args.randomize
             )
-            steps = steps * v / np.maximum(speed, 0.05 * v)
+            steps = rescaled_steps(steps, v, speed)
         out["speeds"][str(v)] = [
             {
                 "start": name,

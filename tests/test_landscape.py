@@ -204,6 +204,13 @@ def test_spaced_probe_holds_the_offset_entries_and_moves_the_duty():
     assert np.max(np.abs((got - tripod + 0.5) % 1.0 - 0.5)) < 1e-9
 
 
+def test_match_speed_rescales_each_step_by_command_over_speed():
+    from eval import spacing_path
+
+    got = spacing_path.rescaled_steps(np.array([0.1, 0.2, 0.1]), 0.3, np.array([0.27, 0.3, 0.0]))
+    np.testing.assert_allclose(got, [0.1 * 0.3 / 0.27, 0.2, 0.1 * 20.0])
+
+
 def test_held_keys_pair_the_actions_of_a_seed_only_when_asked():
     """eval.gait_path.held_keys: seed-major; unpaired, each seed's rollout_keys; paired, the
     seed's first key for every action (one randomized model per seed for all of them)."""
