@@ -28,17 +28,22 @@
     * feet, torso and floor use contype/conaffinity bits so that feet never
       collide with each other or with the torso (no need to solve those either).
 
-  Solver (tuned for MJX, see docs/hierarchy.md): 2 ms step (5 substeps per 100 Hz
-  policy tick), Newton with 4 iterations and 8 line-search iterations (contacts
-  here are few and stiff-ish: the solver converges in 2-3), pyramidal cone
-  (cheaper in MJX than elliptic, and the controller does not rely on exact
-  Coulomb cones), implicitfast integration so the servo armature and joint
-  damping stay stable at 2 ms.
+  Solver (tuned for MJX, see docs/hierarchy.md and benchmarks/README.md,
+  "Physics settings"): 2 ms step (5 substeps per 100 Hz policy tick, the SMC's
+  500 Hz), Newton with 2 iterations and 6 line-search iterations (contacts here
+  are few and stiff-ish: the solver converges in 2-3; 1 / 5 lets every gait
+  fall), pyramidal cone (cheaper in MJX than elliptic, and the controller does
+  not rely on exact Coulomb cones), semi-implicit Euler (the joint damping,
+  0.02 N.m.s/rad on 0.005 kg.m2 armature, is far inside explicit stability at
+  2 ms). Until the 2026-12-23 session this was Newton 4 / 8 with
+  implicitfast: Euler + 2 / 6 walks the same (native MuJoCo fixed gaits within
+  1.5 % in speed and 1.1 % in CoT, MJX against native 0.3 %, the SMC still beats
+  PD under noise) and runs 1.47x the decisions per second on the 2-core CPU.
 -->
 <mujoco model="vkhex">
   <compiler angle="degree" autolimits="true"/>
-  <option timestep="0.002" iterations="4" ls_iterations="8" cone="pyramidal"
-          integrator="implicitfast">
+  <option timestep="0.002" iterations="2" ls_iterations="6" cone="pyramidal"
+          integrator="Euler">
     <flag eulerdamp="disable"/>
   </option>
 

@@ -5,8 +5,8 @@
     python -m benchmarks.physics_settings --variants euler --checks sweep,sim2sim,smc
 
 Each variant is assets/vkhex.xml with its ``<option>`` element replaced (``VARIANTS``,
-relative to the settings before issue 13, ``before``, which the committed file still
-holds: ``euler_iter2_ls6`` is measured here, not committed) and any ``EDITS``; it is
+relative to the settings before issue 13, ``before``; the committed file holds
+``euler_iter2_ls6`` since the 2026-12-23 session, ``committed`` names it) and any ``EDITS``; it is
 written to a temporary copy of ``assets/`` and ``vkhex.constants.ROBOT_XML`` /
 ``SCENE_XML`` point there while its checks run, so the env, the rollouts, the
 native-MuJoCo evaluations and the deploy runtime all read it as they read the committed
@@ -49,11 +49,11 @@ from vkhex import constants
 
 # name -> (option attributes, flags) replacing BASE_OPTION / BASE_FLAGS, the settings
 # before issue 13 ("before": 2 ms, Newton 4 / 8, pyramidal, implicitfast, eulerdamp
-# off), which assets/vkhex.xml still holds ("committed" is the same): the variants are
-# measured, none is committed while the RL experiments run on the current physics.
+# off). assets/vkhex.xml holds "euler_iter2_ls6" since the 2026-12-23 session
+# ("committed" is the same): it walks as "before" did and runs 1.47x faster on the CPU.
 VARIANTS: dict[str, tuple[dict[str, str], dict[str, str]]] = {
     "before": ({}, {}),
-    "committed": ({}, {}),
+    "committed": ({"integrator": "Euler", "iterations": "2", "ls_iterations": "6"}, {}),
     "iter2_ls6": ({"iterations": "2", "ls_iterations": "6"}, {}),
     "iter2_ls4": ({"iterations": "2", "ls_iterations": "4"}, {}),
     "iter3_ls6": ({"iterations": "3", "ls_iterations": "6"}, {}),

@@ -80,7 +80,7 @@ def test_physics_variants_load_with_their_settings():
     assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
     assert (m.nv, m.ngeom, m.nu) == (committed.nv, committed.ngeom, committed.nu)
     assert float(m.body_mass.sum()) == float(committed.body_mass.sum())
-    # The file holds the settings before issue 13 ("before", also "committed").
+    # The file holds Euler + Newton 2 / 6 ("committed"); "before" is the earlier 4 / 8.
     with ps.use_variant("committed"):
         same = mujoco.MjModel.from_xml_path(str(constants.SCENE_XML))
     for field in ("timestep", "iterations", "ls_iterations", "integrator", "cone",

@@ -134,8 +134,12 @@ def test_trace_holds_every_tick(decision_and_ticks):
     assert trace["speed"].shape == (35,)
     want = np.array([float(t.metrics["speed"]) for t in ticks])
     np.testing.assert_allclose(np.asarray(trace["speed"]), want, atol=2e-3)
+    # Two compilations of the same float32 physics round differently, and Newton at 2
+    # iterations carries that into later ticks: 0.4 % of a tick's power where it is small
+    # (5e-5 against a 0.49 peak in this window), hence the floor at 0.1 % of the peak.
+    power = np.array([float(t.metrics["power"]) for t in ticks])
     np.testing.assert_allclose(
-        np.asarray(trace["power"]), [float(t.metrics["power"]) for t in ticks], rtol=1e-3
+        np.asarray(trace["power"]), power, rtol=1e-3, atol=1e-3 * np.abs(power).max()
     )
     swing = np.stack([np.asarray(gait.in_swing(t.pipeline_state.gait)) for t in ticks])
     np.testing.assert_array_equal(np.asarray(trace["swing"]), swing)
