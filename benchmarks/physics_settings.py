@@ -51,9 +51,10 @@ from vkhex import constants
 # before issue 13 ("before": 2 ms, Newton 4 / 8, pyramidal, implicitfast, eulerdamp
 # off). assets/vkhex.xml holds "euler_iter2_ls6" since the 2026-12-23 session
 # ("committed" is the same): it walks as "before" did and runs 1.47x faster on the CPU.
+_COMMITTED = {"integrator": "Euler", "iterations": "2", "ls_iterations": "6"}
 VARIANTS: dict[str, tuple[dict[str, str], dict[str, str]]] = {
     "before": ({}, {}),
-    "committed": ({"integrator": "Euler", "iterations": "2", "ls_iterations": "6"}, {}),
+    "committed": (_COMMITTED, {}),
     "iter2_ls6": ({"iterations": "2", "ls_iterations": "6"}, {}),
     "iter2_ls4": ({"iterations": "2", "ls_iterations": "4"}, {}),
     "iter3_ls6": ({"iterations": "3", "ls_iterations": "6"}, {}),
@@ -62,7 +63,7 @@ VARIANTS: dict[str, tuple[dict[str, str], dict[str, str]]] = {
     "nolimit": ({}, {"limit": "disable"}),
     "dt2.5ms": ({"timestep": "0.0025"}, {}),
     "dt5ms": ({"timestep": "0.005"}, {}),
-    "euler_iter2_ls6": ({"integrator": "Euler", "iterations": "2", "ls_iterations": "6"}, {}),
+    "euler_iter2_ls6": (_COMMITTED, {}),
     "euler_iter2_ls6_nolimit": (
         {"integrator": "Euler", "iterations": "2", "ls_iterations": "6"},
         {"limit": "disable"},
