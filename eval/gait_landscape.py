@@ -43,6 +43,8 @@ import jax.numpy as jp
 import ml_collections
 import numpy as np
 
+from eval.switch_value import parse_variant
+from vkhex.learn import experiment
 from vkhex.robot import gait
 from vkhex.sim import env as env_lib
 from vkhex.sim import rewards, rollout
@@ -83,6 +85,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--batch", type=int, default=512, help="rollouts per compiled call")
     p.add_argument("--quick", action="store_true", help="a tiny grid and 2 decisions (tests, CPU)")
     p.add_argument("--episode_steps", type=int, default=None, help="decisions (default env's)")
+    p.add_argument(
+        "--env",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="env-config overrides (e.g. reward.energy_speed=capped), to rank reward designs",
+    )
     p.add_argument(
         "--decision_cycles",
         type=float,
@@ -263,6 +272,8 @@ def fixed_gait_config(decision_cycles: float | None, randomize: bool) -> ml_coll
 def run(args: argparse.Namespace) -> dict[str, Any]:
     randomize = not args.nominal
     cfg = fixed_gait_config(args.decision_cycles, randomize)
+    _, overrides = parse_variant("env:" + ",".join(args.env))
+    cfg = experiment.apply_overrides(cfg, overrides)
     env = env_lib.VkHexEnv(cfg)
     params = env._gait_params
     num_steps = args.episode_steps or env.episode_steps

@@ -160,6 +160,26 @@ def test_velocity_kernels_against_numpy():
         assert got == pytest.approx(1 - np.exp(-rc.vel_k * err**2), rel=1e-5, abs=1e-6)
     rc.vel_kernel = "laplace"
     assert float(rewards.velocity(jp.zeros(3), jp.zeros(3), rc)) == pytest.approx(0.0, abs=1e-4)
+    # "l1": |along| + |across| + |vertical| in the command's planar frame.
+    rc.vel_norm = "l1"
+    for _ in range(20):
+        cmd, v = rng.uniform(-0.6, 0.6, 3), rng.uniform(-0.6, 0.6, 3)
+        cmd[2] = 0.0
+        h = cmd[:2] / np.linalg.norm(cmd[:2])
+        d = cmd - v
+        err = abs(d[:2] @ h) + abs(d[1] * h[0] - d[0] * h[1]) + abs(d[2])
+        got = float(rewards.velocity(jp.asarray(cmd), jp.asarray(v), rc))
+        assert got == pytest.approx(1 - np.exp(-err / rc.vel_sigma), rel=1e-5, abs=1e-6)
+    # A lateral error does not flatten the along-command slope (it does under "l2").
+    lat = jp.array([0.0, 0.03, 0.0])
+    cmd = jp.array([0.1, 0.0, 0.0])
+    for norm, flat in (("l1", False), ("l2", True)):
+        rc.vel_norm = norm
+        slope = (
+            float(rewards.velocity(cmd, jp.array([0.09, 0, 0]) + lat, rc))
+            - float(rewards.velocity(cmd, jp.array([0.1, 0, 0]) + lat, rc))
+        ) / 0.01
+        assert (slope < 0.3 / rc.vel_sigma) == flat, (norm, slope)
 
 
 def test_energy_divides_by_the_commanded_or_the_actual_speed():
@@ -176,6 +196,29 @@ def test_energy_divides_by_the_commanded_or_the_actual_speed():
     assert got == pytest.approx(5.0 / (mass * g * rc.cot_speed_guard), rel=1e-5)
     got = float(rewards.energy(jp.float32(1e4), mass, jp.float32(0.3), jp.float32(0.3), g, rc))
     assert got == pytest.approx(rc.cot_clip)
+
+
+def test_capped_energy_pays_neither_slowing_nor_overshooting():
+    """The "capped" energy term: power over m g min(|v|, |v_cmd|), held at
+    energy_speed_floor. Against a NumPy reading of the formula, and the property it exists
+    for: with a power that grows more slowly than the speed (a CoT falling with speed, as
+    every rhythmic gait's does here), the term is lowest at the command."""
+    rc = rewards.default_config()
+    rc.energy_speed = "capped"
+    mass, g = 2.0, 9.81
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        p, v, c = rng.uniform(1, 40), rng.uniform(0, 0.7), rng.uniform(0, 0.6)
+        want = min(p / (mass * g * max(min(v, c), rc.energy_speed_floor)), rc.cot_clip)
+        got = float(rewards.energy(jp.float32(p), mass, jp.float32(v), jp.float32(c), g, rc))
+        assert got == pytest.approx(want, rel=1e-5)
+    speeds = np.linspace(0.06, 0.16, 11)  # commanded 0.1; 10 kg, 15 W + 120 W per m/s
+    terms = [
+        float(rewards.energy(jp.float32(15 + 120 * v), 10.0, jp.float32(v), jp.float32(0.1), g, rc))
+        for v in speeds
+    ]
+    assert max(terms) < rc.cot_clip
+    assert speeds[int(np.argmin(terms))] == pytest.approx(0.1)
 
 
 def test_action_rate_balance_and_paper_overrides():

@@ -128,7 +128,15 @@ PRESETS: dict[str, PPOConfig] = {
         unroll_length=8,
         batch_size=256,
         num_minibatches=16,
-        num_updates_per_batch=4,
+        # More reuse of each batch than Brax's 4 epochs at 3e-4 (Table 2's lr): a decision
+        # costs 175 physics steps, so samples are dear and updates cheap. Measured on one
+        # H100 (2026-12-23, seed 0, 786,432 decisions in 267 s, neither walking yet): with
+        # 4 / 3e-4 the policy walked 0.14-0.36 m/s whatever the command (0.1-0.6); with
+        # 16 / 1e-3 it tracked 0.4-0.6 m/s within 3 % and its duty rose with speed
+        # (0.165 at 0.1 m/s, 0.52 at 0.6), 0.054 / 0.129 m/s at 0.1 / 0.2 m/s
+        # (eval/results/track_ppo_h100_4096_spaced{,_upb16_lr1e3}.json).
+        num_updates_per_batch=16,
+        learning_rate=1e-3,
         num_evals=11,
         num_eval_envs=256,
         init_std=EXPLORATION_STD,

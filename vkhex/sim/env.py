@@ -190,6 +190,7 @@ LEGACY_DEFAULTS: dict[str, object] = {
     "obs.planner_state": False,
     "reward.vel_kernel": "gauss",
     "reward.vel_sigma": 0.1,
+    "reward.vel_norm": "l2",
     "reward.energy_speed": "actual",
     "reward.scales.action_rate": 0.0,
     "reward.action_rate_circular": False,

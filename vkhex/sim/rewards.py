@@ -52,6 +52,16 @@ mechanical power, and r_joint, r_rp the window means of their per-tick values
   gait difference (0.1-0.5 per decision) and SAC learned to take short, safe steps at every
   command (measured: 0.06-0.1 m/s at commands up to 0.6 after 18k decisions).
 
+Two options, off by default (measured in issue 12's tenth session, docs/learning.md): at
+0.1-0.2 m/s the default reward ranks walking 10-12 % slower than commanded first
+(``eval.gait_landscape``), because the short-swing gaits drift sideways 0.02-0.03 m/s and the
+3-D error norm then has little slope along the command (``eval.velocity_error``).
+* ``energy_speed = "capped"``: the CoT term over min(|v|, |v_cmd|), held at
+  ``energy_speed_floor``: slower than commanded pays the real CoT, faster the power at the
+  command (moved the landscape's optimum at 0.1 m/s from 0.088 to 0.094-0.099 m/s).
+* ``vel_norm = "l1"``: the Laplace kernel on |e_along| + |e_across| + |e_vertical| in the
+  command's frame, so sideways error does not flatten the along-command slope.
+Neither made SAC's CPU default walk 0.1 m/s (one 40k-decision run each).
 Why lambda matters (eq. 10 leaves it open): a fall ends the episode, after which
 the return is 0. If a step alive can be worth less than 0, an agent that falls
 early out-scores one that walks. Measured with vkhex's first lambda = 1 and the
@@ -79,7 +89,8 @@ import ml_collections
 TERMS: tuple[str, ...] = ("balance", "vel", "energy", "joint", "rp", "action_rate")
 PENALTY_TERMS: tuple[str, ...] = ("vel", "energy", "joint", "rp", "action_rate")
 VEL_KERNELS: tuple[str, ...] = ("gauss", "laplace")
-ENERGY_SPEEDS: tuple[str, ...] = ("command", "actual")
+VEL_NORMS: tuple[str, ...] = ("l2", "l1")
+ENERGY_SPEEDS: tuple[str, ...] = ("command", "actual", "capped")
 
 
 def default_config() -> ml_collections.ConfigDict:
@@ -99,12 +110,19 @@ def default_config() -> ml_collections.ConfigDict:
     cfg.vel_kernel = "laplace"
     cfg.vel_k = 1.0
     cfg.vel_sigma = 0.3
+    # The laplace kernel's error norm (module docstring): "l2" ||v_cmd - v||, or "l1"
+    # |e_along| + |e_across| + |e_vertical| in the command's frame.
+    cfg.vel_norm = "l2"
     # Eq. 13 p = q = 1.5 (printed "m, n"), eq. 14 beta = 2 (printed "omega").
     cfg.joint_p = 1.5
     cfg.joint_q = 1.5
     cfg.rp_beta = 2.0
-    # Eq. 12's speed: "command" |v_cmd| or "actual" |v| (the paper's), see docstring.
+    # Eq. 12's speed: "command" |v_cmd|, "actual" |v| (the paper's) or "capped"
+    # min(|v|, |v_cmd|) held from below at energy_speed_floor (module docstring).
     cfg.energy_speed = "command"
+    # "capped" only: the reference speed is never below this (m/s), so slowing below it
+    # earns no further energy credit (a standing robot's term stays bounded; cot_clip too).
+    cfg.energy_speed_floor = 0.05
     # CoT divides by a speed; below this one the denominator is held (m/s) so a
     # standing robot is not punished without bound (SPEC §3).
     cfg.cot_speed_guard = 0.1
@@ -132,6 +150,8 @@ def validate(cfg: Mapping) -> None:
         raise ValueError(
             f"reward.vel_kernel must be one of {VEL_KERNELS}, got {cfg['vel_kernel']!r}"
         )
+    if cfg["vel_norm"] not in VEL_NORMS:
+        raise ValueError(f"reward.vel_norm must be one of {VEL_NORMS}, got {cfg['vel_norm']!r}")
     if cfg["energy_speed"] not in ENERGY_SPEEDS:
         raise ValueError(
             f"reward.energy_speed must be one of {ENERGY_SPEEDS}, got {cfg['energy_speed']!r}"
@@ -167,8 +187,20 @@ def velocity(v_cmd: jax.Array, v: jax.Array, cfg: Mapping) -> jax.Array:
     """Eq. 11 as a penalty in [0, 1). v_cmd, v: [3] body frame, m/s; kernel from cfg."""
     if cfg["vel_kernel"] == "gauss":
         return 1.0 - jp.exp(-cfg["vel_k"] * jp.sum(jp.square(v_cmd - v)))
-    err = jp.sqrt(jp.sum(jp.square(v_cmd - v)) + 1e-12)
+    if cfg["vel_norm"] == "l1":
+        err = jp.sum(jp.abs(command_frame(v_cmd - v, v_cmd)))
+    else:
+        err = jp.sqrt(jp.sum(jp.square(v_cmd - v)) + 1e-12)
     return 1.0 - jp.exp(-err / cfg["vel_sigma"])
+
+
+def command_frame(d: jax.Array, v_cmd: jax.Array) -> jax.Array:
+    """[3] body-frame vector d as (along the command's planar heading, across it, vertical);
+    body +x is the heading when the command is (near) zero."""
+    norm = jp.sqrt(jp.sum(jp.square(v_cmd[:2])))
+    safe = jp.where(norm > 1e-6, norm, 1.0)
+    h = jp.where(norm > 1e-6, v_cmd[:2] / safe, jp.array([1.0, 0.0]))
+    return jp.stack([d[0] * h[0] + d[1] * h[1], d[1] * h[0] - d[0] * h[1], d[2]])
 
 
 def cost_of_transport(
@@ -186,8 +218,11 @@ def energy(
     gravity: float,
     cfg: Mapping,
 ) -> jax.Array:
-    """Eq. 12's term: the CoT at the commanded or the actual speed (``energy_speed``),
-    clipped at ``cot_clip``. speed, command_speed: [] planar, m/s."""
+    """Eq. 12's term: the CoT at the commanded, the actual or the capped speed
+    (``energy_speed``), clipped at ``cot_clip``. speed, command_speed: [] planar, m/s."""
+    if cfg["energy_speed"] == "capped":
+        ref = jp.maximum(jp.minimum(speed, command_speed), cfg["energy_speed_floor"])
+        return jp.minimum(mech_power / (mass * gravity * ref), cfg["cot_clip"])
     ref = command_speed if cfg["energy_speed"] == "command" else speed
     cot = cost_of_transport(mech_power, mass, ref, gravity, cfg["cot_speed_guard"])
     return jp.minimum(cot, cfg["cot_clip"])
