@@ -45,15 +45,17 @@ TINY = {
         "cpu",
         "--num_envs",
         "8",
+        # Two training steps of 4 x 2 x 4 = 32 decisions (8 envs, a decision 175 physics
+        # steps at -O0): 64 decisions; 256 ran 30 s longer (2026-12-23, 2-core CPU).
         "--num_timesteps",
-        "256",
+        "64",
         "--agent.num_evals=2",
         # Both evaluations (the preset skips the step-0 one), so the test below sees
         # the unroll's compile serve two calls.
         "--agent.eval_at_start=True",
         "--agent.num_eval_envs=2",
-        "--agent.batch_size=8",
-        "--agent.num_minibatches=4",
+        "--agent.batch_size=4",
+        "--agent.num_minibatches=2",
         "--agent.unroll_length=4",
     ],
 }
