@@ -36,6 +36,7 @@ import argparse
 import json
 import pathlib
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import jax
@@ -253,10 +254,13 @@ def summarize_speed(rows: list[dict[str, Any]], speed: float) -> dict[str, Any]:
     }
 
 
-def fixed_gait_config(decision_cycles: float | None, randomize: bool) -> ml_collections.ConfigDict:
+def fixed_gait_config(
+    decision_cycles: float | None, randomize: bool, env_overrides: Sequence[str] = ()
+) -> ml_collections.ConfigDict:
     """The default env for held actions: the robot starts in the action's own gait, one
     command per episode, decisions of ``decision_cycles`` (None: the default's), training
-    conditions (randomization, noise, pushes) when ``randomize``."""
+    conditions (randomization, noise, pushes) when ``randomize``, then ``env_overrides``
+    ("key=value" strings, as ``--env``; a typo raises experiment.UsageError)."""
     cfg = env_lib.default_config()
     # The grid sets each gait's offsets itself: the paper's free mapping expresses any (the
     # default "spaced" basis would move offsets closer than the duty allows).
@@ -266,14 +270,12 @@ def fixed_gait_config(decision_cycles: float | None, randomize: bool) -> ml_coll
     if decision_cycles is not None:
         cfg.decision.cycles = decision_cycles
     cfg.noise.enabled = cfg.push.enabled = cfg.randomization.enabled = randomize
-    return cfg
+    return experiment.apply_overrides(cfg, parse_variant("env:" + ",".join(env_overrides))[1])
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     randomize = not args.nominal
-    cfg = fixed_gait_config(args.decision_cycles, randomize)
-    _, overrides = parse_variant("env:" + ",".join(args.env))
-    cfg = experiment.apply_overrides(cfg, overrides)
+    cfg = fixed_gait_config(args.decision_cycles, randomize, args.env)
     env = env_lib.VkHexEnv(cfg)
     params = env._gait_params
     num_steps = args.episode_steps or env.episode_steps

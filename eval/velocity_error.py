@@ -31,8 +31,6 @@ import jax.numpy as jp
 import numpy as np
 
 from eval import gait_landscape
-from eval.switch_value import parse_variant
-from vkhex.learn import experiment
 from vkhex.sim import env as env_lib
 from vkhex.sim import rollout
 
@@ -55,8 +53,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    cfg = gait_landscape.fixed_gait_config(None, args.randomize)
-    cfg = experiment.apply_overrides(cfg, parse_variant("env:" + ",".join(args.env))[1])
+    cfg = gait_landscape.fixed_gait_config(None, args.randomize, args.env)
     env = env_lib.VkHexEnv(cfg)
     grid_args = gait_landscape.parse_args(
         ["--speeds", *map(str, args.speeds), "--duties", *map(str, args.duties),

@@ -224,3 +224,16 @@ def test_held_keys_pair_the_actions_of_a_seed_only_when_asked():
     for k, s in enumerate((3, 4)):
         assert (paired[k] == np.asarray(rollout.rollout_keys(s, 1))[0]).all()
     assert not (paired[0] == paired[1]).all()
+
+
+def test_env_overrides_reach_the_config_and_typos_stop():
+    """``--env`` (gait_landscape, velocity_error): the overrides reach the held-gait config,
+    typed as the default's; an unknown key stops (no physics is built)."""
+    from vkhex.learn import experiment
+
+    args = gl.parse_args(["--env", "reward.energy_speed=capped", "reward.vel_sigma=0.2"])
+    cfg = gl.fixed_gait_config(None, True, args.env)
+    assert cfg.reward.energy_speed == "capped" and cfg.reward.vel_sigma == pytest.approx(0.2)
+    assert cfg.gait.offset_basis == "legs" and cfg.randomization.enabled
+    with pytest.raises(experiment.UsageError, match="energy_sped"):
+        gl.fixed_gait_config(None, False, ["reward.energy_sped=capped"])
