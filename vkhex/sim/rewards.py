@@ -61,7 +61,8 @@ Two options, off by default (measured in issue 12's tenth session, docs/learning
   command (moved the landscape's optimum at 0.1 m/s from 0.088 to 0.094-0.099 m/s).
 * ``vel_norm = "l1"``: the Laplace kernel on |e_along| + |e_across| + |e_vertical| in the
   command's frame, so sideways error does not flatten the along-command slope.
-Neither made SAC's CPU default walk 0.1 m/s (one 40k-decision run each).
+Neither made SAC's CPU default walk 0.1 m/s (one 40k-decision run each); "capped" with a
+decision per gait cycle did for two seeds (docs/learning.md), not yet the default.
 Why lambda matters (eq. 10 leaves it open): a fall ends the episode, after which
 the return is 0. If a step alive can be worth less than 0, an agent that falls
 early out-scores one that walks. Measured with vkhex's first lambda = 1 and the
