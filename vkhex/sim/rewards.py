@@ -87,6 +87,8 @@ import jax
 import jax.numpy as jp
 import ml_collections
 
+from vkhex.robot import gait
+
 TERMS: tuple[str, ...] = ("balance", "vel", "energy", "joint", "rp", "action_rate")
 PENALTY_TERMS: tuple[str, ...] = ("vel", "energy", "joint", "rp", "action_rate")
 VEL_KERNELS: tuple[str, ...] = ("gauss", "laplace")
@@ -198,9 +200,7 @@ def velocity(v_cmd: jax.Array, v: jax.Array, cfg: Mapping) -> jax.Array:
 def command_frame(d: jax.Array, v_cmd: jax.Array) -> jax.Array:
     """[3] body-frame vector d as (along the command's planar heading, across it, vertical);
     body +x is the heading when the command is (near) zero."""
-    norm = jp.sqrt(jp.sum(jp.square(v_cmd[:2])))
-    safe = jp.where(norm > 1e-6, norm, 1.0)
-    h = jp.where(norm > 1e-6, v_cmd[:2] / safe, jp.array([1.0, 0.0]))
+    h = gait.heading(v_cmd)
     return jp.stack([d[0] * h[0] + d[1] * h[1], d[1] * h[0] - d[0] * h[1], d[2]])
 
 
@@ -222,10 +222,11 @@ def energy(
     """Eq. 12's term: the CoT at the commanded, the actual or the capped speed
     (``energy_speed``), clipped at ``cot_clip``. speed, command_speed: [] planar, m/s."""
     if cfg["energy_speed"] == "capped":
-        ref = jp.maximum(jp.minimum(speed, command_speed), cfg["energy_speed_floor"])
-        return jp.minimum(mech_power / (mass * gravity * ref), cfg["cot_clip"])
-    ref = command_speed if cfg["energy_speed"] == "command" else speed
-    cot = cost_of_transport(mech_power, mass, ref, gravity, cfg["cot_speed_guard"])
+        ref, guard = jp.minimum(speed, command_speed), cfg["energy_speed_floor"]
+    else:
+        ref = command_speed if cfg["energy_speed"] == "command" else speed
+        guard = cfg["cot_speed_guard"]
+    cot = cost_of_transport(mech_power, mass, ref, gravity, guard)
     return jp.minimum(cot, cfg["cot_clip"])
 
 
