@@ -13,7 +13,7 @@ three rhythmic gaits at the command) is scored four ways:
   following the policy, discounted with the run's per-decision discount over
   ``--horizon`` decisions (what ``q`` estimates; ``q - once`` is the critic's error);
 - ``commitK`` (``--commits``): the candidate for K decisions, then the policy (a gait
-  change completes over a cycle: two half-cycle decisions);
+  change completes over a cycle: two half-cycle decisions, one of the default cycle);
 - ``hold``: the return of holding the candidate for all of them (what switching to that
   gait is worth at the run's horizon; the transient of the switch included);
 - ``per_decision``: ``hold``'s undiscounted reward per decision (the gait's worth once

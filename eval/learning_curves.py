@@ -10,7 +10,7 @@ other, same env overrides, run directories ``OUT/<algo>``), recording each
 trainer's wall time, then plots those runs and any RUN_DIRs given.
 
 Env steps are policy decisions, whose length in robot time the run's env config sets
-(``decision``: one 100 Hz tick in the paper's MDP, half a gait cycle by default); episode
+(``decision``: one 100 Hz tick in the paper's MDP, a gait cycle by default); episode
 lengths are plotted in seconds where every run's config.json holds its env config, else
 in decisions.
 

@@ -1,7 +1,7 @@
 """The decision structure and the reward terms against independent references.
 
-One decision of the default env (half a gait cycle, 35 ticks, the action held) against a
-plain Python loop of 35 steps of the per-tick env (``decision.cycles = None``, the
+One decision of the default env (a gait cycle, 70 ticks, the action held) against a
+plain Python loop of 70 steps of the per-tick env (``decision.cycles = None``, the
 paper's MDP) under the same action, with the decision's reward and observation rebuilt in
 NumPy from the loop's ticks. Noise, pushes and randomization are off and the command is
 fixed, so both see the same physics. The reward functions themselves against NumPy
@@ -35,10 +35,10 @@ def _config(cycles):
 @pytest.fixture(scope="module")
 def decision_and_ticks():
     """(decision env, its state after reset and after one step, per-tick env, the
-    per-tick states of 35 steps from the same reset)."""
-    dec_env = vkenv.VkHexEnv(_config(0.5))
+    per-tick states of 70 steps from the same reset)."""
+    dec_env = vkenv.VkHexEnv(_config(vkenv.default_config().decision.cycles))
     tick_env = vkenv.VkHexEnv(_config(None))
-    assert dec_env.ticks_per_step == 35 and tick_env.ticks_per_step == 1
+    assert dec_env.ticks_per_step == 70 and tick_env.ticks_per_step == 1
     key = jax.random.PRNGKey(3)
     command = jp.asarray(COMMAND)
     action = jp.asarray(ACTION)
@@ -66,7 +66,7 @@ def test_one_decision_is_the_ticks_of_a_loop(decision_and_ticks):
     np.testing.assert_allclose(sim.data.qvel, end.data.qvel, atol=2e-3)
     for a, b in zip(sim.gait, end.gait, strict=True):
         np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), atol=1e-5)
-    assert int(sim.step) == int(end.step) == 35
+    assert int(sim.step) == int(end.step) == dec_env.ticks_per_step
     np.testing.assert_allclose(sim.last_action, jp.asarray(ACTION), atol=1e-7)
     assert float(s1.done) == 0.0
 
@@ -80,7 +80,12 @@ def _numpy_reward_terms(env, ticks, previous, action):
     mass = float(np.sum(env.mj_model.body_mass))
     cmd = np.asarray(COMMAND)
     err = np.linalg.norm(cmd - v.mean(axis=0))
-    cot = power.mean() / (mass * 9.81 * max(np.linalg.norm(cmd[:2]), rc.cot_speed_guard))
+    cmd_speed, speed = np.linalg.norm(cmd[:2]), np.linalg.norm(v.mean(axis=0)[:2])
+    if rc.energy_speed == "capped":
+        ref = max(min(speed, cmd_speed), rc.energy_speed_floor)
+    else:
+        ref = max(cmd_speed if rc.energy_speed == "command" else speed, rc.cot_speed_guard)
+    cot = power.mean() / (mass * 9.81 * ref)
     joint = np.array([float(t.metrics["reward/joint"]) for t in ticks]) / rc.scales.joint
     rp = 1.0 - np.exp(-rc.rp_beta * np.sum(omega**2, axis=1))
     return {
@@ -131,7 +136,7 @@ def test_decision_observation_is_the_window_mean_and_the_planner(decision_and_ti
 def test_trace_holds_every_tick(decision_and_ticks):
     dec_env, s0, _, _, ticks, _ = decision_and_ticks
     _, trace = jax.jit(dec_env.step_trace)(s0, jp.asarray(ACTION))
-    assert trace["speed"].shape == (35,)
+    assert trace["speed"].shape == (dec_env.ticks_per_step,)
     want = np.array([float(t.metrics["speed"]) for t in ticks])
     np.testing.assert_allclose(np.asarray(trace["speed"]), want, atol=2e-3)
     # Two compilations of the same float32 physics round differently, and Newton at 2
@@ -184,6 +189,7 @@ def test_velocity_kernels_against_numpy():
 
 def test_energy_divides_by_the_commanded_or_the_actual_speed():
     rc = rewards.default_config()
+    rc.energy_speed = "command"  # the default is "capped" (the next test)
     mass, g = 2.0, 9.81
     # 20 W walking 0.4 m/s commanded 0.2: "command" ranks the power at the command.
     got = float(rewards.energy(jp.float32(20.0), mass, jp.float32(0.4), jp.float32(0.2), g, rc))

@@ -2,7 +2,7 @@
 
 Compiled functions are shared per module: one wrapped (randomized, auto-reset)
 batched reset/step, one walking rollout, one termination check. One env step is one
-decision (half a gait cycle, 35 ticks, in the default config); tests/test_decisions.py
+decision (a gait cycle, 70 ticks, in the default config); tests/test_decisions.py
 checks it against a per-tick loop.
 """
 
@@ -39,18 +39,18 @@ def wrapped(env):
     """Brax's training wrappers with Table 3 randomization, as the trainers use them."""
     keys = jax.random.split(jax.random.PRNGKey(1), BATCH)
     rand = functools.partial(env.randomization_fn, rng=keys)
-    w = brax_training.wrap(env, episode_length=4, action_repeat=1, randomization_fn=rand)
+    w = brax_training.wrap(env, episode_length=2, action_repeat=1, randomization_fn=rand)
     return w, jax.jit(w.reset), jax.jit(w.step)
 
 
 @pytest.fixture(scope="module")
 def random_rollout(wrapped):
-    """10 random-action decisions: 3.5 s per robot, with auto-resets."""
+    """5 random-action decisions: 3.5 s per robot, with auto-resets."""
     _, reset, step = wrapped
     state = reset(jax.random.split(jax.random.PRNGKey(0), BATCH))
     key = jax.random.PRNGKey(2)
     states, cache_sizes = [], []
-    for _ in range(10):
+    for _ in range(5):
         key, k = jax.random.split(key)
         action = jax.random.uniform(k, (BATCH, layout.ACTION_SIZE), minval=-1, maxval=1)
         state = step(state, action)
@@ -151,7 +151,7 @@ def test_long_random_rollout_has_no_nan(random_rollout):
 
 
 def test_random_actions_fall_and_auto_reset(random_rollout):
-    """Episodes end (the wrapper's 4-decision limit, or a fall); the wrapper must then
+    """Episodes end (the wrapper's 2-decision limit, or a fall); the wrapper must then
     restart them."""
     states, _ = random_rollout
     dones = np.stack([np.asarray(s.done) for s in states])
@@ -287,7 +287,7 @@ WALKS = (("tripod", 0.1), ("tripod", 0.3), ("tripod", 0.5), ("quadruped", 0.2), 
 
 @pytest.fixture(scope="module")
 def walks():
-    """5.25 s (15 decisions) of each rhythmic gait on the nominal model, no noise, no
+    """5.6 s (8 decisions) of each rhythmic gait on the nominal model, no noise, no
     pushes, starting in the gait ("action")."""
     cfg = vkenv.default_config()
     cfg.noise.enabled = False
@@ -296,7 +296,7 @@ def walks():
     env = vkenv.VkHexEnv(cfg)
     actions = jp.stack([rollout.rhythmic_action(env, g, v) for g, v in WALKS])
     commands = jp.array([[v, 0.0, 0.0] for _, v in WALKS])
-    steps = 15
+    steps = 8
 
     def one(key, command, action):
         state = env.set_command(env.reset(key), command)
@@ -317,7 +317,7 @@ def test_rhythmic_gait_walks_at_commanded_speed(walks, i):
     gait_name, v = WALKS[i]
     done, speed = walks
     assert not done[i].any(), f"{gait_name} at {v} m/s fell"
-    mean = speed[i, 3:].mean()  # after the first 1.05 s
+    mean = speed[i, 2:].mean()  # after the first 1.4 s
     assert abs(mean - v) <= 0.15 * v, f"{gait_name}: {mean:.3f} m/s for {v} m/s"
 
 
@@ -353,8 +353,8 @@ def test_step_residual_reads_the_commanded_speed():
 
     def run(key):
         state = env.set_command(env.reset(key), jp.array([v, 0.0, 0.0]))
-        # 1.05 s (3 decisions): both tripod groups have lifted off at least once.
-        return jax.lax.scan(body, state, None, length=3)[0]
+        # 1.4 s (2 decisions): both tripod groups have lifted off at least once.
+        return jax.lax.scan(body, state, None, length=2)[0]
 
     # Reset inside the one jitted function (an eager reset compiles op by op).
     state = jax.jit(run)(jax.random.PRNGKey(0))

@@ -45,8 +45,8 @@ def test_end_to_end(run_dir, tmp_path):
     assert len(rows) == 1 and rows[0]["cmd"] == 0.2
     ep = rows[0]["episodes"][0]
     assert np.isfinite(ep["mean_speed"]) and ep["mass"] != pytest.approx(10.0, abs=1e-9)
-    # 1 s rounded up to whole decisions of half a gait cycle (3 x 0.35 s).
-    assert 0.0 < ep["seconds"] <= 1.05 + 1e-9
+    # 1 s rounded up to whole decisions of a gait cycle (2 x 0.7 s).
+    assert 0.0 < ep["seconds"] <= 1.4 + 1e-9
     assert (run_dir / "export" / "policy.onnx").exists()
 
 

@@ -21,7 +21,7 @@ from vkhex import layout
 from vkhex.learn import experiment, policy
 
 ALGOS = ("sac", "td3", "ddpg", "ppo")
-# 70 ticks in the paper preset (a decision per tick), 2 half-cycle decisions in cpu.
+# 70 ticks in the paper preset (a decision per tick), one gait-cycle decision in cpu.
 TINY_ENV = ["--env.episode_seconds=0.7"]
 TINY = {
     "sac": [
@@ -45,7 +45,7 @@ TINY = {
         "cpu",
         "--num_envs",
         "8",
-        # Two training steps of 4 x 2 x 4 = 32 decisions (8 envs, a decision 175 physics
+        # Two training steps of 4 x 2 x 4 = 32 decisions (8 envs, a decision 350 physics
         # steps at -O0): 64 decisions; 256 ran 30 s longer (2026-12-23, 2-core CPU).
         "--num_timesteps",
         "64",

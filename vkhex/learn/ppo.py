@@ -120,8 +120,8 @@ PRESETS: dict[str, PPOConfig] = {
     # settings (lr, discount, network sizes) with standard Brax-scale batching.
     "paper": PPOConfig(),
     # Thousands of GPU envs, from scratch (no pull: actor_prior_weight 0). One env step
-    # is a decision of half a gait cycle (175 physics steps), so an update of
-    # 4096 envs x 8 decisions is already 5.7M physics steps.
+    # is a decision of a gait cycle (350 physics steps), so an update of
+    # 4096 envs x 8 decisions is already 11.5M physics steps.
     "fast": PPOConfig(
         num_envs=4096,
         num_timesteps=4_000_000,
@@ -143,10 +143,11 @@ PRESETS: dict[str, PPOConfig] = {
         periodic_entries=PERIODIC_OFFSETS,
         eval_at_start=False,
     ),
-    # The 2-core CPU default: few envs, short unrolls, about 15 minutes.
+    # The 2-core CPU default: few envs, short unrolls, about 15 minutes (20k decisions
+    # of a gait cycle: the physics of the 40k half-cycle decisions it trained before).
     "cpu": PPOConfig(
         num_envs=32,
-        num_timesteps=40_000,
+        num_timesteps=20_000,
         unroll_length=8,
         batch_size=32,
         num_minibatches=8,

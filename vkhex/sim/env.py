@@ -110,10 +110,16 @@ def default_config() -> ml_collections.ConfigDict:
     # a tick's reward (instantaneous velocity) mostly measures the wobble inside a gait
     # cycle. cycles: decide every this many gait cycles (the action is held in between,
     # the reward and the measured observation are means over the window); None: every
-    # tick (the paper). 0.5: every half cycle, 35 ticks at T = 0.7 s, so every decision is
-    # latched by the legs that lift off in its window.
+    # tick (the paper). 1.0: one decision per gait cycle, 70 ticks at T = 0.7 s, so every
+    # leg lifts off (and latches the decision) once in every window and the window mean
+    # spans each gait's whole pattern (half a cycle splits a quadruped's three phases
+    # unevenly; docs/hierarchy.md). Measured (issue 12, eleventh session; SAC from scratch
+    # with reward.energy_speed "capped"): on one H200 (fast, 2048 envs, seed 0) walking
+    # 0.1-0.6 m/s within 15 % at 204,800 decisions / 248 s, compile included; on the 2-core
+    # CPU (cpu preset, 20k decisions) 2 of 3 seeds with a walking checkpoint, against 0 of 3
+    # with 0.5 and 40k decisions (eval/results/track_sac_*cycle1_capped*.json).
     cfg.decision = ml_collections.ConfigDict()
-    cfg.decision.cycles = 0.5
+    cfg.decision.cycles = 1.0
     cfg.obs = ml_collections.ConfigDict()
     # Measured parts (velocities, height) as the mean of the window's noisy readings
     # (the robot averages its own sensors between decisions) instead of the last one:

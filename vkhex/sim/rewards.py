@@ -34,10 +34,18 @@ mechanical power, and r_joint, r_rp the window means of their per-tick values
   standing earns under commands uniform in 0-0.6) and its policies walked 0.04 / 0.005
   m/s at 0.5 / 0.6 m/s commands. With the paper's k = 1 a 15 % error at 0.3 m/s costs
   2e-4 per step.
-* ``energy_speed = "command"`` (paper: the actual speed). Divided by the actual speed,
+* ``energy_speed = "capped"`` (paper: the actual speed): the CoT term over
+  min(|v|, |v_cmd|), held from below at ``energy_speed_floor``. Divided by the actual speed,
   walking faster than commanded lowers the CoT term (measured on the tripod: -0.3 CoT
-  from -1.44 at 0.1 m/s to -0.39 at 0.5), so the paper's optimum overshoots every command;
-  divided by the commanded speed, the term ranks gaits by power at that command.
+  from -1.44 at 0.1 m/s to -0.39 at 0.5), so the paper's optimum overshoots every command.
+  Divided by the commanded speed ("command", the default until the eleventh session), the
+  term ranks gaits by power at that command, but walking slower than commanded then saves
+  power for free: at 0.1-0.2 m/s the reward ranked walking 10-12 % slow first
+  (``eval.gait_landscape``: 0.088 m/s at a 0.1 command), because the short-swing gaits
+  drift sideways 0.02-0.03 m/s and the 3-D error norm has little slope along the command
+  (``eval.velocity_error``). Capped, slower than commanded pays the real CoT and faster
+  the power at the command: the optimum at 0.1 m/s moved to 0.094-0.099 m/s
+  (``gait_landscape_step_lowspeed_capped.json``).
 * ``scales.action_rate = -0.25``: a gait is a persistent choice; without it SAC's learned
   policies changed every entry by +-0.6 between decisions (measured), so the realized
   offsets never settled into any gait.
@@ -52,17 +60,12 @@ mechanical power, and r_joint, r_rp the window means of their per-tick values
   gait difference (0.1-0.5 per decision) and SAC learned to take short, safe steps at every
   command (measured: 0.06-0.1 m/s at commands up to 0.6 after 18k decisions).
 
-Two options, off by default (measured in issue 12's tenth session, docs/learning.md): at
-0.1-0.2 m/s the default reward ranks walking 10-12 % slower than commanded first
-(``eval.gait_landscape``), because the short-swing gaits drift sideways 0.02-0.03 m/s and the
-3-D error norm then has little slope along the command (``eval.velocity_error``).
-* ``energy_speed = "capped"``: the CoT term over min(|v|, |v_cmd|), held at
-  ``energy_speed_floor``: slower than commanded pays the real CoT, faster the power at the
-  command (moved the landscape's optimum at 0.1 m/s from 0.088 to 0.094-0.099 m/s).
-* ``vel_norm = "l1"``: the Laplace kernel on |e_along| + |e_across| + |e_vertical| in the
-  command's frame, so sideways error does not flatten the along-command slope.
-Neither made SAC's CPU default walk 0.1 m/s (one 40k-decision run each); "capped" with a
-decision per gait cycle did for two seeds (docs/learning.md), not yet the default.
+One option, off by default: ``vel_norm = "l1"`` (the Laplace kernel on |e_along| +
+|e_across| + |e_vertical| in the command's frame, so sideways error does not flatten the
+along-command slope). On randomized models the drift grows with the step, so it left the
+landscape's optimum at 0.1 m/s at 0.088 m/s, and its one 40k-decision CPU SAC run walked
+0.015 m/s at 0.1 (docs/learning.md, tenth session).
+
 Why lambda matters (eq. 10 leaves it open): a fall ends the episode, after which
 the return is 0. If a step alive can be worth less than 0, an agent that falls
 early out-scores one that walks. Measured with vkhex's first lambda = 1 and the
@@ -121,8 +124,9 @@ def default_config() -> ml_collections.ConfigDict:
     cfg.joint_q = 1.5
     cfg.rp_beta = 2.0
     # Eq. 12's speed: "command" |v_cmd|, "actual" |v| (the paper's) or "capped"
-    # min(|v|, |v_cmd|) held from below at energy_speed_floor (module docstring).
-    cfg.energy_speed = "command"
+    # min(|v|, |v_cmd|) held from below at energy_speed_floor (module docstring; the
+    # default since the eleventh session, "command" before).
+    cfg.energy_speed = "capped"
     # "capped" only: the reference speed is never below this (m/s), so slowing below it
     # earns no further energy credit (a standing robot's term stays bounded; cot_clip too).
     cfg.energy_speed_floor = 0.05

@@ -130,7 +130,8 @@ class OffPolicyConfig:
 # Learning rate of the cpu/fast presets (Table 2: 3e-4). Measured on issue 12's bandit
 # model of the half-cycle decision (toy, no physics, gamma 0.7): lr 3e-4 reached a
 # velocity penalty of -0.30 after 10k decisions, 1e-3 -0.28 by 8k (converged); with a
-# decision every half cycle a run sees 35x fewer transitions than at 100 Hz.
+# decision every half cycle a run sees 35x fewer transitions than at 100 Hz (70x with
+# the default decision per cycle).
 FAST_LEARNING_RATE = 1e-3
 
 # Pre-tanh exploration std at init of the cpu/fast presets (SAC's init_std, PPO's
@@ -159,11 +160,13 @@ PRESETS: dict[str, OffPolicyConfig] = {
     "paper": OffPolicyConfig(),
     # The 2-core CPU default (`python -m train.sac` with no flags), from scratch (standard
     # initialisation, no pull toward any gait): 32 envs, several gradient steps per
-    # vectorized decision (one decision of 32 envs is 5.6k physics steps on the CPU, the
-    # gradient steps are cheap beside it), sized for about 15 minutes on 2 cores.
+    # vectorized decision (one decision of 32 envs is 11.2k physics steps on the CPU, the
+    # gradient steps are cheap beside it), sized for about 15 minutes on 2 cores: 20k
+    # decisions of a gait cycle each (the env's decision.cycles = 1; 13-14.5 min measured,
+    # SAC, three seeds, eleventh session).
     "cpu": OffPolicyConfig(
         num_envs=32,
-        num_timesteps=40_000,
+        num_timesteps=20_000,
         batch_size=256,
         grad_updates_per_step=8,
         learning_starts=2_048,
@@ -174,13 +177,14 @@ PRESETS: dict[str, OffPolicyConfig] = {
         init_alpha=0.1,
         init_std=EXPLORATION_STD,
         periodic_entries=PERIODIC_OFFSETS,
-        eval_every=8_000,
+        eval_every=4_000,
         num_eval_envs=8,
     ),
     # Thousands of GPU envs, from scratch: large batches, many updates per vectorized
-    # decision (a decision of 2048 envs is 358k physics steps, ~0.3 s on an H100, against
-    # a few ms per gradient step), a buffer holding ~500 vectorized decisions, automatic
-    # entropy tuning.
+    # decision (a decision of 2048 envs is 717k physics steps, against a few ms per
+    # gradient step; SAC measured 2,900 decisions/s with its 32 steps on an H200), a
+    # buffer holding ~500 vectorized decisions, automatic entropy tuning; an evaluation
+    # every 50 vectorized decisions (~35 s of training on that H200).
     "fast": OffPolicyConfig(
         num_envs=2048,
         num_timesteps=3_000_000,
@@ -196,7 +200,7 @@ PRESETS: dict[str, OffPolicyConfig] = {
         init_alpha=0.1,
         init_std=EXPLORATION_STD,
         periodic_entries=PERIODIC_OFFSETS,
-        eval_every=204_800,
+        eval_every=102_400,
         num_eval_envs=256,
     ),
 }

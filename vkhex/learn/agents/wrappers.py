@@ -74,9 +74,9 @@ def decision_discount(discount: float, env: Env) -> float:
     """The discount per env step of a discount per 100 Hz tick (the trainers' configs give
     Table 2's 0.99 per tick, the paper's policy rate): ``discount ** env.ticks_per_step``.
 
-    With decisions every half gait cycle (35 ticks) that is 0.99^35 = 0.70 per decision,
-    the same ~1 s horizon of robot time as the paper's; 0.99 per decision would look 35 s
-    ahead. Measured on issue 12's bandit model of the decision (toy, no physics): per
+    With a decision per gait cycle (70 ticks, the default) that is 0.99^70 = 0.49 per
+    decision (0.70 at half a cycle), the same ~1 s horizon of robot time as the paper's;
+    0.99 per decision would look 70 s ahead. Measured on issue 12's bandit model of the decision (toy, no physics): per
     decision 0.95 reached a velocity penalty of -0.69 after 10k decisions, 0.70 -0.30.
     Envs without ``ticks_per_step`` step one tick.
     """
