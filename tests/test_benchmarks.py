@@ -47,8 +47,8 @@ def test_smoke_run():
     (r,) = result["results"]
     c = result["config"]
     assert r["batch"] == 2 and r["timed_env_steps"] == 2 * 2
-    # An env step is a decision of the default config's ticks (half a 0.7 s cycle).
-    assert c["ticks_per_step"] == 35 and c["decision_seconds"] == 35 * c["ctrl_dt"]
+    # An env step is a decision of the default config's ticks (one 0.7 s gait cycle).
+    assert c["ticks_per_step"] == 70 and c["decision_seconds"] == 70 * c["ctrl_dt"]
     for part in ("env", "bare"):
         assert r[part]["cache_size"] == 1 == r[part]["cache_size_after_timing"]
         assert math.isfinite(r[part]["physics_steps_per_s"]) and r[part]["physics_steps_per_s"] > 0

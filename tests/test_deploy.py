@@ -347,7 +347,7 @@ def test_decision_clock_window_means_and_first_gait(mj_model):
 
     ctrl = _controller(mj_model, cfg, policy)
     n = ctrl.decision_ticks
-    assert n == vkenv.decision_ticks(cfg) == 35
+    assert n == vkenv.decision_ticks(cfg) == 70
     rng = np.random.default_rng(2)
     ctrl.reset(np.array([0.2, 0.1, 0.0]))
     readings, actions = [], []

@@ -77,6 +77,15 @@ class PPOConfig:
     clipping_epsilon: float = 0.2
     reward_scaling: float = 1.0
     max_grad_norm: float = 1.0
+    # Brax's learning-rate schedule: None (a fixed learning_rate) or "ADAPTIVE_KL" (the
+    # rate divided by 1.5 when an update's KL exceeds 2 desired_kl, multiplied by 1.5 below
+    # half of it, as rsl_rl's PPO for legged robots does; Brax then also updates the
+    # observation normalizer after the epoch's updates, not before). Why it is offered:
+    # the fast preset's first update logged kl_mean 1.9e4 and its second 1.9 (one H200,
+    # eleventh session), 100-1000x the usual 0.01 trust region (the first partly the
+    # normalizer's jump). None by default: not yet measured on a full run.
+    learning_rate_schedule: str | None = None
+    desired_kl: float = 0.01
     normalize_observations: bool = True
     policy_hidden_sizes: tuple[int, ...] = (256, 256)
     value_hidden_sizes: tuple[int, ...] = (400, 300)
@@ -467,6 +476,8 @@ def train(ctx: experiment.RunContext) -> None:
             clipping_epsilon=cfg.clipping_epsilon,
             reward_scaling=cfg.reward_scaling,
             max_grad_norm=cfg.max_grad_norm,
+            learning_rate_schedule=cfg.learning_rate_schedule,
+            desired_kl=cfg.desired_kl,
             normalize_observations=cfg.normalize_observations,
             network_factory=network_factory,
             num_evals=cfg.num_evals,
