@@ -89,6 +89,8 @@ PPO_BAD = [
     (["--agent.num_evals=1"], "num_evals must be >= 2"),
     (["--eval_every", "100"], "PPO evaluates"),
     (["--agent.policy_hidden_size=[8]"], "did you mean 'policy_hidden_sizes'"),
+    (["--agent.learning_rate_schedule='ADAPTIVE'"], "must be one of NONE, ADAPTIVE_KL"),
+    (["--agent.desired_kl=0"], "--agent.desired_kl must be > 0"),
 ]
 
 

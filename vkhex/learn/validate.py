@@ -50,6 +50,7 @@ POSITIVE = frozenset(
         "reward_scale",
         "reward_scaling",
         "actor_init_scale",
+        "desired_kl",
     }
 )
 NON_NEGATIVE = frozenset(
@@ -65,6 +66,8 @@ NON_NEGATIVE = frozenset(
     }
 )
 UNIT_INTERVAL = frozenset({"discount", "tau", "gae_lambda"})  # (0, 1]
+# Fields whose value is one of a few names (None allowed where the field is nullable).
+CHOICES: dict[str, tuple[str, ...]] = {"learning_rate_schedule": ("NONE", "ADAPTIVE_KL")}
 HIDDEN_SIZES = frozenset(
     {"actor_hidden_sizes", "critic_hidden_sizes", "policy_hidden_sizes", "value_hidden_sizes"}
 )
@@ -157,6 +160,8 @@ def check_range(name: str, value: Any, flag: str) -> None:
         raise UsageError(f"{flag} must be >= 0 (got {value})")
     if name in UNIT_INTERVAL and not 0 < value <= 1:
         raise UsageError(f"{flag} must be in (0, 1] (got {value})")
+    if name in CHOICES and value not in CHOICES[name]:
+        raise UsageError(f"{flag} must be one of {', '.join(CHOICES[name])} (got {value!r})")
     if name in HIDDEN_SIZES and any(v < 1 for v in value):
         raise UsageError(f"{flag}: every layer size must be >= 1 (got {list(value)})")
 
