@@ -134,6 +134,20 @@ class OffPolicyConfig:
 # the default decision per cycle).
 FAST_LEARNING_RATE = 1e-3
 
+# Discount per 100 Hz tick of the off-policy cpu preset (Table 2: 0.99): 0.995^70 = 0.70
+# per decision of a gait cycle, a horizon of ~3 decisions (~2.4 s) instead of 0.99's ~2
+# (0.49 per decision). Why: eval.critic_probe on a CPU SAC run at 0.99 (eleventh session,
+# seed 3, 20k decisions, eval/results/critic_probe_sac_cpu_default_seed3_20k.json) found
+# holding the wave-like gait worth more than the policy at 0.1 m/s (11.46 against 11.29)
+# but one decision of it, then the policy, worth less (10.67 against 11.54): a gait switch
+# takes about a second (the offsets slew), longer than the horizon, so the one-decision
+# improvement the actor climbs never reaches the better gait. Measured (SAC cpu preset,
+# 20k decisions, seeds 0 / 2 / 3): at 0.995 every seed has a checkpoint walking 0.1-0.6 m/s
+# within 15 % (first at 464 / 641 / 398 s), 2 of 3 end so; at 0.99 3 of 4 seeds (0-3) had
+# one, 1 of 4 ended so (eval/results/track_sac_cpu_*seed*.json). The fast preset keeps 0.99
+# (its SAC walked in 248 s on an H200; 0.995 not measured there).
+CPU_DISCOUNT = 0.995
+
 # Pre-tanh exploration std at init of the cpu/fast presets (SAC's init_std, PPO's
 # init_std; TD3 / DDPG explore with exploration_noise 0.1). The policy's own noise
 # changes what the reward ranks best. Measured with eval.gait_landscape --action_noise
@@ -162,14 +176,15 @@ PRESETS: dict[str, OffPolicyConfig] = {
     # initialisation, no pull toward any gait): 32 envs, several gradient steps per
     # vectorized decision (one decision of 32 envs is 11.2k physics steps on the CPU, the
     # gradient steps are cheap beside it), sized for about 15 minutes on 2 cores: 20k
-    # decisions of a gait cycle each (the env's decision.cycles = 1; 13-14.5 min measured,
-    # SAC, three seeds, eleventh session).
+    # decisions of a gait cycle each (the env's decision.cycles = 1; 10.5-15 min measured,
+    # SAC, seeds 0-3, eleventh session), a discount of CPU_DISCOUNT.
     "cpu": OffPolicyConfig(
         num_envs=32,
         num_timesteps=20_000,
         batch_size=256,
         grad_updates_per_step=8,
         learning_starts=2_048,
+        discount=CPU_DISCOUNT,
         actor_learning_rate=FAST_LEARNING_RATE,
         critic_learning_rate=FAST_LEARNING_RATE,
         alpha_learning_rate=FAST_LEARNING_RATE,
