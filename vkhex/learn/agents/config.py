@@ -142,9 +142,9 @@ FAST_LEARNING_RATE = 1e-3
 # but one decision of it, then the policy, worth less (10.67 against 11.54): a gait switch
 # takes about a second (the offsets slew), longer than the horizon, so the one-decision
 # improvement the actor climbs never reaches the better gait. Measured (SAC cpu preset,
-# 20k decisions, seeds 0 / 2 / 3): at 0.995 every seed has a checkpoint walking 0.1-0.6 m/s
-# within 15 % (first at 464 / 641 / 398 s), 2 of 3 end so; at 0.99 3 of 4 seeds (0-3) had
-# one, 1 of 4 ended so (eval/results/track_sac_cpu_*seed*.json). The fast preset keeps 0.99
+# 20k decisions, seeds 0-3): at 0.995 every seed has a checkpoint walking 0.1-0.6 m/s
+# within 15 % (first at 398-741 s), 3 of 4 end so; at 0.99 3 of 4 seeds had one, 1 of 4
+# ended so (eval/results/track_sac_cpu_*seed*.json). The fast preset keeps 0.99
 # (its SAC walked in 248 s on an H200; 0.995 not measured there).
 CPU_DISCOUNT = 0.995
 
