@@ -116,8 +116,8 @@ def default_config() -> ml_collections.ConfigDict:
     # unevenly; docs/hierarchy.md). Measured (issue 12, eleventh session; SAC from scratch
     # with reward.energy_speed "capped"): on one H200 (fast, 2048 envs, seed 0) walking
     # 0.1-0.6 m/s within 15 % at 204,800 decisions / 248 s, compile included; on the 2-core
-    # CPU (cpu preset, 20k decisions) 2 of 3 seeds with a walking checkpoint, against 0 of 3
-    # with 0.5 and 40k decisions (eval/results/track_sac_*cycle1_capped*.json).
+    # CPU (cpu preset, 20k decisions) 2 of 3 seeds with a walking checkpoint, against none
+    # for the one seed run with 0.5 and 40k decisions (eval/results/track_sac_*.json).
     cfg.decision = ml_collections.ConfigDict()
     cfg.decision.cycles = 1.0
     cfg.obs = ml_collections.ConfigDict()

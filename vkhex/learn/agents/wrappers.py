@@ -76,8 +76,10 @@ def decision_discount(discount: float, env: Env) -> float:
 
     With a decision per gait cycle (70 ticks, the default) that is 0.99^70 = 0.49 per
     decision (0.70 at half a cycle), the same ~1 s horizon of robot time as the paper's;
-    0.99 per decision would look 70 s ahead. Measured on issue 12's bandit model of the decision (toy, no physics): per
-    decision 0.95 reached a velocity penalty of -0.69 after 10k decisions, 0.70 -0.30.
+    0.99 per decision would look 70 s ahead (the off-policy cpu preset uses 0.995 per tick,
+    0.70 per decision: agents.config.CPU_DISCOUNT). Measured on issue 12's bandit model of
+    the decision (toy, no physics): per decision 0.95 reached a velocity penalty of -0.69
+    after 10k decisions, 0.70 -0.30.
     Envs without ``ticks_per_step`` step one tick.
     """
     return float(discount) ** int(getattr(env, "ticks_per_step", 1))
