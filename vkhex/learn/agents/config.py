@@ -142,8 +142,8 @@ FAST_LEARNING_RATE = 1e-3
 # but one decision of it, then the policy, worth less (10.67 against 11.54): a gait switch
 # takes about a second (the offsets slew), longer than the horizon, so the one-decision
 # improvement the actor climbs never reaches the better gait. Measured (SAC cpu preset,
-# 20k decisions, seeds 0-3): at 0.995 every seed has a checkpoint walking 0.1-0.6 m/s
-# within 15 % (first at 398-741 s), 3 of 4 end so; at 0.99 3 of 4 seeds had one, 1 of 4
+# 20k decisions, seeds 0-4): at 0.995 every seed has a checkpoint walking 0.1-0.6 m/s
+# within 15 % (first at 398-741 s), 3 of 5 end so; at 0.99 3 of 4 seeds had one, 1 of 4
 # ended so (eval/results/track_sac_cpu_*seed*.json). The fast preset keeps 0.99
 # (its SAC walked in 248 s on an H200; 0.995 not measured there).
 CPU_DISCOUNT = 0.995
@@ -177,7 +177,7 @@ PRESETS: dict[str, OffPolicyConfig] = {
     # vectorized decision (one decision of 32 envs is 11.2k physics steps on the CPU, the
     # gradient steps are cheap beside it), sized for about 15 minutes on 2 cores: 20k
     # decisions of a gait cycle each (the env's decision.cycles = 1; 10.5-15 min measured,
-    # SAC, seeds 0-3, eleventh session), a discount of CPU_DISCOUNT.
+    # SAC, seeds 0-4, eleventh session), a discount of CPU_DISCOUNT.
     "cpu": OffPolicyConfig(
         num_envs=32,
         num_timesteps=20_000,
