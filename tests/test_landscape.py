@@ -231,9 +231,11 @@ def test_env_overrides_reach_the_config_and_typos_stop():
     typed as the default's; an unknown key stops (no physics is built)."""
     from vkhex.learn import experiment
 
-    args = gl.parse_args(["--env", "reward.energy_speed=capped", "reward.vel_sigma=0.2"])
+    # Values other than the defaults ("capped" became the default), so each assert can fail.
+    args = gl.parse_args(["--env", "reward.energy_speed=command", "reward.vel_sigma=0.2"])
     cfg = gl.fixed_gait_config(None, True, args.env)
-    assert cfg.reward.energy_speed == "capped" and cfg.reward.vel_sigma == pytest.approx(0.2)
+    assert gl.fixed_gait_config(None, True).reward.energy_speed != "command"
+    assert cfg.reward.energy_speed == "command" and cfg.reward.vel_sigma == pytest.approx(0.2)
     assert cfg.gait.offset_basis == "legs" and cfg.randomization.enabled
     with pytest.raises(experiment.UsageError, match="energy_sped"):
         gl.fixed_gait_config(None, False, ["reward.energy_sped=capped"])
