@@ -129,12 +129,19 @@ PRESETS: dict[str, PPOConfig] = {
     # settings (lr, discount, network sizes) with standard Brax-scale batching.
     "paper": PPOConfig(),
     # Thousands of GPU envs, from scratch (no pull: actor_prior_weight 0). One env step
-    # is a decision of a gait cycle (350 physics steps), so an update of
-    # 4096 envs x 8 decisions is already 11.5M physics steps.
+    # is a decision of a gait cycle (350 physics steps), so samples are dear.
     "fast": PPOConfig(
         num_envs=4096,
         num_timesteps=4_000_000,
-        unroll_length=8,
+        # Decisions per env per update (Brax's default 20; vkhex had 8): 2, an update
+        # every 8,192 decisions (2.9M physics steps). Why: with 8 the eleventh session's
+        # H200 run made 12 updates in 280 s (393,216 decisions) and did not walk (0.148
+        # m/s at 0.1); with 2 (one H200, twelfth session, seed 0, alone, cold cache) its
+        # first checkpoint, 13 updates / 106,496 decisions / 195 s after the start, walks
+        # 0.1-0.6 m/s within 15 %, nominal and on randomized models
+        # (eval/results/track_ppo_h200_4096_unroll2*.json). The per-decision discount
+        # (0.99^70 = 0.49) makes GAE's horizon about two decisions anyway.
+        unroll_length=2,
         batch_size=256,
         num_minibatches=16,
         # More reuse of each batch than Brax's 4 epochs at 3e-4 (Table 2's lr): a decision
