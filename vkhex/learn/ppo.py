@@ -83,7 +83,9 @@ class PPOConfig:
     # observation normalizer after the epoch's updates, not before). Why it is offered:
     # the fast preset's first update logged kl_mean 1.9e4 and its second 1.9 (one H200,
     # eleventh session), 100-1000x the usual 0.01 trust region (the first partly the
-    # normalizer's jump). None by default: not yet measured on a full run.
+    # normalizer's jump). None by default: measured only on the CPU (cpu preset, seed 0,
+    # 20k decisions, twelfth session) it held kl_mean at 0.016 and the policy hardly moved
+    # (0.25-0.31 m/s at every command; eval/results/track_ppo_cpu_default_seed0_adaptive_kl.json).
     learning_rate_schedule: str | None = None
     desired_kl: float = 0.01
     normalize_observations: bool = True
@@ -144,8 +146,8 @@ PRESETS: dict[str, PPOConfig] = {
         unroll_length=2,
         batch_size=256,
         num_minibatches=16,
-        # More reuse of each batch than Brax's 4 epochs at 3e-4 (Table 2's lr): a decision
-        # costs 175 physics steps, so samples are dear and updates cheap. Measured on one
+        # More reuse of each batch than Brax's 4 epochs at 3e-4 (Table 2's lr): samples are
+        # dear and updates cheap (a decision then was half a cycle). Measured on one
         # H100 (2026-12-23, seed 0, 786,432 decisions in 267 s, neither walking yet): with
         # 4 / 3e-4 the policy walked 0.14-0.36 m/s whatever the command (0.1-0.6); with
         # 16 / 1e-3 it tracked 0.4-0.6 m/s within 3 % and its duty rose with speed
