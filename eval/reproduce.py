@@ -39,7 +39,11 @@ Every RUN_DIR and every ``--curves`` RUN_DIR is a learning curve of Fig. 8.
   the speeds (4 of 5), nominal and randomized.
 - Learning curves (Fig. 8): evaluation return, mean +- S.D. over seeds per algorithm,
   vs env steps and vs training wall seconds (``eval.learning_curves``); the report
-  names the algorithms and seeds missing from 4 x ``num_seeds``.
+  names the algorithms and seeds missing from 4 x ``num_seeds``. An algorithm learns
+  when every one of its runs walks: its newest checkpoint tracks ``walk_speeds`` (on and
+  between the grid points) on randomized models, ``repeats`` seeds each, no fall
+  (``eval.track.track_runs``, issue 12 item 3's test; runs that differ only in their
+  seed share one compilation). A rising return alone is reported, not counted.
 
 ``derive`` computes every table and verdict from the measured numbers in results.json
 (rows, cycles, curves); ``render`` writes report.md from results.json.
@@ -127,6 +131,12 @@ class Settings:
     num_seeds: int = 3  # learning-curve seeds wanted per algorithm
     percent: float = 90.0  # learning_curves.summarize_curve
     final_window: int = 3
+    # Fig. 8's "learns" is issue 12 item 3's test on each curve run's newest checkpoint:
+    # walks (tracks within ``tolerance``, no fall) on randomized models at every one of
+    # these speeds, on and between the grid points, ``repeats`` seeds each (eval.track).
+    walk_speeds: tuple[float, ...] = tuple(round(0.1 + 0.05 * k, 2) for k in range(11))
+    walk_seconds: float = 8.0  # eval.track's default rollout ...
+    walk_warmup_seconds: float = 2.0  # ... measured after its default warm-up
 
 
 QUICK = Settings(
@@ -138,6 +148,9 @@ QUICK = Settings(
     conditions=COMPARED,
     ramp_seconds=1.0,
     ramp_total_seconds=1.4,
+    walk_speeds=(0.3,),
+    walk_seconds=1.0,
+    walk_warmup_seconds=0.35,
 )
 
 
@@ -253,6 +266,30 @@ def measure_ramp(
     }, draw
 
 
+def measure_walking(run_dirs: Sequence[str], s: Settings) -> dict[str, Any]:
+    """Item 3's test of each run (``eval.track.track_runs``, randomized, seeds 0 ..
+    repeats - 1 at ``walk_speeds``): run_dir -> {step, walks, rows (cmd, mean_speed,
+    fell_fraction, tracks)} or {why} when its policy can't be read."""
+    from eval import track
+
+    found = track.track_runs(
+        run_dirs,
+        s.walk_speeds,
+        s.walk_seconds,
+        True,
+        range(s.repeats),
+        s.tolerance,
+        s.walk_warmup_seconds,
+    )
+    keep = ("cmd", "mean_speed", "fell_fraction", "tracks")
+    out = {}
+    for f in found:
+        if "rows" in f:
+            f["rows"] = [{k: row.get(k) for k in keep} for row in f["rows"]]
+        out[f.pop("run_dir")] = f
+    return out
+
+
 def load_curves(run_dirs: Sequence[str], s: Settings) -> dict[str, Any]:
     """Each run's evaluation curve (``eval.learning_curves.load_run``); unreadable runs
     are listed with the reason."""
@@ -270,6 +307,12 @@ def load_curves(run_dirs: Sequence[str], s: Settings) -> dict[str, Any]:
             continue
         runs.append(r)
     return {"runs": runs, "unreadable": unreadable}
+
+
+def _timed(fn: Callable[..., Any], *args: Any) -> tuple[Any, float]:
+    """(fn(*args), its wall seconds)."""
+    t0 = time.perf_counter()
+    return fn(*args), time.perf_counter() - t0
 
 
 def machine() -> dict[str, Any]:
@@ -321,14 +364,21 @@ def measure(
     """
     t0 = time.perf_counter()
     record, apply, params, step = _policy(run_dirs[0])
+    curve_runs = load_curves(list(dict.fromkeys([*run_dirs, *curves])), s)
+    wall = {"curves": time.perf_counter() - t0}
     tasks: dict[str, Callable[[], Any]] = {
         name: functools.partial(measure_condition, name, record, apply, params, s)
         for name in s.conditions
     }
     # The comparisons (the biggest batches) and the ramp first.
     order = [n for n in s.conditions if n in COMPARED] + ["ramp"]
-    order += [n for n in s.conditions if n not in order]
     tasks["ramp"] = functools.partial(measure_ramp, record, apply, params, s)
+    if curve_runs["runs"]:
+        order.append("walking")
+        tasks["walking"] = functools.partial(
+            _timed, measure_walking, [r["run_dir"] for r in curve_runs["runs"]], s
+        )
+    order += [n for n in s.conditions if n not in order]
     done: dict[str, Any] = {}
     with concurrent.futures.ThreadPoolExecutor(max(1, jobs)) as pool:
         futures = {pool.submit(tasks[n]): n for n in order}
@@ -338,10 +388,11 @@ def measure(
     ramp, draw = done.pop("ramp")
     draw(out / FIGURES["ramp_phase"])
     conditions = {n: done[n] for n in s.conditions}
-    wall = {n: c["wall_seconds"] for n, c in conditions.items()}
-    t_curves = time.perf_counter()
-    curve_runs = load_curves(list(dict.fromkeys([*run_dirs, *curves])), s)
-    wall.update(ramp=ramp["wall_seconds"], curves=time.perf_counter() - t_curves)
+    wall.update({n: c["wall_seconds"] for n, c in conditions.items()}, ramp=ramp["wall_seconds"])
+    if "walking" in done:
+        walking, wall["walking"] = done.pop("walking")
+        for r in curve_runs["runs"]:
+            r["walking"] = walking[r["run_dir"]]
     first = next(iter(conditions.values()))
     return {
         "schema": SCHEMA,
@@ -450,22 +501,33 @@ def ramp_section(ramp: dict[str, Any]) -> dict[str, Any]:
 
 
 def learning_section(curves: dict[str, Any], s: Settings) -> dict[str, Any]:
-    """Fig. 8's groups (``eval.learning_curves.group_by_algorithm``) and what is missing."""
+    """Fig. 8's groups (``eval.learning_curves.group_by_algorithm``), what is missing, and
+    per algorithm how many runs' newest checkpoints walk (``measure_walking``): num_walking
+    of num_tested; walks when every run of it was tested and walks."""
     grouped = learning_curves.group_by_algorithm(curves["runs"], num_seeds=s.num_seeds)
     groups = grouped["algorithms"]
+    for algo, g in groups.items():
+        mine = [r for r in curves["runs"] if r["algorithm"] == algo]
+        tested = [r["walking"] for r in mine if "walks" in r.get("walking", {})]
+        g["num_tested"] = len(tested)
+        g["num_walking"] = sum(bool(w["walks"]) for w in tested)
+        g["walks"] = bool(mine) and g["num_walking"] == len(mine)
     return {
         **grouped,
         "complete": not grouped["missing"]["algorithms"] and not grouped["missing"]["seeds"],
         "from_scratch": all(not g["priors"] for g in groups.values()),
         "all_improved": bool(groups) and all(g["improved"] for g in groups.values()),
+        "all_walk": bool(groups) and all(g["walks"] for g in groups.values()),
     }
 
 
 def settings_from(saved: dict[str, Any]) -> Settings:
-    """The ``Settings`` recorded in results.json's settings."""
-    fields = {f.name: saved[f.name] for f in dataclasses.fields(Settings)}
-    for k in ("speeds", "cot_speeds", "conditions"):
-        fields[k] = tuple(fields[k])
+    """The ``Settings`` recorded in results.json's settings (a field a report from before
+    it existed lacks takes its default)."""
+    fields = {f.name: saved[f.name] for f in dataclasses.fields(Settings) if f.name in saved}
+    for k in ("speeds", "cot_speeds", "conditions", "walk_speeds"):
+        if k in fields:
+            fields[k] = tuple(fields[k])
     return Settings(**fields)
 
 
@@ -520,9 +582,9 @@ def derive(results: dict[str, Any]) -> dict[str, Any]:
             "reproduces": bool(tracking) and all(t["walks"] for t in tracking.values()),
         },
         "learning_curves": {
-            "claim": "all four algorithms learn from scratch (Fig. 8)",
+            "claim": "all four algorithms learn to walk from scratch (Fig. 8)",
             "reproduces": bool(
-                learning["complete"] and learning["from_scratch"] and learning["all_improved"]
+                learning["complete"] and learning["from_scratch"] and learning["all_walk"]
             ),
         },
         "robustness": {
@@ -647,6 +709,9 @@ def _claims(r: dict[str, Any]) -> list[str]:
     )
     priors = sorted({p for g in learn["algorithms"].values() for p in g["priors"]})
     improved = [a for a, g in learn["algorithms"].items() if g["improved"]]
+    walking = ", ".join(
+        f"{a} {g['num_walking']} of {len(g['run_dirs'])}" for a, g in learn["algorithms"].items()
+    )
     robust = r["robustness"]
     rows = [
         (
@@ -672,11 +737,13 @@ def _claims(r: dict[str, Any]) -> list[str]:
             v["tracking"]["reproduces"],
         ),
         (
-            "All four algorithms learn from scratch (Fig. 8)",
+            "All four algorithms learn to walk from scratch (Fig. 8)",
             f"{', '.join(experiment.ALGORITHMS)} x {learn['num_seeds']} seeds, no hand-gait "
-            "prior, final return above the first",
-            f"{missing}; priors: {', '.join(priors) or 'none'}; improved: "
-            f"{', '.join(improved) or 'none'}",
+            f"prior; every run's newest checkpoint walks {_speeds(s['walk_speeds'])} m/s "
+            f"within {_f(s['tolerance'] * 100, 'g')} %, no fall, randomized, "
+            f"{s['repeats']} seed(s) each",
+            f"{missing}; priors: {', '.join(priors) or 'none'}; runs walking: "
+            f"{walking or 'none'}; return rose: {', '.join(improved) or 'none'}",
             v["learning_curves"]["reproduces"],
         ),
         (
@@ -848,11 +915,14 @@ def _learning(r: dict[str, Any]) -> list[str]:
         out += [f"![learning curves]({r['figures']['learning_curves']})", ""]
     out += [
         f"Evaluation return, mean ± S.D. over seeds, per algorithm; wanted "
-        f"{', '.join(experiment.ALGORITHMS)} x {learn['num_seeds']} seeds.",
+        f"{', '.join(experiment.ALGORITHMS)} x {learn['num_seeds']} seeds. Walks: the runs "
+        f"whose newest checkpoint walks {_speeds(r['settings']['walk_speeds'])} m/s on "
+        f"randomized models ({r['settings']['repeats']} seed(s), "
+        f"{_f(r['settings']['walk_seconds'], 'g')} s rollouts; eval.track).",
         "",
         "| algorithm | seeds | presets | priors | first return | final return | final step "
-        "| training wall (s) | improved |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| training wall (s) | return rose | walks |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for a, g in learn["algorithms"].items():
         seeds = ", ".join(str(x) for x in g["seeds"]) or f"{len(g['run_dirs'])} runs"
@@ -862,7 +932,7 @@ def _learning(r: dict[str, Any]) -> list[str]:
             f"| {_pm(g['final_return']['mean'], g['final_return']['sd'], '.1f')} "
             f"| {_f(g['final_step']['mean'], '.0f')} "
             f"| {_pm(g['final_wall_seconds']['mean'], g['final_wall_seconds']['sd'], '.0f')} "
-            f"| {_f(g['improved'])} |"
+            f"| {_f(g['improved'])} | {g['num_walking']} of {len(g['run_dirs'])} |"
         )
     miss = learn["missing"]
     out.append("")
@@ -883,16 +953,30 @@ def _learning(r: dict[str, Any]) -> list[str]:
     if runs["runs"]:
         out += [
             "",
-            "| run | algorithm | preset | seed | evaluations | final step | final return |",
-            "|---|---|---|---|---|---|---|",
+            "| run | algorithm | preset | seed | evaluations | final step | final return "
+            "| walks (checkpoint): speeds m/s |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for x in runs["runs"]:
             sm = x["summary"]
             out.append(
                 f"| `{x['run_dir']}` | {x['algorithm']} | {x['preset']} | {x['seed']} | "
-                f"{sm['num_evals']} | {sm['final_step']} | {_f(sm['final_return'], '.1f')} |"
+                f"{sm['num_evals']} | {sm['final_step']} | {_f(sm['final_return'], '.1f')} "
+                f"| {_walking(x.get('walking'))} |"
             )
     return out
+
+
+def _walking(w: dict[str, Any] | None) -> str:
+    """A curve run's walking test in a table cell."""
+    if not w:
+        return "not tested"
+    if "why" in w:
+        return f"not tested: {w['why']}"
+    speeds = " ".join(
+        ("fell" if x["fell_fraction"] else _f(x["mean_speed"], ".3f")) for x in w["rows"]
+    )
+    return f"**{_f(w['walks'])}** ({w['step']}): {speeds}"
 
 
 def render(results: dict[str, Any]) -> str:

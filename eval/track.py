@@ -21,6 +21,8 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+from collections.abc import Sequence
+from typing import Any
 
 import jax.numpy as jp
 import ml_collections
@@ -47,6 +49,70 @@ def _scored(rows: list[dict], tolerance: float) -> tuple[bool, list[dict]]:
     return all(r["tracks"] for r in rows), rows
 
 
+def _compiled(record: dict, randomize: bool, seconds: float) -> tuple[VkHexEnv, Any, Any, int]:
+    """(env, rollout, policy-params template, decisions) for a run's record: its env
+    config under ``rollout.eval_config(randomize)``, its policy network."""
+    cfg = rollout.eval_config(randomize=randomize, base=ml_collections.ConfigDict(record["env"]))
+    env = VkHexEnv(cfg)
+    nets, like = policy.policy_networks(record)
+    decisions = rollout.num_decisions(env, seconds)
+    run = rollout.make_rollout(
+        env, policy.policy_apply(record, nets), decisions, randomize=randomize
+    )
+    return env, run, like, decisions
+
+
+def _shared_key(record: dict) -> str:
+    """Runs with equal keys share one compiled rollout: the same algorithm, env config and
+    agent config but for the seed (the network and the planner it drives)."""
+    agent = {k: v for k, v in (record.get("agent") or {}).items() if k != "seed"}
+    return json.dumps([record.get("algorithm"), record.get("env"), agent], sort_keys=True)
+
+
+def track_runs(
+    run_dirs: Sequence[str],
+    speeds: Sequence[float],
+    seconds: float,
+    randomize: bool,
+    seeds: Sequence[int],
+    tolerance: float,
+    warmup_seconds: float = 2.0,
+) -> list[dict]:
+    """``track`` of each run's newest good checkpoint, one compilation per group of runs
+    that differ only in their seed (``_shared_key``). One dict per run, in order:
+    run_dir, step, walks, rows; or run_dir and ``why`` when its policy can't be read."""
+    compiled: dict[str, tuple] = {}
+    out = []
+    for run_dir in run_dirs:
+        try:
+            record = experiment.read_config(run_dir)
+            key = _shared_key(record)
+            if key not in compiled:
+                compiled[key] = _compiled(record, randomize, seconds)
+            env, run, like, decisions = compiled[key]
+            step, params = policy.restore_policy_step(run_dir, like)
+        except (FileNotFoundError, ckpt.CheckpointError, ValueError) as e:
+            out.append({"run_dir": str(run_dir), "why": str(e).splitlines()[0]})
+            continue
+        walks, rows = _scored(
+            rollout.sweep_policy(
+                env, run, speeds, seeds=tuple(seeds), warmup_seconds=warmup_seconds, params=params
+            ),
+            tolerance,
+        )
+        out.append(
+            {
+                "run_dir": str(run_dir),
+                "step": int(step),
+                "seconds": decisions * env.dt,
+                "randomize": randomize,
+                "walks": walks,
+                "rows": rows,
+            }
+        )
+    return out
+
+
 def track(
     run_dir: str,
     speeds: list[float],
@@ -59,13 +125,7 @@ def track(
 ) -> dict:
     """The newest checkpoint's tracking (``all_steps``: every checkpoint's, oldest first)."""
     record = experiment.read_config(run_dir)
-    cfg = rollout.eval_config(randomize=randomize, base=ml_collections.ConfigDict(record["env"]))
-    env = VkHexEnv(cfg)
-    nets, like = policy.policy_networks(record)
-    decisions = rollout.num_decisions(env, seconds)
-    run = rollout.make_rollout(
-        env, policy.policy_apply(record, nets), decisions, randomize=randomize
-    )
+    env, run, like, decisions = _compiled(record, randomize, seconds)
     if all_steps:
         checkpointer = ckpt.Checkpointer(run_dir)
         steps = checkpointer.steps()

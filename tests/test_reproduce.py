@@ -41,14 +41,23 @@ def _curve_rows(first: float, last: float) -> list[dict]:
     return rows
 
 
-def _curve_run(d: pathlib.Path, algorithm: str, seed: int, first: float, last: float) -> str:
-    d.mkdir(parents=True)
-    record = {
-        "algorithm": algorithm,
-        "preset": "cpu",
-        "agent": {"seed": seed},
-        "env": env_lib.default_config().to_dict(),
-    }
+def _curve_run(
+    d: pathlib.Path, algorithm: str, seed: int, first: float, last: float, policy: bool = False
+) -> str:
+    """A run with a rising (or falling) curve; ``policy``: with a random policy's
+    checkpoint (``export.write_random_run``), so that the report's walking test runs it."""
+    if policy:
+        export.write_random_run(d, algorithm, seed=seed)
+        record = json.loads((d / "config.json").read_text())
+        record["agent"]["seed"] = seed
+    else:
+        d.mkdir(parents=True)
+        record = {
+            "algorithm": algorithm,
+            "preset": "cpu",
+            "agent": {"seed": seed},
+            "env": env_lib.default_config().to_dict(),
+        }
     (d / "config.json").write_text(json.dumps(record))
     (d / "metrics.jsonl").write_text(
         "".join(json.dumps(r) + "\n" for r in _curve_rows(first, last))
@@ -61,8 +70,8 @@ def report(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("reproduce")
     run = export.write_random_run(tmp / "run", "sac")
     curves = [
-        _curve_run(tmp / "sac0", "sac", 0, -10.0, 20.0),
-        _curve_run(tmp / "sac1", "sac", 1, -12.0, 26.0),
+        _curve_run(tmp / "sac0", "sac", 0, -10.0, 20.0, policy=True),
+        _curve_run(tmp / "sac1", "sac", 1, -12.0, 26.0, policy=True),
         _curve_run(tmp / "ppo0", "ppo", 0, 5.0, 3.0),
     ]
     out = tmp / "out"
@@ -87,7 +96,7 @@ def test_files_and_schema(report):
     assert r["command"].startswith("python -m eval.reproduce ") and "--quick" in r["command"]
     assert r["machine"]["device_kind"] and r["machine"]["backend"] == "cpu"
     assert r["run"]["run_dir"] == run and r["run"]["algorithm"] == "sac"
-    assert set(r["wall_seconds"]) == {*quick.conditions, "ramp", "curves", "total"}
+    assert set(r["wall_seconds"]) == {*quick.conditions, "ramp", "curves", "walking", "total"}
     # The policy and the three rhythmic gaits at every speed, in both compared conditions.
     assert set(r["conditions"]) == set(quick.conditions) == set(reproduce.COMPARED)
     for c in r["conditions"].values():
@@ -111,6 +120,18 @@ def test_files_and_schema(report):
     assert learn["missing"]["seeds"] == {"sac": 1, "ppo": 2, "td3": 3, "ddpg": 3}
     assert [u["run_dir"] for u in r["learning_curves"]["unreadable"]] == [run]
     assert learn["algorithms"]["sac"]["improved"] and not learn["algorithms"]["ppo"]["improved"]
+    # The walking test: both sac runs' checkpoints rolled out on randomized models at the
+    # quick speeds; the ppo run has no checkpoint and says so.
+    runs = {x["run_dir"]: x for x in r["learning_curves"]["runs"]}
+    for k in ("sac0", "sac1"):
+        w = next(x["walking"] for d, x in runs.items() if d.endswith(k))
+        assert w["step"] >= 0 and [x["cmd"] for x in w["rows"]] == list(quick.walk_speeds)
+        assert w["walks"] == all(x["tracks"] for x in w["rows"])
+        assert all(x["mean_speed"] is not None for x in w["rows"])
+    ppo = next(x["walking"] for d, x in runs.items() if d.endswith("ppo0"))
+    assert "walks" not in ppo and "checkpoint" in ppo["why"]
+    assert learn["algorithms"]["ppo"]["num_tested"] == 0 and not learn["algorithms"]["ppo"]["walks"]
+    assert learn["algorithms"]["sac"]["num_tested"] == 2
     band = learn["algorithms"]["sac"]["by_steps"]
     assert band["x"] == [0.0, 1000.0, 2000.0, 3000.0]
     assert band["mean"][-1] == pytest.approx(23.0) and band["sd"][0] == pytest.approx(2**0.5)
@@ -214,15 +235,36 @@ def test_transition_verdict_from_cycle_gaits(report):
     assert reproduce.derive(r)["verdicts"]["gait_transition"]["reproduces"] is False
 
 
-def test_learning_verdict_needs_four_algorithms_three_seeds(report):
+def test_learning_verdict_needs_four_algorithms_three_seeds_walking(report):
     _, r, _ = report
     r = copy.deepcopy(_measured(r))
     run = r["learning_curves"]["runs"][0]
+    walks = {
+        "step": 10,
+        "walks": True,
+        "rows": [{"cmd": 0.3, "mean_speed": 0.3, "fell_fraction": 0.0, "tracks": True}],
+    }
     runs = []
     for algo in ("sac", "td3", "ddpg", "ppo"):
         for seed in range(3):
-            runs.append({**copy.deepcopy(run), "algorithm": algo, "seed": seed, "priors": []})
+            runs.append(
+                {**copy.deepcopy(run), "algorithm": algo, "seed": seed, "priors": [],
+                 "run_dir": f"{algo}{seed}", "walking": copy.deepcopy(walks)}
+            )  # fmt: skip
     r["learning_curves"]["runs"] = runs
+    d = reproduce.derive(r)
+    assert d["verdicts"]["learning_curves"]["reproduces"] is True
+    assert d["learning"]["algorithms"]["td3"]["num_walking"] == 3
+    # A rising return is not learning: one seed that does not walk (or was not tested)
+    # fails the claim.
+    runs[4]["walking"]["walks"] = False
+    d = reproduce.derive(r)
+    assert d["verdicts"]["learning_curves"]["reproduces"] is False
+    assert d["learning"]["algorithms"]["td3"]["num_walking"] == 2
+    assert "td3 2 of 3" in reproduce.render({**r, **d, "figures": {}})
+    runs[4]["walking"] = {"why": "no checkpoint"}
+    assert reproduce.derive(r)["verdicts"]["learning_curves"]["reproduces"] is False
+    runs[4]["walking"] = copy.deepcopy(walks)
     assert reproduce.derive(r)["verdicts"]["learning_curves"]["reproduces"] is True
     runs[0]["priors"] = ["gait.offset_prior"]
     assert reproduce.derive(r)["verdicts"]["learning_curves"]["reproduces"] is False
@@ -254,3 +296,19 @@ def test_condition_config_keeps_run_config():
         )  # fmt: skip
         assert cfg.push.max_force == pytest.approx(run_cfg.push.max_force * c.push_scale)
     assert run_cfg.command.mode == "ramp"  # the run's config is not modified
+
+
+def test_walking_test_shares_a_compilation_across_seeds_only():
+    from eval import track
+
+    env = env_lib.default_config().to_dict()
+    a = {"algorithm": "sac", "env": env, "agent": {"seed": 0, "num_envs": 2}}
+    b = copy.deepcopy(a)
+    b["agent"]["seed"] = 4
+    assert track._shared_key(a) == track._shared_key(b)
+    b["agent"]["num_envs"] = 3
+    assert track._shared_key(a) != track._shared_key(b)
+    c = copy.deepcopy(a)
+    c["env"]["gait"]["cycle_time"] = 1.5 * float(c["env"]["gait"]["cycle_time"])
+    assert track._shared_key(a) != track._shared_key(c)
+    assert track._shared_key({**a, "algorithm": "td3"}) != track._shared_key(a)
