@@ -14,6 +14,9 @@ time (``wall/seconds`` of the run's metrics, compile included): time to gait.
 --zero-action also rolls out the zero action on the run's planner: under the cpu/fast
 presets' gait prior (``gait.offset_prior``, ``gait.step_residual``) that is a tripod
 walking at the command, the baseline a trained policy has to beat.
+
+``track_runs`` (``eval.reproduce``'s Fig. 8 test) tracks the newest checkpoint of many runs,
+one compilation for the runs that differ only in their seed.
 """
 
 from __future__ import annotations
