@@ -42,8 +42,8 @@ Every RUN_DIR and every ``--curves`` RUN_DIR is a learning curve of Fig. 8.
   names the algorithms and seeds missing from 4 x ``num_seeds``. An algorithm learns
   when every one of its runs walks: its newest checkpoint tracks ``walk_speeds`` (on and
   between the grid points) on randomized models, ``repeats`` seeds each, no fall
-  (``eval.track.track_runs``, issue 12 item 3's test; runs that differ only in their
-  seed share one compilation). A rising return alone is reported, not counted.
+  (``eval.track.track_runs``, the README's test of learning to walk; runs that differ only
+  in their seed share one compilation). A rising return alone is reported, not counted.
 
 ``derive`` computes every table and verdict from the measured numbers in results.json
 (rows, cycles, curves); ``render`` writes report.md from results.json.
