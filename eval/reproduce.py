@@ -131,7 +131,7 @@ class Settings:
     num_seeds: int = 3  # learning-curve seeds wanted per algorithm
     percent: float = 90.0  # learning_curves.summarize_curve
     final_window: int = 3
-    # Fig. 8's "learns" is issue 12 item 3's test on each curve run's newest checkpoint:
+    # Fig. 8's "learns" is the README's walking test on each curve run's newest checkpoint:
     # walks (tracks within ``tolerance``, no fall) on randomized models at every one of
     # these speeds, on and between the grid points, ``repeats`` seeds each (eval.track).
     walk_speeds: tuple[float, ...] = tuple(round(0.1 + 0.05 * k, 2) for k in range(11))
@@ -267,7 +267,7 @@ def measure_ramp(
 
 
 def measure_walking(run_dirs: Sequence[str], s: Settings) -> dict[str, Any]:
-    """Item 3's test of each run (``eval.track.track_runs``, randomized, seeds 0 ..
+    """The walking test of each run (``eval.track.track_runs``, randomized, seeds 0 ..
     repeats - 1 at ``walk_speeds``): run_dir -> {step, walks, rows (cmd, mean_speed,
     fell_fraction, tracks)} or {why} when its policy can't be read."""
     from eval import track
@@ -364,8 +364,9 @@ def measure(
     """
     t0 = time.perf_counter()
     record, apply, params, step = _policy(run_dirs[0])
+    t_curves = time.perf_counter()
     curve_runs = load_curves(list(dict.fromkeys([*run_dirs, *curves])), s)
-    wall = {"curves": time.perf_counter() - t0}
+    wall = {"curves": time.perf_counter() - t_curves}
     tasks: dict[str, Callable[[], Any]] = {
         name: functools.partial(measure_condition, name, record, apply, params, s)
         for name in s.conditions
