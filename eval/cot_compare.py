@@ -169,6 +169,38 @@ def _row_at(rows: Sequence[dict[str, Any]], v: float) -> dict[str, Any] | None:
     return next((r for r in rows if abs(r["cmd"] - v) < 1e-9), None)
 
 
+def cot_at_speed(
+    rows: Sequence[dict[str, Any]], speed: float, extrapolate: bool = True
+) -> float | None:
+    """A gait's CoT at a measured speed: its rows' (mean speed, mean CoT) points, log-log
+    linear between the two that bracket ``speed`` (beyond its fastest or slowest point, from
+    the two nearest; None there when not ``extrapolate``). Rows that fell, were not run or
+    have no CoT are not points; None with fewer than two points or a speed <= 0.
+
+    Why log-log: a gait's CoT falls roughly as a power of its speed (power rises slower
+    than speed), so a straight line there bends least between commands 0.1 m/s apart."""
+    pts = sorted(
+        (float(r["mean_speed"]), float(r["cot"]))
+        for r in rows
+        if r.get("status") not in ("fell", "step_too_long", "not_run")
+        and r.get("cot") is not None
+        and r.get("mean_speed") is not None
+        and r["mean_speed"] > 0
+        and r["cot"] > 0
+    )
+    if len(pts) < 2 or speed <= 0:
+        return None
+    if not extrapolate and not pts[0][0] <= speed <= pts[-1][0]:
+        return None
+    i = int(np.searchsorted([v for v, _ in pts], speed))
+    i = min(max(i, 1), len(pts) - 1)
+    (v0, c0), (v1, c1) = pts[i - 1], pts[i]
+    if v1 <= v0:
+        return None
+    t = (np.log(speed) - np.log(v0)) / (np.log(v1) - np.log(v0))
+    return float(np.exp(np.log(c0) + t * (np.log(c1) - np.log(c0))))
+
+
 def policy_vs_gaits(
     results: dict[str, list[dict[str, Any]]], speeds: Sequence[float], policy: str = POLICY
 ) -> list[dict[str, Any]]:
@@ -176,10 +208,22 @@ def policy_vs_gaits(
 
     results: {name: sweep rows with "status"} (``run_one``'s rows), ``policy`` among them.
     Per speed v: cmd; entries {name: {cot, cot_sd, mean_speed, status}}; tracking, the
-    rhythmic gaits with status "ok" and a CoT; best_gait and best_cot, the lowest of
-    them (None if none tracks); ratio, the policy's mean CoT over best_cot; at_or_below:
-    the policy tracks (status "ok") and its mean CoT is at or below the mean CoT of
-    every rhythmic gait that tracks (True when it tracks and no rhythmic gait does).
+    rhythmic gaits with status "ok" and a CoT at that command; best_gait and best_cot, the
+    lowest of them (None if none tracks); ratio, the policy's mean CoT over best_cot;
+    at_or_below: the policy tracks (status "ok") and its mean CoT is at or below the mean
+    CoT of every rhythmic gait that tracks (True when it tracks and no rhythmic gait does).
+
+    The same at matched speed (the report's CoT criterion): a command only matches
+    speeds to within the tracking tolerance, and a gait's CoT falls with its speed, so a
+    policy walking 5 % slower than a tripod at the same command would be charged for its
+    tracking, not its energy. matched: {gait: its CoT at the policy's measured mean speed}
+    (``cot_at_speed`` over that gait's rows at every command) for every gait that can walk
+    that speed: those in tracking (a gait without two points keeps its CoT at the command)
+    and those whose measured speeds at other commands bracket it without a fall (a wave
+    that walks 0.085 m/s at a 0.1 command, 15 % slow, and 0.19 at 0.2 walks a policy's
+    0.11 at some command between); matched_best_gait, matched_ratio (the policy's CoT over
+    the lowest of them) and at_or_below_matched (the policy tracks and is at or below every
+    one of them).
     """
     out = []
     for v in speeds:
@@ -202,6 +246,17 @@ def policy_vs_gaits(
         }
         best = min(tracking, key=tracking.get) if tracking else None
         ok = mine["status"] == "ok" and mine["cot"] is not None
+        matched = {}
+        if ok:
+            for n in results:
+                if n == policy:
+                    continue
+                c = cot_at_speed(results[n], mine["mean_speed"], extrapolate=n in tracking)
+                if n in tracking:
+                    matched[n] = tracking[n] if c is None else c
+                elif c is not None:
+                    matched[n] = c
+        best_m = min(matched, key=matched.get) if matched else None
         out.append(
             {
                 "cmd": float(v),
@@ -211,6 +266,10 @@ def policy_vs_gaits(
                 "best_cot": tracking.get(best),
                 "ratio": mine["cot"] / tracking[best] if ok and best else None,
                 "at_or_below": ok and all(mine["cot"] <= c for c in tracking.values()),
+                "matched": matched,
+                "matched_best_gait": best_m,
+                "matched_ratio": mine["cot"] / matched[best_m] if ok and best_m else None,
+                "at_or_below_matched": ok and all(mine["cot"] <= c for c in matched.values()),
             }
         )
     return out

@@ -1,6 +1,7 @@
 """One report of a trained policy against the paper's claims.
 
     python -m eval.reproduce RUN_DIR [RUN_DIR ...] --out DIR [--quick] [--curves RUN_DIR ...]
+    python -m eval.reproduce --out DIR --rerender   # criteria again, from DIR/results.json
 
 Writes DIR/results.json first, then DIR/report.md rendered from that file alone (every
 number in the report is read from results.json), and the figures ramp_phase.png (Figs.
@@ -35,8 +36,11 @@ Every RUN_DIR and every ``--curves`` RUN_DIR is a learning curve of Fig. 8.
   duty, offsets and nearest rhythmic gait (``vkhex.sim.rollout.gait_cycles``).
 - CoT (Fig. 11): per speed of ``cot_speeds``, the policy is counted
   when it tracks and its mean CoT is at or below that of every rhythmic gait that
-  tracks (``eval.cot_compare.policy_vs_gaits``); the claim needs ``cot_fraction`` of
-  the speeds (4 of 5), nominal and randomized.
+  can walk the policy's measured speed (it tracks at that command, or its speeds at
+  other commands bracket it), each gait's CoT taken at that speed (matched speed:
+  log-log between the gait's measured points, ``eval.cot_compare.policy_vs_gaits``); the claim needs ``cot_fraction`` of the speeds
+  (4 of 5), nominal and randomized. The count at the same command (each gait at its own
+  speed) is reported beside it.
 - Learning curves (Fig. 8): evaluation return, mean +- S.D. over seeds per algorithm,
   vs env steps and vs training wall seconds (``eval.learning_curves``); the report
   names the algorithms and seeds missing from 4 x ``num_seeds``. An algorithm learns
@@ -464,10 +468,11 @@ def cot_section(rows: dict[str, list[dict[str, Any]]], s: Settings) -> dict[str,
     }
     comparison = cot_compare.policy_vs_gaits(results, s.cot_speeds)
     needed = math.ceil(s.cot_fraction * len(s.cot_speeds) - 1e-9)
-    count = sum(bool(c["at_or_below"]) for c in comparison)
+    count = sum(bool(c["at_or_below_matched"]) for c in comparison)
     return {
         "comparison": comparison,
-        "count": count,
+        "count": count,  # at matched speed: the criterion
+        "count_command": sum(bool(c["at_or_below"]) for c in comparison),
         "num_speeds": len(comparison),
         "needed": needed,
         "pass": count >= needed,
@@ -575,7 +580,7 @@ def derive(results: dict[str, Any]) -> dict[str, Any]:
             "changes_with_speed": bool(ramp["monotone"] and ramp["num_gaits"] >= 2),
         },
         "cot": {
-            "claim": "CoT at or below every rhythmic gait that tracks (Fig. 11)",
+            "claim": "CoT at or below every rhythmic gait that can walk its speed (Fig. 11)",
             "reproduces": bool(cot) and all(c["pass"] for c in cot.values()),
         },
         "tracking": {
@@ -686,12 +691,20 @@ def _speeds(v: Sequence[float]) -> str:
     return ", ".join(_f(x, "g") for x in v)
 
 
+def _walk_speeds(s: dict[str, Any]) -> str:
+    if "walk_speeds" not in s:  # a report measured before the walking test existed
+        return "(not tested in this report)"
+    return _speeds(s["walk_speeds"])
+
+
 def _claims(r: dict[str, Any]) -> list[str]:
     s, v = r["settings"], r["verdicts"]
     ramp, learn = r["ramp_summary"], r["learning"]
     seq = " -> ".join(f"{g['gait']} x{g['num_cycles']}" for g in ramp["sequence"]) or "none"
     cot = ", ".join(
-        f"{m} {c['count']} of {c['num_speeds']} (needs {c['needed']})" for m, c in r["cot"].items()
+        f"{m} {c['count']} of {c['num_speeds']} (needs {c['needed']}; at the same command "
+        f"{c.get('count_command', '–')})"
+        for m, c in r["cot"].items()
     )
     track = ", ".join(
         f"{m} {t['num_tracked']} of {t['num_speeds']}" for m, t in r["tracking"].items()
@@ -725,8 +738,10 @@ def _claims(r: dict[str, Any]) -> list[str]:
         ),
         (
             "CoT below the rhythmic gaits (Fig. 11)",
-            f"at or below every rhythmic gait that tracks at >= {_f(s['cot_fraction'] * 100, 'g')}"
-            f" % of {_speeds(s['cot_speeds'])} m/s, nominal and randomized",
+            "at or below every rhythmic gait that can walk the policy's speed, at that "
+            "speed, at >= "
+            f"{_f(s['cot_fraction'] * 100, 'g')} % of {_speeds(s['cot_speeds'])} m/s, nominal "
+            "and randomized",
             cot,
             v["cot"]["reproduces"],
         ),
@@ -740,7 +755,7 @@ def _claims(r: dict[str, Any]) -> list[str]:
         (
             "All four algorithms learn to walk from scratch (Fig. 8)",
             f"{', '.join(experiment.ALGORITHMS)} x {learn['num_seeds']} seeds, no hand-gait "
-            f"prior; every run's newest checkpoint walks {_speeds(s['walk_speeds'])} m/s "
+            f"prior; every run's newest checkpoint walks {_walk_speeds(s)} m/s "
             f"within {_f(s['tolerance'] * 100, 'g')} %, no fall, randomized, "
             f"{s['repeats']} seed(s) each",
             f"{missing}; priors: {', '.join(priors) or 'none'}; runs walking: "
@@ -849,15 +864,22 @@ def _cot(r: dict[str, Any]) -> list[str]:
         f"warm-up, mean ± S.D. over {s['repeats']} repeat(s) (each repeat's own Table 3 mass "
         "when randomized). A rhythmic gait's entry is marked where it cannot track that "
         "speed (`vkhex.sim.rollout.speed_status`: step_too_long, fell, speed_error); only "
-        "gaits that track count against the policy.",
+        "gaits that track count against the policy. The criterion compares at matched "
+        "speed: the CoT of every gait that can walk the policy's measured speed (it tracks "
+        "at that command, or its speeds at other commands bracket the policy's without a "
+        "fall) at that speed, log-log between the gait's measured points (a gait's CoT "
+        "falls with its speed, so at the same command a policy walking a few % slower "
+        "than the gait would be charged for its tracking); the same-command comparison "
+        "is shown beside.",
     ]
     names = [POLICY, *GAITS]
     for mode, c in r["cot"].items():
         out += [
             "",
-            f"**{mode}**: the policy is at or below every rhythmic gait that tracks at "
-            f"{c['count']} of {c['num_speeds']} speeds (needs {c['needed']}): "
-            f"**{_f(c['pass'])}**",
+            f"**{mode}**: the policy is at or below every rhythmic gait that can walk its "
+            f"speed, at matched speed, at {c['count']} of {c['num_speeds']} speeds (needs "
+            f"{c['needed']}): **{_f(c['pass'])}** (at the same command: "
+            f"{c.get('count_command', '–')} of {c['num_speeds']})",
             "",
         ]
         key = f"cot_{mode}"
@@ -866,8 +888,9 @@ def _cot(r: dict[str, Any]) -> list[str]:
         out += [
             "| cmd (m/s) | "
             + " | ".join("policy" if n == POLICY else n for n in names)
-            + " | lowest tracking gait | policy / lowest | at or below |",
-            "|---" * (len(names) + 4) + "|",
+            + " | lowest tracking gait | policy / lowest | at or below | policy speed (m/s)"
+            " | lowest at matched speed | policy / it | at or below (matched) |",
+            "|---" * (len(names) + 8) + "|",
         ]
         for row in c["comparison"]:
             cells = []
@@ -883,9 +906,16 @@ def _cot(r: dict[str, Any]) -> list[str]:
             out.append(
                 f"| {_f(row['cmd'], '.2f')} | " + " | ".join(cells) + f" | "
                 f"{row['best_gait'] or '–'} | {_f(row['ratio'], '.2f')} | "
-                f"{_f(row['at_or_below'])} |"
+                f"{_f(row['at_or_below'])} | {_f(row['entries'].get(POLICY, {}).get('mean_speed'))}"
+                f" | {_matched_cell(row)} | {_f(row.get('matched_ratio'), '.3f')} | "
+                f"{_f(row.get('at_or_below_matched'))} |"
             )
     return out
+
+
+def _matched_cell(row: dict[str, Any]) -> str:
+    best = row.get("matched_best_gait")
+    return f"{best} {_f(row['matched'][best], '.3f')}" if best else "–"
 
 
 def _robustness(r: dict[str, Any]) -> list[str]:
@@ -917,9 +947,9 @@ def _learning(r: dict[str, Any]) -> list[str]:
     out += [
         f"Evaluation return, mean ± S.D. over seeds, per algorithm; wanted "
         f"{', '.join(experiment.ALGORITHMS)} x {learn['num_seeds']} seeds. Walks: the runs "
-        f"whose newest checkpoint walks {_speeds(r['settings']['walk_speeds'])} m/s on "
+        f"whose newest checkpoint walks {_walk_speeds(r['settings'])} m/s on "
         f"randomized models ({r['settings']['repeats']} seed(s), "
-        f"{_f(r['settings']['walk_seconds'], 'g')} s rollouts; eval.track).",
+        f"{_f(r['settings'].get('walk_seconds'), 'g')} s rollouts; eval.track).",
         "",
         "| algorithm | seeds | presets | priors | first return | final return | final step "
         "| training wall (s) | return rose | walks |",
@@ -1034,8 +1064,14 @@ def render(results: dict[str, Any]) -> str:
 # ------------------------------------------------------------------ command line
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m eval.reproduce", description=__doc__.split("\n")[0])
-    p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="the first is evaluated")
+    p.add_argument("run_dirs", nargs="*", metavar="RUN_DIR", help="the first is evaluated")
     p.add_argument("--out", required=True, metavar="DIR", help="report.md, results.json, figures")
+    p.add_argument(
+        "--rerender",
+        action="store_true",
+        help="measure nothing: derive the tables, verdicts and figures again from the "
+        "measurements in --out's results.json (after a change of the criteria or the report)",
+    )
     p.add_argument("--quick", action="store_true", help="test sizes (numbers mean nothing)")
     p.add_argument("--curves", nargs="*", default=[], metavar="RUN_DIR", help="Fig. 8 runs")
     p.add_argument(
@@ -1047,7 +1083,18 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if args.jobs < 1:
         p.error("--jobs must be >= 1")
+    if args.rerender and (args.run_dirs or args.curves or args.quick):
+        p.error("--rerender reads --out's results.json: no RUN_DIR, --curves or --quick")
+    if not args.rerender and not args.run_dirs:
+        p.error("a RUN_DIR to evaluate is needed (or --rerender)")
     return args
+
+
+def rerender(out: pathlib.Path) -> dict[str, Any]:
+    """The report of ``out/results.json`` written again from its measurements alone."""
+    saved = json.loads((out / "results.json").read_text())
+    measured = {k: v for k, v in saved.items() if k not in (*DERIVED, "figures")}
+    return write_report(measured, out)
 
 
 def write_report(results: dict[str, Any], out: pathlib.Path) -> dict[str, Any]:
@@ -1066,6 +1113,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
     argv = list(sys.argv[1:] if argv is None else argv)
     out = pathlib.Path(args.out)
+    if args.rerender:
+        saved = rerender(out)
+        print(f"wrote {out / 'report.md'} and {out / 'results.json'} (re-rendered)")
+        return saved
     out.mkdir(parents=True, exist_ok=True)
     s = QUICK if args.quick else Settings()
     command = shlex.join(["python", "-m", "eval.reproduce", *argv])

@@ -267,13 +267,14 @@ def test_parse_speeds_and_lowest():
 
 
 def test_policy_vs_gaits():
-    def row(cmd, cot, status):
-        return {"cmd": cmd, "cot": cot, "cot_sd": 0.1, "mean_speed": cmd, "status": status}
+    def row(cmd, cot, status, speed=None):
+        v = cmd if speed is None else speed
+        return {"cmd": cmd, "cot": cot, "cot_sd": 0.1, "mean_speed": v, "status": status}
 
     results = {
         "rl": [row(0.1, 2.0, "ok"), row(0.2, 2.0, "ok"), row(0.3, 1.0, "fell")],
         "tripod": [row(0.1, 3.0, "ok"), row(0.2, 1.5, "ok"), row(0.3, 2.0, "ok")],
-        "wave": [row(0.1, 1.0, "speed_error"), row(0.2, 2.5, "ok"), row(0.3, 3.0, "ok")],
+        "wave": [row(0.1, 1.0, "speed_error", 0.05), row(0.2, 2.5, "ok"), row(0.3, 3.0, "ok")],
         "quadruped": [row(0.1, None, "step_too_long"), row(0.2, 1.0, "fell")],
     }
     got = cot_compare.policy_vs_gaits(results, [0.1, 0.2, 0.3, 0.4])
@@ -282,9 +283,34 @@ def test_policy_vs_gaits():
     assert got[0]["tracking"] == ["tripod"] and got[1]["tracking"] == ["tripod", "wave"]
     assert got[0]["ratio"] == pytest.approx(2.0 / 3.0) and got[2]["ratio"] is None
     assert got[3]["entries"] == {} and got[0]["entries"]["wave"]["status"] == "speed_error"
+    # At matched speed: at 0.1 m/s the wave does not track its command (0.05 m/s) but its
+    # speeds at 0.1 / 0.2 bracket the policy's, so it counts, at its CoT there (log-log
+    # between 0.05 and 0.2 m/s: sqrt(1.0 * 2.5)), and the policy is above it.
+    assert got[0]["matched"] == {"tripod": pytest.approx(3.0), "wave": pytest.approx(2.5**0.5)}
+    assert got[0]["matched_best_gait"] == "wave" and not got[0]["at_or_below_matched"]
+    assert got[1]["matched_best_gait"] == "tripod" and got[1]["matched_ratio"] == pytest.approx(
+        2.0 / 1.5
+    )
+    assert got[2]["matched"] == {} and got[2]["at_or_below_matched"] is False
     # The policy alone tracks: at or below every rhythmic gait that tracks (none).
     alone = cot_compare.policy_vs_gaits({"rl": [row(0.1, 9.0, "ok")]}, [0.1])
     assert alone[0]["at_or_below"] is True and alone[0]["best_gait"] is None
+
+
+def test_cot_at_speed_is_log_log_between_measured_points():
+    def row(v, cot, status="ok"):
+        return {"mean_speed": v, "cot": cot, "status": status}
+
+    rows = [row(0.3, 2.0), row(0.1, 4.0), row(0.2, 3.0), row(0.25, 0.5, "fell")]
+    # Between 0.1 and 0.2 (the fallen row is no point): a power law through both.
+    slope = np.log(3.0 / 4.0) / np.log(2.0)
+    assert cot_compare.cot_at_speed(rows, 0.15) == pytest.approx(4.0 * 1.5**slope)
+    assert cot_compare.cot_at_speed(rows, 0.2) == pytest.approx(3.0)
+    # Beyond the fastest point: the line through the two fastest.
+    hi = np.log(2.0 / 3.0) / np.log(1.5)
+    assert cot_compare.cot_at_speed(rows, 0.33) == pytest.approx(2.0 * 1.1**hi)
+    assert cot_compare.cot_at_speed([row(0.1, 4.0)], 0.1) is None
+    assert cot_compare.cot_at_speed(rows, 0.0) is None
 
 
 def test_speed_status():

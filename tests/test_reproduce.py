@@ -13,6 +13,7 @@ from __future__ import annotations
 import copy
 import json
 import pathlib
+import shutil
 import subprocess
 import sys
 
@@ -204,6 +205,40 @@ def test_verdicts_are_computed(report):
     assert reproduce.derive(mixed)["verdicts"]["cot"]["reproduces"] is False
 
 
+def test_cot_verdict_compares_at_matched_speed(report):
+    """A policy 10 % slower than the tripod at every command, 2 % below the tripod's CoT at
+    its own speed: above it at the same command, counted at matched speed."""
+    _, r, _ = report
+    r = _walking(r, 1.0, 2.0)
+    for c in r["conditions"].values():
+        for name in (reproduce.POLICY, "tripod"):
+            for x in c["rows"][name]:
+                slow = 0.9 if name == reproduce.POLICY else 1.0
+                x.update(mean_speed=slow * x["cmd"])  # tripod: CoT = 1 / v, cmd 0.2 / 0.4
+                x.update(cot=(0.98 if slow < 1 else 1.0) / x["mean_speed"])
+    d = reproduce.derive(r)
+    for c in d["cot"].values():
+        assert c["count_command"] == 0 and c["count"] == c["num_speeds"] == 2
+        row = c["comparison"][0]
+        assert row["ratio"] == pytest.approx(0.98 / 0.9)
+        assert row["matched"]["tripod"] == pytest.approx(1.0 / (0.9 * row["cmd"]))
+        assert row["matched_ratio"] == pytest.approx(0.98)
+    assert d["verdicts"]["cot"]["reproduces"] is True
+    text = reproduce.render({**r, **d, "figures": {}})
+    assert "at the same command: 0 of 2" in text and "| tripod 5.556 | 0.980 | yes |" in text
+
+
+def test_rerender_reproduces_the_report(report, tmp_path):
+    out, r, _ = report
+    copy_dir = tmp_path / "again"  # the report folder (the ramp's figure is drawn measuring)
+    shutil.copytree(out, copy_dir)
+    (copy_dir / "report.md").unlink()
+    again = reproduce.main(["--out", str(copy_dir), "--rerender"])
+    assert {k: again[k] for k in reproduce.DERIVED} == {k: r[k] for k in reproduce.DERIVED}
+    assert (copy_dir / "report.md").read_text() == (out / "report.md").read_text()
+    assert set(again["figures"]) == set(r["figures"])
+
+
 def test_transition_verdict_from_cycle_gaits(report):
     _, r, _ = report
     r = copy.deepcopy(_measured(r))
@@ -278,7 +313,14 @@ def test_learning_verdict_needs_four_algorithms_three_seeds_walking(report):
 def test_args():
     args = reproduce.parse_args(["a", "b", "--out", "o", "--curves", "c", "--quick"])
     assert args.run_dirs == ["a", "b"] and args.curves == ["c"] and args.quick
-    for argv in (["a"], ["--out", "o"], ["a", "--out", "o", "--jobs", "0"]):
+    assert reproduce.parse_args(["--out", "o", "--rerender"]).rerender
+    for argv in (
+        ["a"],
+        ["--out", "o"],
+        ["a", "--out", "o", "--jobs", "0"],
+        ["a", "--out", "o", "--rerender"],
+        ["--out", "o", "--rerender", "--quick"],
+    ):
         with pytest.raises(SystemExit):
             reproduce.parse_args(argv)
 
