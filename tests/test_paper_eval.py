@@ -16,7 +16,7 @@ import sys
 import numpy as np
 import pytest
 
-from eval import cot_compare, gait_transition, learning_curves
+from eval import cot_compare, cot_paired, gait_transition, learning_curves
 from vkhex.learn import export
 from vkhex.robot import gait
 from vkhex.sim import env as env_lib
@@ -313,6 +313,43 @@ def test_cot_at_speed_is_log_log_between_measured_points():
     assert cot_compare.cot_at_speed(rows, 0.0) is None
 
 
+def test_cot_paired_ratios_per_seed_at_matched_speed():
+    """Two seeds: the tripod's CoT is 1 / v in both; the policy walks 0.38 m/s at 0.98 /
+    0.38 (seed 0: 2 % below the tripod at its speed) and falls in seed 1."""
+    factors = (0.9, 1.0, 1.1)
+
+    def q(v, cot, fell=False):
+        return {"mean_speed": v, "cot": cot, "fell": fell}
+
+    rows = {
+        cot_paired.POLICY: [{"rollouts": [q(0.38, 0.98 / 0.38), q(0.1, 9.0, True)]}],
+        **{
+            cot_paired.entry_name("tripod", f): [
+                {"rollouts": [q(f * 0.4, 1.0 / (f * 0.4)), q(f * 0.4, 1.0 / (f * 0.4))]}
+            ]
+            for f in factors
+        },
+    }
+    (r,) = cot_paired.paired_ratios(rows, [0.4], ["tripod"], factors)
+    g = r["gaits"]["tripod"]
+    assert g["matched"]["n"] == 1 and g["matched"]["mean"] == pytest.approx(0.98)
+    assert g["same_command"]["mean"] == pytest.approx(0.98 / 0.38 * 0.4)
+    assert g["left_out"] == {"policy_fell": 1, "gait_fell": 0, "no_bracket": 0}
+    # A fall of the gait at a bracketing factor voids the pair; a speed beyond the gait's
+    # points is not extrapolated.
+    rows[cot_paired.entry_name("tripod", 0.9)][0]["rollouts"][0]["fell"] = True
+    (r,) = cot_paired.paired_ratios(rows, [0.4], ["tripod"], factors)
+    assert r["gaits"]["tripod"]["left_out"]["no_bracket"] == 1
+    rows[cot_paired.entry_name("tripod", 0.9)][0]["rollouts"][0]["fell"] = False
+    rows[cot_paired.entry_name("tripod", 1.0)][0]["rollouts"][0]["fell"] = True
+    (r,) = cot_paired.paired_ratios(rows, [0.4], ["tripod"], factors)
+    assert r["gaits"]["tripod"]["left_out"]["gait_fell"] == 1
+    # Statistics: two standard errors decide below / above.
+    s = cot_paired._stats([0.9, 0.92, 0.91, 0.93])
+    assert s["below"] and not s["above"] and s["n"] == 4 and s["fraction_at_or_below_1"] == 1.0
+    assert not cot_paired._stats([0.9, 1.1])["below"]
+
+
 def test_speed_status():
     base = {"cmd": 0.4, "fell": False, "mean_speed": 0.35}
     assert rollout.speed_status(base) == "ok"
@@ -434,3 +471,30 @@ def test_help(cli, capsys):
         cli.parse_args(["--help"])
     assert e.value.code == 0
     assert "--json" in capsys.readouterr().out
+
+
+def test_cot_paired_end_to_end(tmp_path):
+    """A random policy's run against the tripod, 2 nominal seeds, 1 cycle (XLA's
+    optimizations off: the numbers say nothing)."""
+    import jax
+
+    from vkhex.learn import export
+
+    run = export.write_random_run(tmp_path / "run", "sac")
+    argv = [str(run), "--seeds", "2", "--speeds", "0.3", "--gaits", "tripod"]
+    argv += ["--factors", "0.95,1.0,1.05", "--periods", "1", "--warmup", "0.35"]
+    argv += ["--condition", "nominal", "--json", str(tmp_path / "p.json")]
+    before = jax.config.read("jax_disable_most_optimizations")
+    jax.config.update("jax_disable_most_optimizations", True)
+    try:
+        result = cot_paired.main(argv)
+    finally:
+        jax.config.update("jax_disable_most_optimizations", before)
+    saved = json.loads((tmp_path / "p.json").read_text())
+    (r,) = saved["speeds"]
+    assert saved["seeds"] == 2 and saved["condition"] == "nominal" and r["cmd"] == 0.3
+    left = r["gaits"]["tripod"]["left_out"]
+    assert r["gaits"]["tripod"]["matched"]["n"] + sum(left.values()) == 2
+    assert result["checkpoint_step"] == saved["checkpoint_step"]
+    with pytest.raises(SystemExit):
+        cot_paired.parse_args([str(run), "--factors", "0.9,1.1"])

@@ -425,6 +425,7 @@ def sweep_many(
     seeds: Sequence[int] = (0,),
     warmup_seconds: float = 2.0,
     params: Any = None,
+    keep_rollouts: bool = False,
 ) -> dict[str, list[dict[str, Any]]]:
     """Several fixed gaits and / or the policy at many commanded speeds (+x), all in one
     ``run`` call (one compilation for all of them).
@@ -436,7 +437,8 @@ def sweep_many(
     so with ``randomize`` every entry meets the same model at a given speed and seed,
     and adding a speed does not change the others. params: passed to ``run`` (see
     ``make_rollout``). Returns {name: one row per speed}: cmd (m/s), num_rollouts and
-    ``aggregate`` figures over its seeds.
+    ``aggregate`` figures over its seeds (with ``keep_rollouts``, also ``rollouts``: the
+    ``summarize`` row of each seed, in ``seeds`` order, for paired comparisons).
     """
     out: dict[str, list[dict[str, Any]]] = {}
     keys, commands, actions, owner = [], [], [], []
@@ -471,6 +473,8 @@ def sweep_many(
             if mine:
                 row.update(aggregate(mine))
                 row["num_rollouts"] = len(mine)
+                if keep_rollouts:
+                    row["rollouts"] = mine
     return out
 
 
