@@ -41,7 +41,9 @@ POLICY = cot_compare.POLICY
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m eval.cot_paired", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m eval.cot_paired", description=__doc__.split("\n")[0]
+    )
     p.add_argument("run_dir")
     p.add_argument("--speeds", default="0.3,0.4,0.5", help="comma list or lo:hi:step, m/s")
     p.add_argument("--seeds", type=int, default=16, help="paired models (seeds 0 .. N-1)")

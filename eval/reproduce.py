@@ -38,9 +38,9 @@ Every RUN_DIR and every ``--curves`` RUN_DIR is a learning curve of Fig. 8.
   when it tracks and its mean CoT is at or below that of every rhythmic gait that
   can walk the policy's measured speed (it tracks at that command, or its speeds at
   other commands bracket it), each gait's CoT taken at that speed (matched speed:
-  log-log between the gait's measured points, ``eval.cot_compare.policy_vs_gaits``); the claim needs ``cot_fraction`` of the speeds
-  (4 of 5), nominal and randomized. The count at the same command (each gait at its own
-  speed) is reported beside it.
+  log-log between the gait's measured points, ``eval.cot_compare.policy_vs_gaits``); the
+  claim needs ``cot_fraction`` of the speeds (4 of 5), nominal and randomized. The count
+  at the same command (each gait at its own speed) is reported beside it.
 - Learning curves (Fig. 8): evaluation return, mean +- S.D. over seeds per algorithm,
   vs env steps and vs training wall seconds (``eval.learning_curves``); the report
   names the algorithms and seeds missing from 4 x ``num_seeds``. An algorithm learns

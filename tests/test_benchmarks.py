@@ -1,6 +1,8 @@
 """The throughput benchmark's machinery: retrace detection, rates, and a slow smoke run."""
 
 import math
+import pathlib
+import subprocess
 
 import jax
 import jax.numpy as jp
@@ -108,3 +110,14 @@ def test_go1_mode_says_how_to_set_it_up(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_playground)
     with pytest.raises(SystemExit, match="go1_venv.sh"):
         bench.load_go1()
+
+
+BENCHMARKS = pathlib.Path(__file__).resolve().parent.parent / "benchmarks"
+
+
+@pytest.mark.parametrize("script", sorted(p.name for p in BENCHMARKS.glob("*.sh")))
+def test_gpu_scripts_parse(script):
+    """The device-machine scripts cannot be run here; bash at least parses each one."""
+    path = BENCHMARKS / script
+    proc = subprocess.run(["bash", "-n", str(path)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
