@@ -138,7 +138,10 @@ def _stats(x: Sequence[float]) -> dict[str, Any]:
     x = np.asarray(x, dtype=np.float64)
     n = int(x.size)
     if n == 0:
-        return {"n": 0, "mean": None, "se": None, "below": False, "above": False}
+        return {
+            "n": 0, "mean": None, "se": None, "fraction_at_or_below_1": None,
+            "below": False, "above": False,
+        }  # fmt: skip
     mean = float(np.mean(x))
     se = float(np.std(x, ddof=1) / np.sqrt(n)) if n > 1 else None
     return {
@@ -152,15 +155,10 @@ def _stats(x: Sequence[float]) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    from vkhex.sim.env import VkHexEnv
-
     t0 = time.perf_counter()
     record, apply, params, step = reproduce._policy(args.run_dir)
-    cfg = reproduce.condition_config(record["env"], args.condition)
-    env = VkHexEnv(cfg)
-    warmup, ticks = cot_compare.window_steps(env, args.periods, args.warmup)
-    make = rollout.make_rollout(
-        env, apply, ticks // env.ticks_per_step, randomize=bool(cfg.randomization.enabled)
+    env, make, warmup, _ = reproduce.condition_rollout(
+        record, args.condition, apply, args.periods, args.warmup
     )
     entries: dict[str, Any] = {POLICY: None}
     for g in args.gaits:

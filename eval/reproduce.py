@@ -186,18 +186,28 @@ def _policy(run_dir: str) -> tuple[dict[str, Any], Any, Any, int]:
     return record, policy.policy_apply(record, nets), params, int(step)
 
 
+def condition_rollout(
+    record: dict[str, Any], name: str, apply: Any, periods: int, warmup_seconds: float
+) -> tuple[Any, Any, int, int]:
+    """(env, its batched policy rollout, warm-up ticks, total ticks) of a run's env under
+    condition ``name``, sized for a warm-up and ``periods`` whole gait cycles
+    (``eval.cot_compare.window_steps``)."""
+    from vkhex.sim.env import VkHexEnv
+
+    cfg = condition_config(record["env"], name)
+    env = VkHexEnv(cfg)
+    warmup, ticks = cot_compare.window_steps(env, periods, warmup_seconds)
+    randomize = bool(cfg.randomization.enabled)
+    run = rollout.make_rollout(env, apply, ticks // env.ticks_per_step, randomize=randomize)
+    return env, run, warmup, ticks
+
+
 def measure_condition(
     name: str, record: dict[str, Any], apply: Any, params: Any, s: Settings
 ) -> dict[str, Any]:
     """The policy (and under ``COMPARED`` the rhythmic gaits) at every speed, one call."""
-    from vkhex.sim.env import VkHexEnv
-
     t0 = time.perf_counter()
-    cfg = condition_config(record["env"], name)
-    env = VkHexEnv(cfg)
-    warmup, ticks = cot_compare.window_steps(env, s.periods, s.warmup_seconds)
-    randomize = bool(cfg.randomization.enabled)
-    run = rollout.make_rollout(env, apply, ticks // env.ticks_per_step, randomize=randomize)
+    env, run, warmup, ticks = condition_rollout(record, name, apply, s.periods, s.warmup_seconds)
     entries: dict[str, Any] = {POLICY: None}
     if name in COMPARED:
         entries.update({g: (lambda v, g=g: rollout.rhythmic_action(env, g, v)) for g in GAITS})
@@ -216,7 +226,7 @@ def measure_condition(
         "randomization": c.randomization,
         "noise": c.noise,
         "push": c.push,
-        "push_max_force": float(cfg.push.max_force),
+        "push_max_force": float(env.config.push.max_force),
         "warmup_seconds": warmup * env.tick_dt,
         "window_seconds": (ticks - warmup) * env.tick_dt,
         "cycle_time": float(env.config.gait.cycle_time),
