@@ -86,11 +86,15 @@ def default_config() -> ml_collections.ConfigDict:
     cfg.duty_min = 0.15
     cfg.duty_max = 0.55
     # Step length range, m: the action's last entry maps onto [0, step_length_max].
-    # 0.6 m/s (the paper's top training speed) in a tripod at T = 0.8 s needs
-    # s = v * T_st = 0.24 m. Measured (eval.gait_sweep): beyond ~0.236 m steps in the
-    # tripod and quadruped (0.213 m in the wave) neighbouring legs touch and the
-    # self-collision termination ends the run, so the top of this range is reachable
-    # only by gaits that keep neighbours out of phase less.
+    # 0.6 m/s (the paper's top training speed) in a tripod at T = 0.7 s needs
+    # s = v * T_st = 0.21 m. Measured: beyond ~0.236 m steps in the tripod and
+    # quadruped (0.213 m in the wave) neighbouring legs touch and the self-collision
+    # termination ends the run (eval.gait_sweep, T = 0.8 s); at 0.6 m/s on randomized
+    # models the tripod pattern self-collides on 75-100 % of them from 0.217 m (duty
+    # 0.55) / 0.231 m (duty 0.5) and walks with no fall up to 0.208 / 0.221 m
+    # (eval/results/gait_landscape_tripod_cliff_steps.json, docs/learning.md, fifteenth
+    # session). So the top of this range is past that wall; a lower bound is an option
+    # (--env.gait.step_length_max), not yet shown to help learning.
     cfg.step_length_max = 0.25
     # Where the circle of phase offsets is cut to map onto the action interval: the
     # ends a = -1 and a = +1 both mean this offset (cycles). At 0 (the first
