@@ -93,8 +93,9 @@ def default_config() -> ml_collections.ConfigDict:
     # models the tripod pattern self-collides on 75-100 % of them from 0.217 m (duty
     # 0.55) / 0.231 m (duty 0.5) and walks with no fall up to 0.208 / 0.221 m
     # (eval/results/gait_landscape_tripod_cliff_steps.json, docs/learning.md, fifteenth
-    # session). So the top of this range is past that wall; a lower bound is an option
-    # (--env.gait.step_length_max), not yet shown to help learning.
+    # session). So the top of this range is past that wall. 0.21 m is an option
+    # (--env.gait.step_length_max=0.21): in a first CPU A/B no run fell with it, but
+    # with one seed per cell it is not yet shown to be better (docs/learning.md).
     cfg.step_length_max = 0.25
     # Where the circle of phase offsets is cut to map onto the action interval: the
     # ends a = -1 and a = +1 both mean this offset (cycles). At 0 (the first
