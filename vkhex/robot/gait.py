@@ -94,8 +94,9 @@ def default_config() -> ml_collections.ConfigDict:
     # 0.55) / 0.231 m (duty 0.5) and walks with no fall up to 0.208 / 0.221 m
     # (eval/results/gait_landscape_tripod_cliff_steps.json, docs/learning.md, fifteenth
     # session). So the top of this range is past that wall. 0.21 m is an option
-    # (--env.gait.step_length_max=0.21): in a first CPU A/B no run fell with it, but
-    # with one seed per cell it is not yet shown to be better (docs/learning.md).
+    # (--env.gait.step_length_max=0.21): in a CPU A/B (3 seeds each) no run fell with
+    # it, but DDPG walked in 2 of 3 (0 of 3 at 0.25) and SAC in 1 of 3 (3 of 3), the
+    # misses over-speed at 0.1 m/s, so it is not the default (docs/learning.md).
     cfg.step_length_max = 0.25
     # Where the circle of phase offsets is cut to map onto the action interval: the
     # ends a = -1 and a = +1 both mean this offset (cycles). At 0 (the first
