@@ -87,16 +87,12 @@ def default_config() -> ml_collections.ConfigDict:
     cfg.duty_max = 0.55
     # Step length range, m: the action's last entry maps onto [0, step_length_max].
     # 0.6 m/s (the paper's top training speed) in a tripod at T = 0.7 s needs
-    # s = v * T_st = 0.21 m. Measured: beyond ~0.236 m steps in the tripod and
-    # quadruped (0.213 m in the wave) neighbouring legs touch and the self-collision
-    # termination ends the run (eval.gait_sweep, T = 0.8 s); at 0.6 m/s on randomized
-    # models the tripod pattern self-collides on 75-100 % of them from 0.217 m (duty
-    # 0.55) / 0.231 m (duty 0.5) and walks with no fall up to 0.208 / 0.221 m
-    # (eval/results/gait_landscape_tripod_cliff_steps.json, docs/learning.md, fifteenth
-    # session). So the top of this range is past that wall. 0.21 m is an option
-    # (--env.gait.step_length_max=0.21): in a CPU A/B (3 seeds each) no run fell with
-    # it, but DDPG walked in 2 of 3 (0 of 3 at 0.25) and SAC in 1 of 3 (3 of 3), the
-    # misses over-speed at 0.1 m/s, so it is not the default (docs/learning.md).
+    # s = v * T_st = 0.21 m. Past a wall neighbouring legs touch and the self-collision
+    # termination ends the run: at 0.6 m/s on randomized models the tripod pattern walks
+    # with no fall up to 0.208 m (duty 0.55) / 0.221 m (duty 0.5) and self-collides on
+    # 75-100 % of them from 0.217 / 0.231 m (eval/results/gait_landscape_tripod_cliff_steps.json).
+    # The range reaches past it; 0.21 m removed the falls in a CPU A/B but cost walking
+    # at 0.1 m/s, so it is not the default (docs/learning.md, fifteenth session).
     cfg.step_length_max = 0.25
     # Where the circle of phase offsets is cut to map onto the action interval: the
     # ends a = -1 and a = +1 both mean this offset (cycles). At 0 (the first
