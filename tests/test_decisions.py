@@ -29,6 +29,9 @@ def _config(cycles):
     cfg.decision.cycles = cycles
     cfg.noise.enabled = cfg.push.enabled = cfg.randomization.enabled = False
     cfg.initial_gait = "tripod"
+    # A band wider than the legs' gaps at this command (0.1-0.2 m), so r_clearance is not 0
+    # and the test sees which tick's gap the decision takes.
+    cfg.reward.clearance_band = 0.5
     return cfg
 
 
@@ -88,6 +91,7 @@ def _numpy_reward_terms(env, ticks, previous, action):
     cot = power.mean() / (mass * 9.81 * ref)
     joint = np.array([float(t.metrics["reward/joint"]) for t in ticks]) / rc.scales.joint
     rp = 1.0 - np.exp(-rc.rp_beta * np.sum(omega**2, axis=1))
+    gap = min(_numpy_clearance(env, t.pipeline_state.data.qpos, rc) for t in ticks)
     return {
         "balance": rewards.penalty_bound(rc),
         "vel": 1.0 - np.exp(-err / rc.vel_sigma),
@@ -95,7 +99,40 @@ def _numpy_reward_terms(env, ticks, previous, action):
         "joint": joint.mean(),
         "rp": rp.mean(),
         "action_rate": np.mean(_circular_change(action, previous, env.periodic_entries) ** 2),
+        "clearance": float(np.clip(1.0 - gap / rc.clearance_band, 0.0, 1.0)),
     }
+
+
+def _numpy_clearance(env, qpos, rc) -> float:
+    """Neighbouring legs' smallest segment gap, m, on native MuJoCo's kinematics of qpos,
+    with the closest points found by brute force (terminations.NEIGHBOURS pairs)."""
+    import mujoco
+
+    from vkhex.robot import mjcf, terminations
+
+    m = env.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(qpos, np.float64)
+    mujoco.mj_kinematics(m, d)
+    ids = mjcf.termination_ids(m)
+    knee, ankle, foot = (
+        d.xpos[ids.femur_bodies],
+        d.xpos[ids.tibia_bodies],
+        d.site_xpos[ids.foot_sites],
+    )
+    radii = (m.geom_size[ids.femur_geom, 0], m.geom_size[ids.foot_geom, 0])
+    margin = float(env.config.termination.self_collision_margin)
+    t = np.linspace(0.0, 1.0, 201)[:, None]
+    segs = [(knee, ankle), (ankle, foot)]
+    best = np.inf
+    for a, b in terminations.NEIGHBOURS:
+        for i, (p0, p1) in enumerate(segs):
+            for j, (q0, q1) in enumerate(segs):
+                pa = p0[a] + t * (p1[a] - p0[a])
+                pb = q0[b] + t * (q1[b] - q0[b])
+                dist = np.min(np.linalg.norm(pa[:, None] - pb[None], axis=-1))
+                best = min(best, dist - radii[i] - radii[j] - margin)
+    return best
 
 
 def _circular_change(action, previous, periodic):

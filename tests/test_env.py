@@ -132,10 +132,11 @@ def test_living_never_pays_less_than_falling(env, wrapped, random_rollout):
 
 def test_penalty_bound_follows_the_scales():
     rc = rewards.default_config()
-    bound = 3.0 + 0.3 * rc.cot_clip + 0.1 * 2 + 0.35 + 0.25 * 4
+    bound = 3.0 + 0.3 * rc.cot_clip + 0.1 * 2 + 0.35 + 0.25 * 4 + 1.0 * 1
     assert rewards.penalty_bound(rc) == pytest.approx(bound)
     rc.scales.vel = -0.1
     rc.scales.action_rate = 0.0
+    rc.scales.clearance = 0.0
     assert rewards.penalty_bound(rc) == pytest.approx(0.1 + 0.3 * rc.cot_clip + 0.2 + 0.35)
     rc.balance_lambda = 1.5
     assert rewards.balance_lambda(rc) == 1.5
@@ -199,7 +200,8 @@ def test_randomization_ranges(env):
 # ------------------------------------------------------------------ terminations
 @pytest.fixture(scope="module")
 def terminations(env):
-    """Jitted (qpos -> termination flags) through mjx.forward of the env's model."""
+    """Jitted (qpos -> (termination flags, neighbouring legs' clearance m)) through
+    mjx.forward of the env's model."""
 
     def fn(qpos):
         data = mjx.forward(env.sys, mjx.make_data(env.sys).replace(qpos=qpos))
@@ -221,7 +223,7 @@ def _stance_qpos(env, height=None, joints=None, quat=(1.0, 0.0, 0.0, 0.0)) -> ja
 
 
 def _flags(terminations, qpos) -> dict[str, bool]:
-    return {k: bool(v) for k, v in terminations(qpos).items()}
+    return {k: bool(v) for k, v in terminations(qpos)[0].items()}
 
 
 def test_nominal_stance_terminates_nothing(env, terminations):
@@ -266,6 +268,13 @@ def test_neighbouring_legs_crossing_terminates(env, terminations):
     assert _flags(terminations, _stance_qpos(env, height=0.6, joints=crossed))["self_collision"]
     apart = {"RF_hip": 0.3, "RM_hip": -0.3}
     assert not _flags(terminations, _stance_qpos(env, height=0.6, joints=apart))["self_collision"]
+    # The clearance the reward reads is the termination's gap: it shrinks as the two legs
+    # swing toward each other and is negative when they cross.
+    gaps = [
+        float(terminations(_stance_qpos(env, height=0.6, joints={"RF_hip": -h, "RM_hip": h}))[1])
+        for h in (0.0, 0.3, 0.6, 1.0)
+    ]
+    assert gaps[0] > gaps[1] > gaps[2] > 0.0 > gaps[3], gaps
 
 
 def test_nan_physics_ends_episode_without_leaking(wrapped, random_rollout):

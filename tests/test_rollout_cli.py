@@ -119,7 +119,13 @@ def test_summarize_hand_computed():
     traj["reward/vel"] = np.array([[1.0, 2.0], [1.0, -30.0], [1.0, 7.0], [1.0, 7.0]])
     traj["reward/energy"] = np.array([[0.5, 0.0], [0.5, 0.0], [0.5, 0.0], [-2.0, 9.0]])
     traj["reward"] = traj["reward/vel"] + traj["reward/energy"]
+    # Clearance: rollout 0's smallest gap is in the warm-up (not counted), rollout 1's
+    # after its fall (not counted); its fall row counts.
+    traj["clearance"] = np.array([[0.05, 0.04], [0.01, -0.01], [0.02, 0.5], [0.06, -0.2]])
     rows = rollout.summarize(traj, mass, dt, warmup_steps=2)
+    assert rows[0]["clearance_min"] == pytest.approx(0.02)
+    assert rows[1]["clearance_min"] == pytest.approx(-0.01)
+    assert rollout.aggregate(rows)["clearance_worst"] == pytest.approx(-0.01)
     assert rows[0]["return"] == pytest.approx(4.0 + 1.5 - 2.0)
     assert rows[0]["return/vel"] == pytest.approx(4.0)
     assert rows[0]["return/energy"] == pytest.approx(-0.5)

@@ -95,7 +95,7 @@ def test_terminations_match_env(env):
     ids = sim2sim.Ids.of(m)
     params = terminations.TerminationParams.from_config(env.config.termination)
     check = jax.jit(
-        lambda q: env._terminations(mjx.forward(env.sys, mjx.make_data(env.sys).replace(qpos=q)))
+        lambda q: env._terminations(mjx.forward(env.sys, mjx.make_data(env.sys).replace(qpos=q)))[0]
     )
     d = mujoco.MjData(m)
     seen = set()

@@ -7,7 +7,8 @@ Each condition is its own function of arrays, exact for a flat floor at z = 0:
 * ``link_ground``: the torso box or a leg link capsule (every link but the feet) below
   ``ground_margin`` m, i.e. touching the floor;
 * ``self_collision``: the femur [knee, ankle] or shank [ankle, foot] segments of two
-  neighbouring legs (``NEIGHBOURS``) closer than their radii plus ``self_collision_margin``;
+  neighbouring legs (``NEIGHBOURS``) closer than their radii plus ``self_collision_margin``
+  (``self_clearance``, the gap itself, is what the env's clearance reward term reads);
 * ``exploded``: non-finite physics or a joint speed beyond ``max_qvel``.
 
 The MJX env evaluates them on ``mjx.Data`` (jax.numpy, jitted) and ``eval.sim2sim`` on
@@ -194,8 +195,9 @@ def segment_distance(p1: Array, q1: Array, p2: Array, q2: Array) -> Array:
     return xp.linalg.norm(diff, axis=-1)
 
 
-def self_collision(p: Pose, s: Sizes, params: TerminationParams) -> Array:
-    """[] bool: two neighbouring legs' femur or shank segments touch."""
+def self_clearance(p: Pose, s: Sizes, params: TerminationParams) -> Array:
+    """[] m: the smallest gap between two neighbouring legs' femur or shank segments, their
+    radii plus ``self_collision_margin`` subtracted; below 0 they touch (``self_collision``)."""
     xp = namespace(p.knee, p.ankle, p.foot)
     segs = xp.stack(
         [xp.stack([p.knee, p.ankle], 1), xp.stack([p.ankle, p.foot], 1)], 1
@@ -206,7 +208,12 @@ def self_collision(p: Pose, s: Sizes, params: TerminationParams) -> Array:
     dist = segment_distance(sa[..., 0, :], sa[..., 1, :], sb[..., 0, :], sb[..., 1, :])
     radii = s.segment_radii
     reach = radii[:, None] + radii[None, :] + params.self_collision_margin
-    return xp.any(dist < reach)
+    return xp.min(dist - reach)
+
+
+def self_collision(p: Pose, s: Sizes, params: TerminationParams) -> Array:
+    """[] bool: two neighbouring legs' femur or shank segments touch."""
+    return self_clearance(p, s, params) < 0.0
 
 
 def check(p: Pose, s: Sizes, params: TerminationParams) -> dict[str, Array]:

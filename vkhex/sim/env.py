@@ -199,6 +199,7 @@ LEGACY_DEFAULTS: dict[str, object] = {
     "reward.vel_norm": "l2",
     "reward.energy_speed": "actual",
     "reward.scales.action_rate": 0.0,
+    "reward.scales.clearance": 0.0,
     "reward.action_rate_circular": False,
     "command.resample_seconds": None,
     "gait.standing_start": False,
@@ -266,6 +267,7 @@ METRIC_KEYS: tuple[str, ...] = (
     "cot",
     "power",
     "joint_rmse",
+    "clearance",
     "fault/action",
 )
 
@@ -278,8 +280,9 @@ class Tick(NamedTuple):
     v_body [3] m/s and omega [3] rad/s body frame; height [] m; noisy: the measured
     observation parts with Table 4 noise (``observation.MEASURED``); power [] W (mean
     |tau qd| over the substeps); dq2 [] rad^2 and dqd2 [] (rad/s)^2, summed squared joint
-    tracking errors (substep means); terms: the four termination conditions; nan: exploded
-    physics (the tick was undone); fell: any of them.
+    tracking errors (substep means); terms: the four termination conditions; clearance [] m:
+    the neighbouring legs' smallest gap (below 0: self-collision); nan: exploded physics
+    (the tick was undone); fell: any of them.
     """
 
     v_body: jax.Array
@@ -290,6 +293,7 @@ class Tick(NamedTuple):
     dq2: jax.Array
     dqd2: jax.Array
     terms: dict[str, jax.Array]
+    clearance: jax.Array
     nan: jax.Array
     fell: jax.Array
 
@@ -573,6 +577,8 @@ class VkHexEnv(Env):
         mass = jp.sum(self.sys.body_mass)
         rc = cfg.reward
         speed = jp.linalg.norm(v_mean[:2])
+        # The window's closest approach of neighbouring legs (alive ticks; the first always is).
+        gap = jp.min(jp.where(trace["alive"], ticks.clearance, jp.inf))
         raw = {
             "balance": rewards.balance(fell, self._balance_lambda, rc.fall_alpha),
             "vel": rewards.velocity(command, v_mean, rc),
@@ -584,6 +590,7 @@ class VkHexEnv(Env):
             ),
             "rp": mean(jax.vmap(rewards.roll_pitch, in_axes=(0, None))(ticks.omega, rc.rp_beta)),
             "action_rate": rewards.action_rate(action, previous, self._rate_periodic),
+            "clearance": rewards.clearance(gap, rc.clearance_band),
         }
         raw = {k: v if k == "balance" else jp.where(nan, 0.0, v) for k, v in raw.items()}
         reward = rewards.total(raw, rc.scales)
@@ -603,6 +610,7 @@ class VkHexEnv(Env):
         metrics["cot"] = rewards.cost_of_transport(power, mass, speed, _GRAVITY, rc.cot_speed_guard)
         metrics["power"] = power
         metrics["joint_rmse"] = mean(jp.sqrt(ticks.dq2 / constants.NUM_JOINTS))
+        metrics["clearance"] = gap
 
         # Same dtypes as reset's state, or every second call would retrace.
         # Keys a wrapper added (Brax's eval wrapper adds "reward") pass through.
@@ -630,6 +638,7 @@ class VkHexEnv(Env):
             "qpos": trace["qpos"],
             "command": trace["command"],
             "done": trace["done"].astype(jp.float32),
+            "clearance": ticks.clearance,
             **{f"term/{k}": ticks.terms[k].astype(jp.float32) for k in _TERMINATIONS},
         }
         return out, per_tick
@@ -689,7 +698,7 @@ class VkHexEnv(Env):
             push_force=push_force,
             push_left=push_left,
         )
-        terms = self._terminations(data)
+        terms, clearance = self._terminations(data)
         fell = (
             terms["roll_pitch"] | terms["height"] | terms["link_ground"] | terms["self_collision"]
         )
@@ -703,6 +712,7 @@ class VkHexEnv(Env):
             dq2=dq2,
             dqd2=dqd2,
             terms=terms,
+            clearance=clearance,
             nan=nan,
             fell=fell | nan,
         )
@@ -813,8 +823,11 @@ class VkHexEnv(Env):
             ]
         )
 
-    def _terminations(self, data: mjx.Data) -> dict[str, jax.Array]:
-        """Paper §3.5, each condition separately (vkhex.robot.terminations)."""
+    def _terminations(self, data: mjx.Data) -> tuple[dict[str, jax.Array], jax.Array]:
+        """Paper §3.5, each condition separately (vkhex.robot.terminations), and the
+        neighbouring legs' clearance [] m (``terminations.self_clearance``)."""
         ids = self._term_ids
         pose = terminations.pose(data, ids)
-        return terminations.check(pose, terminations.sizes(self.sys, ids), self._term_params)
+        sizes = terminations.sizes(self.sys, ids)
+        terms = terminations.check(pose, sizes, self._term_params)
+        return terms, terminations.self_clearance(pose, sizes, self._term_params)

@@ -1,6 +1,7 @@
 """Reward terms of paper eq. 15, as pure functions, evaluated once per policy decision.
 
-    r = r_balance + w1 r_vel + w2 r_energy + w3 r_joint + w4 r_rp (+ w5 r_action_rate)
+    r = r_balance + w1 r_vel + w2 r_energy + w3 r_joint + w4 r_rp
+        (+ w5 r_action_rate + w6 r_clearance)
 
 Sign convention (SPEC §3): the printed eqs. 11, 13 and 14 are exponentials that
 are largest at ZERO error, yet carry negative weights w1..w4, so as printed they
@@ -13,6 +14,7 @@ penalty term zero at perfect behaviour and growing with the error:
     r_joint  = 2 - exp(-p ||dq||^2) - exp(-q ||dqd||^2)             (eq. 13)
     r_rp     = 1 - exp(-beta ||omega_base||^2)                      (eq. 14)
     r_action_rate = mean_j d(a_j, a_prev,j)^2                       (vkhex, not in eq. 15)
+    r_clearance = clip(1 - g_min / band, 0, 1)                      (vkhex, not in eq. 15)
     r_balance = lambda while alive, -alpha lambda on the decision that falls (eq. 10)
 
 The env evaluates them once per decision window (env ``decision``; a window of one
@@ -55,6 +57,19 @@ mechanical power, and r_joint, r_rp the window means of their per-tick values
   an offset that moves 0.05 cycle across the seam counts as a change of 1.9, and a policy
   that produces offsets without bounds (agents' ``periodic_entries``) would be charged
   for crossing a seam that is not a change of gait.
+* ``scales.clearance = -1``, ``clearance_band = 0.03`` m: r_clearance penalizes the window's
+  smallest gap g_min between neighbouring legs' femur / shank segments
+  (``terminations.self_clearance``, the quantity whose sign is the self-collision
+  termination) linearly below the band. Without it the reward is blind to how close a gait
+  runs to that termination, and the optimum at the top command sits beside it: measured
+  (tripod pattern, 0.6 m/s, randomized, 4 models, 6 s; docs/learning.md, sixteenth session)
+  the gap falls about 1.2 cm per cm of step, 2.2-2.9 cm at the 0.210 m step
+  that walks 0.6 m/s at duty 0.5, 0.7-1.7 cm at 0.221 m, about 0 (half the models fall) at
+  0.231 m; 3.2-3.8 cm at duty 0.55 and 0.189 m. At 0.5 m/s every tripod gap is 6.6-8.1 cm, at
+  0.3 m/s 14 cm, so the band touches only the top of the command range. Every learner fall
+  whose cause was logged was a self-collision at 0.55-0.6 m/s (docs/learning.md, fifteenth
+  session); a hard step bound (``gait.step_length_max`` 0.21) removed the falls but was not
+  kept (it cost walking at 0.1 m/s).
 * ``fall_alpha = 1``: lambda (auto) now includes the new terms' bounds, and a fall already
   loses every later reward; with alpha = 10 the fall penalty (-55 per fall) dwarfed every
   gait difference (0.1-0.5 per decision) and SAC learned to take short, safe steps at every
@@ -92,8 +107,8 @@ import ml_collections
 
 from vkhex.robot import gait
 
-TERMS: tuple[str, ...] = ("balance", "vel", "energy", "joint", "rp", "action_rate")
-PENALTY_TERMS: tuple[str, ...] = ("vel", "energy", "joint", "rp", "action_rate")
+TERMS: tuple[str, ...] = ("balance", "vel", "energy", "joint", "rp", "action_rate", "clearance")
+PENALTY_TERMS: tuple[str, ...] = ("vel", "energy", "joint", "rp", "action_rate", "clearance")
 VEL_KERNELS: tuple[str, ...] = ("gauss", "laplace")
 VEL_NORMS: tuple[str, ...] = ("l2", "l1")
 ENERGY_SPEEDS: tuple[str, ...] = ("command", "actual", "capped")
@@ -104,7 +119,15 @@ def default_config() -> ml_collections.ConfigDict:
     deviation named in the module docstring (``paper_overrides`` restores eq. 15)."""
     cfg = ml_collections.ConfigDict()
     cfg.scales = ml_collections.ConfigDict(
-        dict(balance=1.0, vel=-3.0, energy=-0.3, joint=-0.1, rp=-0.35, action_rate=-0.25)
+        dict(
+            balance=1.0,
+            vel=-3.0,
+            energy=-0.3,
+            joint=-0.1,
+            rp=-0.35,
+            action_rate=-0.25,
+            clearance=-1.0,
+        )
     )
     # Eq. 10: lambda, alpha are unspecified in the paper. None ("auto"): lambda =
     # penalty_bound(cfg), so a decision alive never earns less than 0 (module docstring);
@@ -138,6 +161,10 @@ def default_config() -> ml_collections.ConfigDict:
     cfg.action_rate_circular = True
     # Per-decision cap on the CoT term so one violent step cannot dominate a batch.
     cfg.cot_clip = 10.0
+    # r_clearance (module docstring): neighbouring legs' smallest gap in the decision
+    # window, penalized linearly below this band (m), 1 at contact (self-collision ends the
+    # episode there).
+    cfg.clearance_band = 0.03
     return cfg
 
 
@@ -145,6 +172,7 @@ def default_config() -> ml_collections.ConfigDict:
 PAPER_OVERRIDES: tuple[tuple[str, object], ...] = (
     ("scales.vel", -0.1),
     ("scales.action_rate", 0.0),
+    ("scales.clearance", 0.0),
     ("vel_kernel", "gauss"),  # with vel_k = 1, the default (eq. 11's k)
     ("energy_speed", "actual"),
     ("fall_alpha", 10.0),
@@ -170,11 +198,12 @@ def validate(cfg: Mapping) -> None:
 def penalty_bound(cfg: Mapping) -> float:
     """Largest total penalty one decision can carry: sum_k |w_k| max(r_k).
 
-    r_vel, r_rp <= 1, r_joint <= 2, r_energy <= cot_clip (as the env applies it),
-    r_action_rate <= 4 (actions in [-1, 1]).
+    r_vel, r_rp, r_clearance <= 1, r_joint <= 2, r_energy <= cot_clip (as the env applies
+    it), r_action_rate <= 4 (actions in [-1, 1]).
     """
     upper = {"vel": 1.0, "energy": float(cfg["cot_clip"]), "joint": 2.0, "rp": 1.0}
     upper["action_rate"] = 4.0
+    upper["clearance"] = 1.0
     return float(sum(abs(cfg["scales"][k]) * upper[k] for k in PENALTY_TERMS))
 
 
@@ -254,6 +283,12 @@ def action_rate(
         idx = jp.asarray(periodic)
         d = d.at[idx].set(jp.mod(d[idx] + 1.0, 2.0) - 1.0)
     return jp.mean(jp.square(d))
+
+
+def clearance(gap: jax.Array, band: float) -> jax.Array:
+    """r_clearance in [0, 1]: 1 - gap / band, clipped. gap: [] m, the smallest neighbouring-leg
+    gap of the window (``terminations.self_clearance``); 0 from ``band`` on, 1 at contact."""
+    return jp.clip(1.0 - gap / band, 0.0, 1.0)
 
 
 def total(terms: dict[str, jax.Array], scales: Mapping) -> jax.Array:

@@ -246,7 +246,9 @@ def summarize(
     return: the episode return from reset (warm-up included) up to and including
     the first terminated row, as training counts it (make_rollout puts a decision's
     reward on its fall tick), and ``return/<term>`` its eq. 15 terms (where traj
-    holds ``reward/<term>``; they sum to return).
+    holds ``reward/<term>``; they sum to return); clearance_min: the neighbouring legs'
+    smallest gap (``terminations.self_clearance``, m; below 0 they touched) over the window
+    up to and including the first terminated row, where traj holds ``clearance``.
     """
     traj = {k: np.asarray(v) for k, v in traj.items()}
     out = []
@@ -276,6 +278,10 @@ def summarize(
             row["return"] = float(np.sum(traj["reward"][:end, b]))
             for k in (k for k in traj if k.startswith("reward/")):
                 row["return/" + k.removeprefix("reward/")] = float(np.sum(traj[k][:end, b]))
+        if "clearance" in traj:
+            end = int(np.argmax(done)) + 1 if fell else len(done)
+            gaps = traj["clearance"][min(warmup_steps, end - 1) : end, b]
+            row["clearance_min"] = float(np.min(gaps))
         if "x" in traj:
             x = traj["x"][:, b, 0]
             start = x[warmup_steps - 1] if warmup_steps > 0 else x[0]
@@ -298,14 +304,18 @@ def aggregate(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Mean and S.D. over rollouts of ``summarize`` rows.
 
     fell: True if any rollout fell (fell_fraction gives how many, fall_reasons the
-    distinct ``fall_reason`` strings); cot: None where
+    distinct ``fall_reason`` strings); clearance_worst: the smallest clearance_min of any
+    rollout; cot: None where
     any rollout did not move (infinite CoT); phase_offsets: circular mean, cycles.
     """
     out: dict[str, Any] = {}
     returns = sorted({k for r in rows for k in r if k == "return" or k.startswith("return/")})
-    for key in ("mean_speed", "cot", "duty_factor", "world_speed_x", *returns):
+    keys = ("mean_speed", "cot", "duty_factor", "world_speed_x", "clearance_min", *returns)
+    for key in keys:
         if all(key in r for r in rows):
             out[key], out[f"{key}_sd"] = _mean_sd([r[key] for r in rows])
+    if rows and all("clearance_min" in r for r in rows):
+        out["clearance_worst"] = float(min(r["clearance_min"] for r in rows))
     fells = [bool(r["fell"]) for r in rows]
     out["fell"] = any(fells)
     out["fell_fraction"] = float(np.mean(fells)) if fells else 0.0
