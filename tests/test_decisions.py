@@ -305,6 +305,8 @@ def test_a_config_from_before_the_decisions_keeps_its_meaning():
     for key in ("vel_kernel", "vel_sigma", "energy_speed"):
         del old["reward"][key]
     del old["reward"]["scales"]["action_rate"]
+    del old["reward"]["scales"]["clearance"]
+    del old["reward"]["clearance_band"]
     del old["gait"]["standing_start"]
     del old["reward"]["action_rate_circular"]
     old["episode_length"] = 500
@@ -314,6 +316,7 @@ def test_a_config_from_before_the_decisions_keeps_its_meaning():
     assert cfg.reward.vel_kernel == "gauss" and cfg.reward.energy_speed == "actual"
     assert cfg.reward.scales.action_rate == 0.0 and cfg.gait.standing_start is False
     assert cfg.reward.action_rate_circular is False
+    assert cfg.reward.scales.clearance == 0.0
     # Keys it has are kept; a current config is unchanged.
     assert cfg.reward.scales.vel == old["reward"]["scales"]["vel"]
     assert vkenv.complete_config(vkenv.default_config()).to_dict() == (
