@@ -212,10 +212,19 @@ def test_velocity_kernels_against_numpy():
         err = abs(d[:2] @ h) + abs(d[1] * h[0] - d[0] * h[1]) + abs(d[2])
         got = float(rewards.velocity(jp.asarray(cmd), jp.asarray(v), rc))
         assert got == pytest.approx(1 - np.exp(-err / rc.vel_sigma), rel=1e-5, abs=1e-6)
+    # "along": |along| only; a sideways or vertical error costs nothing.
+    rc.vel_norm = "along"
+    for _ in range(20):
+        cmd, v = rng.uniform(-0.6, 0.6, 3), rng.uniform(-0.6, 0.6, 3)
+        cmd[2] = 0.0
+        h = cmd[:2] / np.linalg.norm(cmd[:2])
+        err = abs((cmd - v)[:2] @ h)
+        got = float(rewards.velocity(jp.asarray(cmd), jp.asarray(v), rc))
+        assert got == pytest.approx(1 - np.exp(-err / rc.vel_sigma), rel=1e-5, abs=1e-6)
     # A lateral error does not flatten the along-command slope (it does under "l2").
     lat = jp.array([0.0, 0.03, 0.0])
     cmd = jp.array([0.1, 0.0, 0.0])
-    for norm, flat in (("l1", False), ("l2", True)):
+    for norm, flat in (("l1", False), ("along", False), ("l2", True)):
         rc.vel_norm = norm
         slope = (
             float(rewards.velocity(cmd, jp.array([0.09, 0, 0]) + lat, rc))

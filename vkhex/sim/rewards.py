@@ -79,7 +79,11 @@ One option, off by default: ``vel_norm = "l1"`` (the Laplace kernel on |e_along|
 |e_across| + |e_vertical| in the command's frame, so sideways error does not flatten the
 along-command slope). On randomized models the drift grows with the step, so it left the
 landscape's optimum at 0.1 m/s at 0.088 m/s, and its one 40k-decision CPU SAC run walked
-0.015 m/s at 0.1 (docs/learning.md, tenth session).
+0.015 m/s at 0.1 (docs/learning.md, tenth session). A second, also off: ``vel_norm =
+"along"``, the kernel on |e_along| alone: the 7-D gait action cannot steer, so the sideways
+drift is not the policy's to correct, and charging it (in either norm) flattens or biases the
+along-command slope at low speed, where the walking test's 15 % is 0.015 m/s
+(docs/learning.md, sixteenth session).
 
 Why lambda matters (eq. 10 leaves it open): a fall ends the episode, after which
 the return is 0. If a step alive can be worth less than 0, an agent that falls
@@ -110,7 +114,7 @@ from vkhex.robot import gait
 TERMS: tuple[str, ...] = ("balance", "vel", "energy", "joint", "rp", "action_rate", "clearance")
 PENALTY_TERMS: tuple[str, ...] = ("vel", "energy", "joint", "rp", "action_rate", "clearance")
 VEL_KERNELS: tuple[str, ...] = ("gauss", "laplace")
-VEL_NORMS: tuple[str, ...] = ("l2", "l1")
+VEL_NORMS: tuple[str, ...] = ("l2", "l1", "along")
 ENERGY_SPEEDS: tuple[str, ...] = ("command", "actual", "capped")
 
 
@@ -139,7 +143,8 @@ def default_config() -> ml_collections.ConfigDict:
     cfg.vel_kernel = "laplace"
     cfg.vel_k = 1.0
     cfg.vel_sigma = 0.3
-    # The laplace kernel's error norm (module docstring): "l2" ||v_cmd - v||, or "l1"
+    # The laplace kernel's error norm (module docstring): "l2" ||v_cmd - v||, "along" the
+    # error along the command's heading only, or "l1"
     # |e_along| + |e_across| + |e_vertical| in the command's frame.
     cfg.vel_norm = "l2"
     # Eq. 13 p = q = 1.5 (printed "m, n"), eq. 14 beta = 2 (printed "omega").
@@ -225,6 +230,8 @@ def velocity(v_cmd: jax.Array, v: jax.Array, cfg: Mapping) -> jax.Array:
         return 1.0 - jp.exp(-cfg["vel_k"] * jp.sum(jp.square(v_cmd - v)))
     if cfg["vel_norm"] == "l1":
         err = jp.sum(jp.abs(command_frame(v_cmd - v, v_cmd)))
+    elif cfg["vel_norm"] == "along":
+        err = jp.abs(command_frame(v_cmd - v, v_cmd)[0])
     else:
         err = jp.sqrt(jp.sum(jp.square(v_cmd - v)) + 1e-12)
     return 1.0 - jp.exp(-err / cfg["vel_sigma"])
