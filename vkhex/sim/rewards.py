@@ -65,11 +65,13 @@ mechanical power, and r_joint, r_rp the window means of their per-tick values
   (tripod pattern, 0.6 m/s, randomized, 4 models, 6 s; docs/learning.md, sixteenth session)
   the gap falls about 1.2 cm per cm of step, 2.2-2.9 cm at the 0.210 m step
   that walks 0.6 m/s at duty 0.5, 0.7-1.7 cm at 0.221 m, about 0 (half the models fall) at
-  0.231 m; 3.2-3.8 cm at duty 0.55 and 0.189 m. At 0.5 m/s every tripod gap is 6.6-8.1 cm, at
+  0.231 m; 3.2-3.8 cm at duty 0.55 and 0.189 m. At 0.5 m/s every tripod gap is 6.6-7.9 cm, at
   0.3 m/s 14 cm, so the band touches only the top of the command range. Every learner fall
   whose cause was logged was a self-collision at 0.55-0.6 m/s (docs/learning.md, fifteenth
   session); a hard step bound (``gait.step_length_max`` 0.21) removed the falls but was not
-  kept (it cost walking at 0.1 m/s).
+  kept (it cost walking at 0.1 m/s). Trained with the term (sixteenth session): on one H200
+  1 of 6 newest checkpoints fell against 4 of the same seeds' runs without it; within the
+  CPU presets' 20k-40k decisions 3 of 5 runs still fell at 0.6 m/s.
 * ``fall_alpha = 1``: lambda (auto) now includes the new terms' bounds, and a fall already
   loses every later reward; with alpha = 10 the fall penalty (-55 per fall) dwarfed every
   gait difference (0.1-0.5 per decision) and SAC learned to take short, safe steps at every
