@@ -71,7 +71,7 @@ mechanical power, and r_joint, r_rp the window means of their per-tick values
   session); a hard step bound (``gait.step_length_max`` 0.21) removed the falls but was not
   kept (it cost walking at 0.1 m/s). Trained with the term (sixteenth session): on one H200
   1 of 6 newest checkpoints fell against 4 of the same seeds' runs without it; within the
-  CPU presets' 20k-40k decisions 3 of 5 runs still fell at 0.6 m/s.
+  CPU presets' 20k-40k decisions 3 of 6 runs still fell at 0.6 m/s.
 * ``fall_alpha = 1``: lambda (auto) now includes the new terms' bounds, and a fall already
   loses every later reward; with alpha = 10 the fall penalty (-55 per fall) dwarfed every
   gait difference (0.1-0.5 per decision) and SAC learned to take short, safe steps at every
