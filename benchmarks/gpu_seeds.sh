@@ -6,8 +6,9 @@
 # session: every seed compiled init_fn and train_chunk afresh): the domain-randomized
 # models, drawn from the seed when the env is wrapped, are constants of the programs, so
 # each seed's programs differ; the stagger only keeps the compiles apart. Everything comes
-# back in two files (a device call returns at most 8): $OUT/<job>_seeds.tgz (each seed's config, metrics and policy
-# checkpoints, as benchmarks/gpu_train.sh packs them) and $OUT/<job>_seeds.log (the logs).
+# back in two files (a device call returns at most 8): $OUT/<job>_seeds.tgz (each seed's
+# config, metrics and policy checkpoints, as benchmarks/gpu_train.sh packs them) and
+# $OUT/<job>_seeds.log (the logs).
 #   OUT=out/gpu JOB=td3 SEEDS="0 1 2" SECONDS_TOTAL=530 bash benchmarks/gpu_seeds.sh
 # Afterwards, on any machine: python -m eval.track RUN --all-steps ... for each seed.
 set -u

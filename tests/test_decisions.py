@@ -91,7 +91,7 @@ def _numpy_reward_terms(env, ticks, previous, action):
     cot = power.mean() / (mass * 9.81 * ref)
     joint = np.array([float(t.metrics["reward/joint"]) for t in ticks]) / rc.scales.joint
     rp = 1.0 - np.exp(-rc.rp_beta * np.sum(omega**2, axis=1))
-    gap = min(_numpy_clearance(env, t.pipeline_state.data.qpos, rc) for t in ticks)
+    gap = min(_numpy_clearance(env, t.pipeline_state.data.qpos) for t in ticks)
     return {
         "balance": rewards.penalty_bound(rc),
         "vel": 1.0 - np.exp(-err / rc.vel_sigma),
@@ -103,7 +103,7 @@ def _numpy_reward_terms(env, ticks, previous, action):
     }
 
 
-def _numpy_clearance(env, qpos, rc) -> float:
+def _numpy_clearance(env, qpos) -> float:
     """Neighbouring legs' smallest segment gap, m, on native MuJoCo's kinematics of qpos,
     with the closest points found by brute force (terminations.NEIGHBOURS pairs)."""
     import mujoco

@@ -197,7 +197,8 @@ def segment_distance(p1: Array, q1: Array, p2: Array, q2: Array) -> Array:
 
 def self_clearance(p: Pose, s: Sizes, params: TerminationParams) -> Array:
     """[] m: the smallest gap between two neighbouring legs' femur or shank segments, their
-    radii plus ``self_collision_margin`` subtracted; below 0 they touch (``self_collision``)."""
+    radii plus ``self_collision_margin`` subtracted; below 0 they touch (``check``'s
+    ``self_collision``)."""
     xp = namespace(p.knee, p.ankle, p.foot)
     segs = xp.stack(
         [xp.stack([p.knee, p.ankle], 1), xp.stack([p.ankle, p.foot], 1)], 1
@@ -211,19 +212,24 @@ def self_clearance(p: Pose, s: Sizes, params: TerminationParams) -> Array:
     return xp.min(dist - reach)
 
 
-def self_collision(p: Pose, s: Sizes, params: TerminationParams) -> Array:
-    """[] bool: two neighbouring legs' femur or shank segments touch."""
-    return self_clearance(p, s, params) < 0.0
+def check_with_clearance(
+    p: Pose, s: Sizes, params: TerminationParams
+) -> tuple[dict[str, Array], Array]:
+    """``check``'s conditions and the ``self_clearance`` gap [] m they were decided from
+    (one segment-distance pass for both)."""
+    gap = self_clearance(p, s, params)
+    terms = {
+        "roll_pitch": roll_pitch(p.torso_rot, params),
+        "height": height(p.base_height, params),
+        "link_ground": link_ground(p, s, params),
+        "self_collision": gap < 0.0,
+    }
+    return terms, gap
 
 
 def check(p: Pose, s: Sizes, params: TerminationParams) -> dict[str, Array]:
     """Every geometric condition, ``CONDITIONS`` order: name -> [] bool."""
-    return {
-        "roll_pitch": roll_pitch(p.torso_rot, params),
-        "height": height(p.base_height, params),
-        "link_ground": link_ground(p, s, params),
-        "self_collision": self_collision(p, s, params),
-    }
+    return check_with_clearance(p, s, params)[0]
 
 
 def exploded(qpos: Array, qvel: Array, params: TerminationParams) -> Array:

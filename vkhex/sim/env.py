@@ -829,5 +829,4 @@ class VkHexEnv(Env):
         ids = self._term_ids
         pose = terminations.pose(data, ids)
         sizes = terminations.sizes(self.sys, ids)
-        terms = terminations.check(pose, sizes, self._term_params)
-        return terms, terminations.self_clearance(pose, sizes, self._term_params)
+        return terminations.check_with_clearance(pose, sizes, self._term_params)

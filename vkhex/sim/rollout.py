@@ -273,13 +273,12 @@ def summarize(
             "phase_offsets": [float(x) for x in mean_off[1:]],
             "distance": distance,
         }
+        end = int(np.argmax(done)) + 1 if fell else len(done)  # rows up to the first fall
         if "reward" in traj:
-            end = int(np.argmax(done)) + 1 if fell else len(done)
             row["return"] = float(np.sum(traj["reward"][:end, b]))
             for k in (k for k in traj if k.startswith("reward/")):
                 row["return/" + k.removeprefix("reward/")] = float(np.sum(traj[k][:end, b]))
         if "clearance" in traj:
-            end = int(np.argmax(done)) + 1 if fell else len(done)
             gaps = traj["clearance"][min(warmup_steps, end - 1) : end, b]
             row["clearance_min"] = float(np.min(gaps))
         if "x" in traj:
