@@ -190,6 +190,7 @@ def test_trace_holds_every_tick(decision_and_ticks):
 # ------------------------------------------------------------------ terms vs NumPy
 def test_velocity_kernels_against_numpy():
     rc = rewards.default_config()
+    rc.vel_norm, rc.vel_sigma_relative = "l2", None  # the fixed width first
     rng = np.random.default_rng(0)
     for _ in range(20):
         cmd, v = rng.uniform(-0.6, 0.6, 3), rng.uniform(-0.6, 0.6, 3)
@@ -231,6 +232,27 @@ def test_velocity_kernels_against_numpy():
             - float(rewards.velocity(cmd, jp.array([0.1, 0, 0]) + lat, rc))
         ) / 0.01
         assert (slope < 0.3 / rc.vel_sigma) == flat, (norm, slope)
+    # vel_sigma_relative r: the width is r max(|v_cmd,xy|, vel_sigma_floor), so the same
+    # fractional error costs the same at every command above the floor.
+    rc.vel_norm, rc.vel_sigma_relative, rc.vel_sigma_floor = "along", 0.5, 0.1
+    for _ in range(20):
+        cmd, v = rng.uniform(-0.6, 0.6, 3), rng.uniform(-0.6, 0.6, 3)
+        cmd[2] = 0.0
+        speed = np.linalg.norm(cmd[:2])
+        err = abs((cmd - v)[:2] @ (cmd[:2] / speed))
+        width = 0.5 * max(speed, 0.1)
+        got = float(rewards.velocity(jp.asarray(cmd), jp.asarray(v), rc))
+        assert got == pytest.approx(1 - np.exp(-err / width), rel=1e-5, abs=1e-6)
+    fifteen_percent = [
+        float(rewards.velocity(jp.array([c, 0.0, 0.0]), jp.array([1.15 * c, 0.0, 0.0]), rc))
+        for c in (0.1, 0.3, 0.6)
+    ]
+    np.testing.assert_allclose(fifteen_percent, 1 - np.exp(-0.15 / 0.5), rtol=1e-5)
+    below_floor = float(rewards.velocity(jp.array([0.02, 0, 0]), jp.array([0.07, 0, 0]), rc))
+    assert below_floor == pytest.approx(1 - np.exp(-0.05 / 0.05), rel=1e-5)
+    rc.vel_sigma_relative = 0.0
+    with pytest.raises(ValueError, match="vel_sigma_relative"):
+        rewards.validate(rc)
 
 
 def test_energy_divides_by_the_commanded_or_the_actual_speed():

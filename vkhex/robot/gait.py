@@ -91,9 +91,15 @@ def default_config() -> ml_collections.ConfigDict:
     # termination ends the run: at 0.6 m/s on randomized models the tripod pattern walks
     # with no fall up to 0.208 m (duty 0.55) / 0.221 m (duty 0.5) and self-collides on
     # 75-100 % of them from 0.217 / 0.231 m (eval/results/gait_landscape_tripod_cliff_steps.json).
-    # The range reaches past it; 0.21 m removed the falls in a CPU A/B but cost walking
-    # at 0.1 m/s, so it is not the default (docs/learning.md, fifteenth session).
-    cfg.step_length_max = 0.25
+    # 0.21 m (the default since the seventeenth session; 0.25 before, which reached past
+    # the wall) keeps every foot target within 0.105 m of its foothold, so two neighbouring
+    # feet are never more than 0.21 m closer than at rest, whatever the duty, offsets and
+    # transients: the tripod's own worst case at 0.6 m/s. In a CPU A/B (docs/learning.md,
+    # fifteenth session) no run with it fell at any speed (6 runs x 11 speeds x 3 models)
+    # where 3 of 3 DDPG runs with 0.25 m fell at 0.55-0.6; its misses were over-speed at
+    # 0.1 m/s, the velocity kernel's (reward.vel_sigma_relative). It caps the wave's top
+    # speed at 0.36 m/s and the quadruped's at 0.45 (nominal, T = 0.7 s).
+    cfg.step_length_max = 0.21
     # Where the circle of phase offsets is cut to map onto the action interval: the
     # ends a = -1 and a = +1 both mean this offset (cycles). At 0 (the first
     # mapping), offset 0, which every rhythmic gait uses for some legs, sat at the

@@ -197,6 +197,7 @@ LEGACY_DEFAULTS: dict[str, object] = {
     "reward.vel_kernel": "gauss",
     "reward.vel_sigma": 0.1,
     "reward.vel_norm": "l2",
+    "reward.vel_sigma_relative": None,
     "reward.energy_speed": "actual",
     "reward.scales.action_rate": 0.0,
     "reward.scales.clearance": 0.0,

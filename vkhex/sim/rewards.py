@@ -148,7 +148,14 @@ def default_config() -> ml_collections.ConfigDict:
     # The laplace kernel's error norm (module docstring): "l2" ||v_cmd - v||, "along" the
     # error along the command's heading only, or "l1"
     # |e_along| + |e_across| + |e_vertical| in the command's frame.
-    cfg.vel_norm = "l2"
+    # Default "along" (seventeenth session; "l2" before, as configs made then keep).
+    cfg.vel_norm = "along"
+    # The laplace kernel's width (module docstring): None, the fixed vel_sigma (m/s); a
+    # number r, the width r max(|v_cmd|, vel_sigma_floor), so an error of a given fraction
+    # of the command costs the same at every commanded speed. Default 0.5: at the top
+    # command (0.6 m/s) the width is vel_sigma's 0.3 m/s; at 0.1 m/s it is 0.05 m/s.
+    cfg.vel_sigma_relative = 0.5
+    cfg.vel_sigma_floor = 0.1
     # Eq. 13 p = q = 1.5 (printed "m, n"), eq. 14 beta = 2 (printed "omega").
     cfg.joint_p = 1.5
     cfg.joint_q = 1.5
@@ -194,6 +201,9 @@ def validate(cfg: Mapping) -> None:
         )
     if cfg["vel_norm"] not in VEL_NORMS:
         raise ValueError(f"reward.vel_norm must be one of {VEL_NORMS}, got {cfg['vel_norm']!r}")
+    r = cfg.get("vel_sigma_relative")
+    if r is not None and (float(r) <= 0.0 or float(cfg["vel_sigma_floor"]) <= 0.0):
+        raise ValueError("reward.vel_sigma_relative and vel_sigma_floor must be > 0")
     if cfg["energy_speed"] not in ENERGY_SPEEDS:
         raise ValueError(
             f"reward.energy_speed must be one of {ENERGY_SPEEDS}, got {cfg['energy_speed']!r}"
@@ -236,7 +246,16 @@ def velocity(v_cmd: jax.Array, v: jax.Array, cfg: Mapping) -> jax.Array:
         err = jp.abs(command_frame(v_cmd - v, v_cmd)[0])
     else:
         err = jp.sqrt(jp.sum(jp.square(v_cmd - v)) + 1e-12)
-    return 1.0 - jp.exp(-err / cfg["vel_sigma"])
+    return 1.0 - jp.exp(-err / velocity_width(v_cmd, cfg))
+
+
+def velocity_width(v_cmd: jax.Array, cfg: Mapping) -> jax.Array | float:
+    """[] the laplace kernel's width, m/s: ``vel_sigma``, or with ``vel_sigma_relative`` r
+    the width r max(|v_cmd,xy|, vel_sigma_floor)."""
+    r = cfg.get("vel_sigma_relative")
+    if r is None:
+        return cfg["vel_sigma"]
+    return float(r) * jp.maximum(gait.planar_speed(v_cmd), cfg["vel_sigma_floor"])
 
 
 def command_frame(d: jax.Array, v_cmd: jax.Array) -> jax.Array:
