@@ -91,15 +91,20 @@ def default_config() -> ml_collections.ConfigDict:
     # termination ends the run: at 0.6 m/s on randomized models the tripod pattern walks
     # with no fall up to 0.208 m (duty 0.55) / 0.221 m (duty 0.5) and self-collides on
     # 75-100 % of them from 0.217 / 0.231 m (eval/results/gait_landscape_tripod_cliff_steps.json).
-    # 0.21 m (the default since the seventeenth session; 0.25 before, which reached past
-    # the wall) keeps every foot target within 0.105 m of its foothold, so two neighbouring
-    # feet are never more than 0.21 m closer than at rest, whatever the duty, offsets and
-    # transients: the tripod's own worst case at 0.6 m/s. In a CPU A/B (docs/learning.md,
-    # fifteenth session) no run with it fell at any speed (6 runs x 11 speeds x 3 models)
-    # where 3 of 3 DDPG runs with 0.25 m fell at 0.55-0.6; its misses were over-speed at
-    # 0.1 m/s, the velocity kernel's (reward.vel_sigma_relative). It caps the wave's top
-    # speed at 0.36 m/s and the quadruped's at 0.45 (nominal, T = 0.7 s).
-    cfg.step_length_max = 0.21
+    # 0.19 m (the default since the seventeenth session; 0.25 before, which reached past the
+    # wall): measured (eval.step_stress, 32 randomized models x 8 s under a new arbitrary
+    # duty / offset action every decision at the longest step; eval/results/step_stress*.json)
+    # the share of rollouts in which neighbouring legs touch is 100 % at 0.25 m, 31 % at
+    # 0.21, 6 % at 0.20 and 0 at 0.19 (smallest gap 1.1 cm); at the top duty (0.55) 12 %,
+    # 0, 0 at 0.21 / 0.20 / 0.19. The touching pair is RM-RR, femur on femur, both feet on
+    # the ground at opposite ends of their steps: at a low duty with neighbouring lags near
+    # P that pose lasts (the tripod passes through it only at one instant). At 0.19 m no
+    # action sequence tried reached the termination (a measurement on 32 models, not a
+    # proof). What it costs: the planned top speed is 0.19 / ((1 - P) T), 0.54 m/s for the
+    # tripod at P = 0.5 and 0.60 at 0.55 (within 15 % of 0.6 m/s needs P >= 0.47), 0.41 for
+    # the quadruped and 0.33 m/s for the wave.
+    # With 0.21 m no run of a CPU A/B fell (docs/learning.md, fifteenth session).
+    cfg.step_length_max = 0.19
     # Where the circle of phase offsets is cut to map onto the action interval: the
     # ends a = -1 and a = +1 both mean this offset (cycles). At 0 (the first
     # mapping), offset 0, which every rhythmic gait uses for some legs, sat at the

@@ -9,7 +9,8 @@ would punish good behaviour. vkhex keeps the paper's weights and makes every
 penalty term zero at perfect behaviour and growing with the error:
 
     r_vel    = 1 - exp(-k ||v_cmd - v||^2)    (eq. 11, vel_kernel "gauss", the paper's)
-             = 1 - exp(-||v_cmd - v|| / s)    (vel_kernel "laplace", vkhex's default)
+             = 1 - exp(-|e_along| / (r max(|v_cmd|, v_0)))   (vkhex's default: laplace,
+               vel_norm "along", vel_sigma_relative r = 0.5, vel_sigma_floor v_0 = 0.1)
     r_energy = sum_i |tau_i omega_i| / (m g max(v_ref, v_guard))    (eq. 12, CoT)
     r_joint  = 2 - exp(-p ||dq||^2) - exp(-q ||dqd||^2)             (eq. 13)
     r_rp     = 1 - exp(-beta ||omega_base||^2)                      (eq. 14)
@@ -68,24 +69,39 @@ mechanical power, and r_joint, r_rp the window means of their per-tick values
   0.231 m; 3.2-3.8 cm at duty 0.55 and 0.189 m. At 0.5 m/s every tripod gap is 6.6-7.9 cm, at
   0.3 m/s 14 cm, so the band touches only the top of the command range. Every learner fall
   whose cause was logged was a self-collision at 0.55-0.6 m/s (docs/learning.md, fifteenth
-  session); a hard step bound (``gait.step_length_max`` 0.21) removed the falls but was not
-  kept (it cost walking at 0.1 m/s). Trained with the term (sixteenth session): on one H200
-  1 of 6 newest checkpoints fell against 4 of the same seeds' runs without it; within the
-  CPU presets' 20k-40k decisions 3 of 6 runs still fell at 0.6 m/s.
+  session); a hard step bound (``gait.step_length_max`` 0.21) removed the falls; since the
+  seventeenth session the bound is 0.19 m, where no action sequence tried made legs
+  touch. Trained with the term (sixteenth session): on one H200 1 of 6 newest
+  checkpoints fell against 4 of the same seeds' runs without it; within the CPU presets'
+  20k-40k decisions 3 of 6 runs still fell at 0.6 m/s.
 * ``fall_alpha = 1``: lambda (auto) now includes the new terms' bounds, and a fall already
   loses every later reward; with alpha = 10 the fall penalty (-55 per fall) dwarfed every
   gait difference (0.1-0.5 per decision) and SAC learned to take short, safe steps at every
   command (measured: 0.06-0.1 m/s at commands up to 0.6 after 18k decisions).
 
+* ``vel_norm = "along"`` and ``vel_sigma_relative = 0.5`` (seventeenth session; "l2" and the
+  fixed 0.3 m/s width before, which configs made then keep): the kernel reads the error
+  along the command's heading, with a width of half the command (at least 0.05 m/s). The
+  walking test's tolerance is relative (15 % of the command) and the learners' speed errors
+  were about absolute: a mean |error| of 0.008-0.019 m/s at every command from 0.1 to 0.55
+  m/s (18 runs' walking tests, docs/learning.md, seventeenth session), 12 % of the command
+  at 0.1 m/s and 2-6 % above it, so 8 of the 18 missed at 0.1 m/s and at most 1 at any
+  other speed. With the
+  fixed width a 16 % over-speed at 0.1 m/s cost 0.117 per decision (3-D norm: the
+  0.02-0.03 m/s sideways drift of the short-swing gaits, which the 7-D action cannot steer,
+  dilutes the along-command error; 0.159 on the along error alone); with the relative
+  width it costs 0.46 and a 25 % over-speed 1.07, and the fixed-gait optimum still walks
+  0.093-0.098 m/s (``eval/results/gait_landscape_lowspeed_vel_{l2,along,relative}.json``).
+  At the top command the width is the old 0.3 m/s, so the slope at a standing robot is
+  unchanged there (1.35 per m/s at 0.6, 2.7 at 0.3, 8 at 0.1: all above the 1.0 and 0.05
+  that made the first sigma = 0.1 m/s stand, see above).
+
 One option, off by default: ``vel_norm = "l1"`` (the Laplace kernel on |e_along| +
 |e_across| + |e_vertical| in the command's frame, so sideways error does not flatten the
 along-command slope). On randomized models the drift grows with the step, so it left the
 landscape's optimum at 0.1 m/s at 0.088 m/s, and its one 40k-decision CPU SAC run walked
-0.015 m/s at 0.1 (docs/learning.md, tenth session). A second, also off: ``vel_norm =
-"along"``, the kernel on |e_along| alone: the 7-D gait action cannot steer, so the sideways
-drift is not the policy's to correct, and charging it (in either norm) flattens or biases the
-along-command slope at low speed, where the walking test's 15 % is 0.015 m/s
-(docs/learning.md, sixteenth session).
+0.015 m/s at 0.1 (docs/learning.md, tenth session). The 3-D norm "l2" (the default until
+the seventeenth session) stays available.
 
 Why lambda matters (eq. 10 leaves it open): a fall ends the episode, after which
 the return is 0. If a step alive can be worth less than 0, an agent that falls
