@@ -82,8 +82,16 @@ def _numpy_reward_terms(env, ticks, previous, action):
     power = np.array([float(t.metrics["power"]) for t in ticks])
     mass = float(np.sum(env.mj_model.body_mass))
     cmd = np.asarray(COMMAND)
-    err = np.linalg.norm(cmd - v.mean(axis=0))
     cmd_speed, speed = np.linalg.norm(cmd[:2]), np.linalg.norm(v.mean(axis=0)[:2])
+    assert rc.vel_norm in ("l2", "along"), rc.vel_norm
+    if rc.vel_norm == "along":  # the error along the command's planar heading
+        err = abs((cmd - v.mean(axis=0))[:2] @ (cmd[:2] / cmd_speed))
+    else:
+        err = np.linalg.norm(cmd - v.mean(axis=0))
+    if rc.vel_sigma_relative is None:
+        width = rc.vel_sigma
+    else:
+        width = rc.vel_sigma_relative * max(cmd_speed, rc.vel_sigma_floor)
     if rc.energy_speed == "capped":
         ref = max(min(speed, cmd_speed), rc.energy_speed_floor)
     else:
@@ -94,7 +102,7 @@ def _numpy_reward_terms(env, ticks, previous, action):
     gap = min(_numpy_clearance(env, t.pipeline_state.data.qpos) for t in ticks)
     return {
         "balance": rewards.penalty_bound(rc),
-        "vel": 1.0 - np.exp(-err / rc.vel_sigma),
+        "vel": 1.0 - np.exp(-err / width),
         "energy": min(cot, rc.cot_clip),
         "joint": joint.mean(),
         "rp": rp.mean(),

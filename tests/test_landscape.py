@@ -1,4 +1,5 @@
-"""eval.gait_landscape's grid and per-speed summary (no physics: synthetic returns)."""
+"""eval.gait_landscape's grid and per-speed summary (no physics: synthetic returns), and
+eval.step_stress's action source."""
 
 import numpy as np
 import pytest
@@ -16,8 +17,17 @@ def test_grid_has_the_rhythmic_gaits_under_speed():
     rows = gl.grid(args, _params())
     tracking = [r for r in rows if r["step_factor"] >= 1.0]
     slower = [r for r in rows if r["step_factor"] < 1.0]
-    # 4 patterns x 6 duties x 2 factors at 0.3 m/s (every step fits), 3 gaits x 2 slow.
-    assert len(tracking) == 4 * 6 * 2
+    # 4 patterns x the (duty, factor) pairs whose step fits the bound at 0.3 m/s (at 0.19 m
+    # the 1.15 factor of the two shortest swings does not), 3 gaits x 2 slow.
+    fits = [
+        (p, f)
+        for p in gl.DUTIES
+        for f in gl.STEP_FACTORS
+        if f * 0.3 * (1 - p) * 0.7 <= _params().step_length_max + 1e-9
+    ]
+    assert len(fits) == 6 * 2 - 2
+    assert len(tracking) == 4 * len(fits)
+    assert all(r["step"] <= _params().step_length_max + 1e-9 for r in rows)
     assert sorted((r["pattern"], r["step_factor"]) for r in slower) == sorted(
         (name, f) for name in gait.RHYTHMIC_GAITS for f in gl.SLOW_FACTORS
     )
@@ -239,3 +249,23 @@ def test_env_overrides_reach_the_config_and_typos_stop():
     assert cfg.gait.offset_basis == "legs" and cfg.randomization.enabled
     with pytest.raises(experiment.UsageError, match="energy_sped"):
         gl.fixed_gait_config(None, False, ["reward.energy_sped=capped"])
+
+
+def test_step_stress_actions_change_every_decision_at_the_fixed_step():
+    import jax
+    import jax.numpy as jp
+
+    from eval import step_stress
+
+    policy = jax.jit(step_stress.hashed_policy(17, 1.0, seed=0))
+    obs = jax.random.normal(jax.random.PRNGKey(1), (200, 17)) * 0.1
+    actions = np.asarray(jax.vmap(policy)(obs))
+    assert actions.shape == (200, gait.ACTION_SIZE)
+    np.testing.assert_array_equal(actions[:, -1], 1.0)
+    free = actions[:, :-1]
+    assert np.all(np.abs(free) <= 1.0)
+    # Every entry covers most of [-1, 1] and is not a function of one obs entry alone.
+    assert np.all(free.min(axis=0) < -0.8) and np.all(free.max(axis=0) > 0.8)
+    assert np.all(np.abs(np.diff(free, axis=0)).mean(axis=0) > 0.3)
+    fixed = step_stress.hashed_policy(17, 0.0, seed=0, duty_entry=1.0)(jp.ones(17))
+    assert float(fixed[0]) == 1.0 and float(fixed[-1]) == 0.0

@@ -96,9 +96,9 @@ def default_config() -> ml_collections.ConfigDict:
     # duty / offset action every decision at the longest step; eval/results/step_stress*.json)
     # the share of rollouts in which neighbouring legs touch is 100 % at 0.25 m, 31 % at
     # 0.21, 6 % at 0.20 and 0 at 0.19 (smallest gap 1.1 cm); at the top duty (0.55) 12 %,
-    # 0, 0 at 0.21 / 0.20 / 0.19. The touching pair is RM-RR, femur on femur, both feet on
-    # the ground at opposite ends of their steps: at a low duty with neighbouring lags near
-    # P that pose lasts (the tripod passes through it only at one instant). At 0.19 m no
+    # 0, 0 at 0.21 / 0.20 / 0.19. The touching pair is mostly RM-RR, femur on femur, feet
+    # down at opposite ends of their steps after short (0.1-0.2 s) swings, RR's foot 3 cm past
+    # its planned touchdown (docs/learning.md, seventeenth session). At 0.19 m no
     # action sequence tried reached the termination (a measurement on 32 models, not a
     # proof). What it costs: the planned top speed is 0.19 / ((1 - P) T), 0.54 m/s for the
     # tripod at P = 0.5 and 0.60 at 0.55 (within 15 % of 0.6 m/s needs P >= 0.47), 0.41 for
