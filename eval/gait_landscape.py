@@ -23,9 +23,9 @@ action, ``vkhex.sim.rollout.nearest_gait``), with the paired difference of each 
 best to the overall best and its standard error. "The optimum depends on speed" means
 the best family changes between speeds, each time by more than two standard errors.
 
-The defaults are the grid of the committed ``eval/results/gait_landscape.json`` (6 duties
-x 4 patterns x 2 step factors x 7 speeds, 4 seeds: 1056 rollouts of 10 s, 21 min on 2
-shared CPU cores); a GPU takes ``--seeds 8 --random_patterns 3 --step_factors 0.9 1.0
+The defaults are the grid of the committed ``eval/results/gait_landscape.json`` (7 duties,
+the range's top 0.55 among them, x 4 patterns x 2 step factors x 7 speeds, the steps that
+fit ``gait.step_length_max``, and the slow rhythmic gaits, 4 seeds); a GPU takes ``--seeds 8 --random_patterns 3 --step_factors 0.9 1.0
 1.1 1.2 --batch 4096``. ``--decision_cycles 1`` evaluates the same actions with one
 decision per gait cycle (a diagnostic of the decision window, see docs/hierarchy.md).
 """
@@ -51,7 +51,9 @@ from vkhex.sim import env as env_lib
 from vkhex.sim import rewards, rollout
 
 SPEEDS = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
-DUTIES = (0.15, 1 / 6, 0.25, 1 / 3, 0.42, 0.5)
+# The range's top (gait.duty_max 0.55) is the only duty whose step to 0.6 m/s fits the
+# planner's 0.19 m bound (gait.step_length_max), so it is on the grid.
+DUTIES = (0.15, 1 / 6, 0.25, 1 / 3, 0.42, 0.5, 0.55)
 STEP_FACTORS = (1.0, 1.15)
 SLOW_FACTORS = (0.0, 0.5)
 

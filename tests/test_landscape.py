@@ -25,7 +25,7 @@ def test_grid_has_the_rhythmic_gaits_under_speed():
         for f in gl.STEP_FACTORS
         if f * 0.3 * (1 - p) * 0.7 <= _params().step_length_max + 1e-9
     ]
-    assert len(fits) == 6 * 2 - 2
+    assert len(fits) == len(gl.DUTIES) * 2 - 2
     assert len(tracking) == 4 * len(fits)
     assert all(r["step"] <= _params().step_length_max + 1e-9 for r in rows)
     assert sorted((r["pattern"], r["step_factor"]) for r in slower) == sorted(
