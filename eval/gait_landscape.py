@@ -24,8 +24,9 @@ best to the overall best and its standard error. "The optimum depends on speed" 
 the best family changes between speeds, each time by more than two standard errors.
 
 The defaults are the grid of the committed ``eval/results/gait_landscape.json`` (7 duties,
-the range's top 0.55 among them, x 4 patterns x 2 step factors x 7 speeds, the steps that
-fit ``gait.step_length_max``, and the slow rhythmic gaits, 4 seeds); a GPU takes ``--seeds 8 --random_patterns 3 --step_factors 0.9 1.0
+the range's top 0.55 among them, x 4 patterns x 2 step factors x 7 speeds, less the steps
+over ``gait.step_length_max``, plus the slow rhythmic gaits; 4 seeds, 1208 rollouts, 17 min
+on 2 shared CPU cores); a GPU takes ``--seeds 8 --random_patterns 3 --step_factors 0.9 1.0
 1.1 1.2 --batch 4096``. ``--decision_cycles 1`` evaluates the same actions with one
 decision per gait cycle (a diagnostic of the decision window, see docs/hierarchy.md).
 """

@@ -9,11 +9,15 @@ in training) each walk ``--seconds`` under a fresh action at every decision: dut
 five offset entries uniform-like in [-1, 1] (a fixed hash of the observation, so every
 decision differs: duty jumps, offsets slew, steps latch mid-transient), and the step entry at
 ``--step_entry`` (+1: the bound itself). The command is ``--speed`` m/s along +x (it sets the
-heading only; the action sets the step). What a learner can do at worst, short of steering:
-if no rollout self-collides at a bound, no action sequence a policy can produce made its
-neighbouring legs touch on these models. Reports per bound the fraction of rollouts that
-fell and of those that fell on ``self_collision``, and the smallest neighbouring-leg gap
-(``terminations.self_clearance``) per rollout up to its first fall.
+heading only; the action sets the step). A sample of what a learner can do, short of
+steering: no rollout self-colliding at a bound means no action sequence tried made the
+neighbouring legs touch on these models (a measurement, not a proof). Reports per bound the
+fraction of rollouts that fell and that fell on ``self_collision``, and the smallest
+neighbouring-leg gap (``terminations.self_clearance``) per rollout up to its first fall.
+
+The committed files: ``step_stress.json`` (the defaults), ``step_stress_low.json``
+(``--step_length_max 0.19 0.20 --json ...``) and ``step_stress_duty055.json``
+(``--step_length_max 0.19 0.2 0.21 --duty_entry 1.0 --json ...``).
 """
 
 from __future__ import annotations

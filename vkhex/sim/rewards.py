@@ -78,7 +78,6 @@ mechanical power, and r_joint, r_rp the window means of their per-tick values
   loses every later reward; with alpha = 10 the fall penalty (-55 per fall) dwarfed every
   gait difference (0.1-0.5 per decision) and SAC learned to take short, safe steps at every
   command (measured: 0.06-0.1 m/s at commands up to 0.6 after 18k decisions).
-
 * ``vel_norm = "along"`` and ``vel_sigma_relative = 0.5`` (seventeenth session; "l2" and the
   fixed 0.3 m/s width before, which configs made then keep): the kernel reads the error
   along the command's heading, with a width of half the command (at least 0.05 m/s). The
@@ -86,12 +85,14 @@ mechanical power, and r_joint, r_rp the window means of their per-tick values
   were about absolute: a mean |error| of 0.008-0.019 m/s at every command from 0.1 to 0.55
   m/s (18 runs' walking tests, docs/learning.md, seventeenth session), 12 % of the command
   at 0.1 m/s and 2-6 % above it, so 8 of the 18 missed at 0.1 m/s and at most 1 at any
-  other speed. With the
-  fixed width a 16 % over-speed at 0.1 m/s cost 0.117 per decision (3-D norm: the
-  0.02-0.03 m/s sideways drift of the short-swing gaits, which the 7-D action cannot steer,
-  dilutes the along-command error; 0.159 on the along error alone); with the relative
-  width it costs 0.46 and a 25 % over-speed 1.07, and the fixed-gait optimum still walks
-  0.093-0.098 m/s (``eval/results/gait_landscape_lowspeed_vel_{l2,along,relative}.json``).
+  other speed. With the fixed width a 16 % over-speed at 0.1 m/s cost 0.117 per decision
+  (3-D norm: the 0.02-0.03 m/s sideways drift of the short-swing gaits, which the 7-D
+  action cannot steer, dilutes the along-command error; 0.159 on the along error alone);
+  with the relative width it costs 0.46 and a 25 % over-speed 1.07, and the fixed-gait
+  optimum still walks 0.093-0.098 m/s
+  (``eval/results/gait_landscape_lowspeed_vel_{l2,along,relative}.json``). Trained (CPU SAC,
+  20k decisions, 3 seeds, with the 0.19 m step bound): 2 of 3 walk, the misses only at
+  0.1 m/s, in 2 of 9 checkpoints (docs/learning.md, seventeenth session).
   At the top command the width is the old 0.3 m/s, so the slope at a standing robot is
   unchanged there (1.35 per m/s at 0.6, 2.7 at 0.3, 8 at 0.1: all above the 1.0 and 0.05
   that made the first sigma = 0.1 m/s stand, see above).
