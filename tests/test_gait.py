@@ -198,11 +198,13 @@ def test_planned_speed_maps_the_last_entry_onto_a_body_speed():
     a = np.zeros(gait.ACTION_SIZE, np.float32)
     lo, hi = a.copy(), a.copy()
     lo[0], hi[0] = -0.9, 0.75
+    lo[-1] = hi[-1] = 2.0 * 0.3 / 0.8 - 1.0  # 0.3 m/s: both steps within step_length_max
     s_lo = float(gait.action_to_command(jp.asarray(lo), heading, gp).step_length)
     s_hi = float(gait.action_to_command(jp.asarray(hi), heading, gp).step_length)
     d_lo, d_hi = (gp.duty_min + 0.5 * (x + 1) * (gp.duty_max - gp.duty_min) for x in (-0.9, 0.75))
-    assert s_lo / ((1 - d_lo) * gp.cycle_time) == pytest.approx(0.4, rel=1e-5)
-    assert s_hi / ((1 - d_hi) * gp.cycle_time) == pytest.approx(0.4, rel=1e-5)
+    assert max(s_lo, s_hi) < gp.step_length_max
+    assert s_lo / ((1 - d_lo) * gp.cycle_time) == pytest.approx(0.3, rel=1e-5)
+    assert s_hi / ((1 - d_hi) * gp.cycle_time) == pytest.approx(0.3, rel=1e-5)
     for name in gait.RHYTHMIC_GAITS:
         act = gait.rhythmic_action(name, 0.2, gp, np)
         assert act[-1] == pytest.approx(2.0 * 0.2 / 0.8 - 1.0, abs=1e-9)
