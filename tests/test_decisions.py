@@ -84,8 +84,8 @@ def _numpy_reward_terms(env, ticks, previous, action):
     cmd = np.asarray(COMMAND)
     cmd_speed, speed = np.linalg.norm(cmd[:2]), np.linalg.norm(v.mean(axis=0)[:2])
     assert rc.vel_norm in ("l2", "along"), rc.vel_norm
-    if rc.vel_norm == "along":  # the error along the command's planar heading
-        err = abs((cmd - v.mean(axis=0))[:2] @ (cmd[:2] / cmd_speed))
+    if rc.vel_norm == "along":
+        err = _along_error(cmd, v.mean(axis=0))
     else:
         err = np.linalg.norm(cmd - v.mean(axis=0))
     if rc.vel_sigma_relative is None:
@@ -196,6 +196,11 @@ def test_trace_holds_every_tick(decision_and_ticks):
 
 
 # ------------------------------------------------------------------ terms vs NumPy
+def _along_error(cmd: np.ndarray, v: np.ndarray) -> float:
+    """|cmd - v| along the command's planar heading (cmd [3] with a planar part)."""
+    return float(abs((cmd - v)[:2] @ (cmd[:2] / np.linalg.norm(cmd[:2]))))
+
+
 def test_velocity_kernels_against_numpy():
     rc = rewards.default_config()
     rc.vel_norm, rc.vel_sigma_relative = "l2", None  # the fixed width first
@@ -226,8 +231,7 @@ def test_velocity_kernels_against_numpy():
     for _ in range(20):
         cmd, v = rng.uniform(-0.6, 0.6, 3), rng.uniform(-0.6, 0.6, 3)
         cmd[2] = 0.0
-        h = cmd[:2] / np.linalg.norm(cmd[:2])
-        err = abs((cmd - v)[:2] @ h)
+        err = _along_error(cmd, v)
         got = float(rewards.velocity(jp.asarray(cmd), jp.asarray(v), rc))
         assert got == pytest.approx(1 - np.exp(-err / rc.vel_sigma), rel=1e-5, abs=1e-6)
     # A lateral error does not flatten the along-command slope (it does under "l2").
@@ -246,9 +250,8 @@ def test_velocity_kernels_against_numpy():
     for _ in range(20):
         cmd, v = rng.uniform(-0.6, 0.6, 3), rng.uniform(-0.6, 0.6, 3)
         cmd[2] = 0.0
-        speed = np.linalg.norm(cmd[:2])
-        err = abs((cmd - v)[:2] @ (cmd[:2] / speed))
-        width = 0.5 * max(speed, 0.1)
+        err = _along_error(cmd, v)
+        width = 0.5 * max(np.linalg.norm(cmd[:2]), 0.1)
         got = float(rewards.velocity(jp.asarray(cmd), jp.asarray(v), rc))
         assert got == pytest.approx(1 - np.exp(-err / width), rel=1e-5, abs=1e-6)
     fifteen_percent = [

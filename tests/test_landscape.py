@@ -19,15 +19,16 @@ def test_grid_has_the_rhythmic_gaits_under_speed():
     slower = [r for r in rows if r["step_factor"] < 1.0]
     # 4 patterns x the (duty, factor) pairs whose step fits the bound at 0.3 m/s (at 0.19 m
     # the 1.15 factor of the two shortest swings does not), 3 gaits x 2 slow.
+    bound = _params().step_length_max
     fits = [
         (p, f)
         for p in gl.DUTIES
         for f in gl.STEP_FACTORS
-        if f * 0.3 * (1 - p) * 0.7 <= _params().step_length_max + 1e-9
+        if f * 0.3 * (1 - p) * 0.7 <= bound + 1e-9
     ]
     assert len(fits) == len(gl.DUTIES) * 2 - 2
     assert len(tracking) == 4 * len(fits)
-    assert all(r["step"] <= _params().step_length_max + 1e-9 for r in rows)
+    assert all(r["step"] <= bound + 1e-9 for r in rows)
     assert sorted((r["pattern"], r["step_factor"]) for r in slower) == sorted(
         (name, f) for name in gait.RHYTHMIC_GAITS for f in gl.SLOW_FACTORS
     )
@@ -264,7 +265,7 @@ def test_step_stress_actions_change_every_decision_at_the_fixed_step():
     np.testing.assert_array_equal(actions[:, -1], 1.0)
     free = actions[:, :-1]
     assert np.all(np.abs(free) <= 1.0)
-    # Every entry covers most of [-1, 1] and is not a function of one obs entry alone.
+    # Every entry covers most of [-1, 1] and moves between neighbouring observations.
     assert np.all(free.min(axis=0) < -0.8) and np.all(free.max(axis=0) > 0.8)
     assert np.all(np.abs(np.diff(free, axis=0)).mean(axis=0) > 0.3)
     fixed = step_stress.hashed_policy(17, 0.0, seed=0, duty_entry=1.0)(jp.ones(17))
