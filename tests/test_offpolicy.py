@@ -520,6 +520,13 @@ def test_presets_and_algorithm_settings():
     assert (td3.num_critics, td3.policy_delay, td3.target_noise) == (2, 2, 0.2)
     ddpg = make_config("fast", "ddpg", batch_size=64)
     assert (ddpg.num_critics, ddpg.policy_delay, ddpg.batch_size) == (1, 1, 64)
+    # The CPU budget: SAC's on the preset, twice it for the deterministic actors, and a
+    # flag still wins.
+    assert make_config("cpu", "sac").num_timesteps == PRESETS["cpu"].num_timesteps
+    for algo in ("td3", "ddpg"):
+        assert make_config("cpu", algo).num_timesteps == 2 * PRESETS["cpu"].num_timesteps
+        assert make_config("cpu", algo, num_timesteps=8).num_timesteps == 8
+    assert make_config("fast", "td3").num_timesteps == PRESETS["fast"].num_timesteps
     with pytest.raises(ValueError):
         OffPolicyConfig(algorithm="ppo")
 

@@ -229,9 +229,31 @@ ALGORITHM_SETTINGS: dict[str, dict[str, Any]] = {
 }
 
 
+# The CPU budget of the deterministic-actor learners: TD3 and DDPG (a Gaussian action
+# noise instead of SAC's entropy-tuned policy) need twice SAC's 20k decisions on the `cpu`
+# preset. Measured from scratch on the 2-core VM, walking test of issue 12 (0.1-0.6 m/s
+# every 0.05 within 15 %, no fall, randomized models, 3 seeds): at 20k decisions 1 of 6
+# runs had a walking checkpoint (eleventh session, an earlier reward); at 40k under the
+# seventeenth session's reward and step bound all 6 have one, the first at 32k-36k, and
+# the newest walks in DDPG seeds 0-2 and TD3 seeds 0 / 2 (TD3 seed 1's is 19-20 % slow at
+# 0.15-0.2 m/s; eighteenth session, docs/learning.md).
+CPU_DETERMINISTIC_DECISIONS = 40_000
+
+# Per-(preset, algorithm) settings applied after ALGORITHM_SETTINGS.
+PRESET_ALGORITHM_SETTINGS: dict[tuple[str, str], dict[str, Any]] = {
+    ("cpu", "td3"): {"num_timesteps": CPU_DETERMINISTIC_DECISIONS},
+    ("cpu", "ddpg"): {"num_timesteps": CPU_DETERMINISTIC_DECISIONS},
+}
+
+
 def make_config(preset: str = "paper", algorithm: str = "sac", **overrides: Any) -> OffPolicyConfig:
-    """PRESETS[preset] with ALGORITHM_SETTINGS[algorithm] and then `overrides` applied."""
-    settings = {**ALGORITHM_SETTINGS[algorithm], **overrides}
+    """PRESETS[preset] with ALGORITHM_SETTINGS[algorithm], then
+    PRESET_ALGORITHM_SETTINGS[(preset, algorithm)], then `overrides` applied."""
+    settings = {
+        **ALGORITHM_SETTINGS[algorithm],
+        **PRESET_ALGORITHM_SETTINGS.get((preset, algorithm), {}),
+        **overrides,
+    }
     return dataclasses.replace(PRESETS[preset], algorithm=algorithm, **settings)
 
 
