@@ -213,3 +213,34 @@ def test_zero_size_leaves_beside_a_none_field_round_trip(tmp_path):
     wrong = State(params={"w": jnp.arange(3.0)}, data=state.data)  # a leaf short
     with pytest.raises(ckpt.CheckpointError):
         ckpt.Checkpointer(tmp_path).restore("state", wrong)
+
+
+def test_restore_keeps_a_fresh_states_weak_typed_scalars(tmp_path):
+    """A fresh init holds weak-typed scalars (Brax's normalizer std_eps is a Python float);
+    orbax restores them strongly typed, and a jitted step traced on the restored state
+    compiled again instead of reusing the fresh state's program (measured: a resumed SAC
+    run compiled train_chunk afresh). The restore gives them back weak-typed, so one
+    trace serves both states."""
+    import jax
+
+    fresh = {**_tree(1), "eps": jnp.asarray(0.0)}  # weak, as a Python float init leaves it
+    assert fresh["eps"].weak_type and not fresh["count"].weak_type
+    c = ckpt.Checkpointer(tmp_path)
+    try:
+        c.save(1, fresh, fresh, wall_seconds=1.0)
+        step, got = c.restore("state", jax.eval_shape(lambda: fresh))
+    finally:
+        c.close()
+    assert step == 1 and got["eps"].weak_type and not got["count"].weak_type
+    assert got["eps"].dtype == fresh["eps"].dtype and got["count"].dtype == jnp.int32
+    traces = []
+
+    @jax.jit
+    def f(tree):
+        traces.append(1)
+        return tree["eps"] + tree["b"]
+
+    f(fresh)
+    f(got)
+    assert len(traces) == 1
+    np.testing.assert_array_equal(np.asarray(f(got)), np.asarray(f(fresh)))

@@ -131,9 +131,23 @@ def _refill_empty(like: Any, restored: Any) -> Any:
         if any(missing) or by_path:
             raise ValueError("restored checkpoint does not match the expected structure")
     filled = [
-        jnp.zeros(x.shape, x.dtype) if r is None else r for x, r in zip(leaves, got, strict=True)
+        jnp.zeros(x.shape, x.dtype) if r is None else _weak_as(x, r)
+        for x, r in zip(leaves, got, strict=True)
     ]
     return treedef.unflatten(filled)
+
+
+def _weak_as(like: Any, leaf: Any) -> Any:
+    """``leaf`` weak-typed where ``like`` is a weak-typed scalar (a fresh init's Python
+    float, e.g. Brax's normalizer ``std_eps``). Orbax restores it strongly typed, and a
+    jitted function traced on the one compiles again for the other: measured, a resumed
+    SAC run compiled its ``train_chunk`` afresh (14.3 s on the 2-core CPU) where a fresh
+    run loaded it from the persistent cache."""
+    if getattr(like, "weak_type", False) and like.shape == ():
+        weak = jnp.asarray(np.asarray(leaf).item())  # a Python scalar: weak-typed
+        if weak.dtype == like.dtype:
+            return weak
+    return leaf
 
 
 class Checkpointer:
