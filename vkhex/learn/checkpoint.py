@@ -118,7 +118,8 @@ def _refill_empty(like: Any, restored: Any) -> Any:
 
     When ``like`` holds a None field (a state saved without its replay buffer) orbax
     returns plain dicts without the None entries, so leaves are matched by path; a leaf
-    of ``like`` that is neither restored nor zero-size is an error."""
+    of ``like`` that is neither restored nor zero-size is an error. Scalars that are
+    weak-typed in ``like`` come back weak-typed (``_weak_as``)."""
     leaves, treedef = jax.tree_util.tree_flatten(like)
     got = jax.tree_util.tree_leaves(restored, is_leaf=lambda x: x is None)
     if len(got) != len(leaves):
