@@ -498,3 +498,29 @@ def test_cot_paired_end_to_end(tmp_path):
     assert result["checkpoint_step"] == saved["checkpoint_step"]
     with pytest.raises(SystemExit):
         cot_paired.parse_args([str(run), "--factors", "0.9,1.1"])
+
+
+def test_policy_shift_kl_is_braxs_and_periodic_changes_take_the_shorter_arc():
+    """eval.policy_shift's two pieces of arithmetic against NumPy and Brax: the per-entry
+    Gaussian KL sums to Brax's ``kl_divergence``, and a periodic entry's change is the
+    shorter arc on [-1, 1) while a tanh entry's is the plain difference."""
+    import jax.numpy as jp
+    from brax.training import distribution
+
+    from eval import policy_shift
+
+    rng = np.random.default_rng(0)
+    lo, ln = rng.normal(size=(2, 5, 7))
+    so, sn = rng.uniform(0.2, 1.0, size=(2, 5, 7))
+    kl = np.asarray(policy_shift.gaussian_kl(lo, so, ln, sn))
+    want = np.log(sn / so) + (so**2 + (lo - ln) ** 2) / (2 * sn**2) - 0.5
+    np.testing.assert_allclose(kl, want, rtol=1e-4, atol=1e-4)
+    brax_kl = distribution._NormalDistribution(ln, sn).kl_divergence(
+        distribution._NormalDistribution(lo, so)
+    )
+    np.testing.assert_allclose(kl.sum(-1), np.asarray(brax_kl), rtol=1e-5)
+    mask = jp.array([False, True])
+    a_old = jp.array([[0.9, 0.9], [-0.5, -0.95]])
+    a_new = jp.array([[-0.9, -0.9], [0.5, 0.95]])
+    change = np.asarray(policy_shift.action_change(a_old, a_new, mask))
+    np.testing.assert_allclose(change, [[-1.8, 0.2], [1.0, -0.1]], atol=1e-6)

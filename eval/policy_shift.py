@@ -1,0 +1,184 @@
+"""How far a run's policy moves between checkpoints, per action entry, in the raw (pre-tanh)
+Gaussian that PPO's KL and ratio see and in the action the robot gets.
+
+    python -m eval.policy_shift RUN [--envs 64] [--decisions 4] [--json PATH]
+
+For each pair of consecutive kept checkpoints (old, new): observations from rollouts of the
+old policy (randomized models, commands uniform in the env's training range), then per
+action entry, averaged over those observations, Brax's KL(old || new) of the two raw
+Gaussians (the quantity Brax's PPO logs as ``training/kl_mean``, summed over entries), the
+mean |change| of the deterministic action (the shorter arc on a periodic entry), and the
+share of observations at which the old action is saturated (|a| > 0.99; tanh entries
+only). The KL needs PPO's checkpoint (it holds the distribution's parameters); for SAC, TD3
+and DDPG runs only the action's change is given. It answers
+whether a large ``training/kl_mean`` is the policy changing what the robot does or the raw
+mean drifting where tanh is flat.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+import jax
+import jax.numpy as jp
+import ml_collections
+import numpy as np
+
+from vkhex import layout
+from vkhex.learn import checkpoint as ckpt
+from vkhex.learn import experiment, policy
+from vkhex.sim import rollout
+from vkhex.sim.env import VkHexEnv
+
+
+def gaussian_kl(loc_old, scale_old, loc_new, scale_new):
+    """Per entry KL(old || new) of two diagonal Gaussians, as Brax's
+    ``NormalDistribution.kl_divergence`` computes it before its sum over entries."""
+    return (
+        jp.log(scale_new / scale_old + 1e-5)
+        + (jp.square(scale_old) + jp.square(loc_old - loc_new)) / (2.0 * jp.square(scale_new))
+        - 0.5
+    )
+
+
+def action_change(a_old, a_new, periodic_mask):
+    """a_new - a_old per entry; on a periodic entry (the circle [-1, 1)) the shorter arc."""
+    change = a_new - a_old
+    return jp.where(periodic_mask, jp.mod(change + 1.0, 2.0) - 1.0, change)
+
+
+def _observations(env: VkHexEnv, act, params, n_envs: int, decisions: int, seed: int):
+    """[n_envs * decisions, obs] observations of the policy ``act(params, obs)``'s rollouts."""
+    lo, hi = env.config.command.vx_range
+
+    def one(key):
+        k_reset, k_cmd = jax.random.split(key)
+        vx = jax.random.uniform(k_cmd, (), minval=lo, maxval=hi)
+        state = env.set_command(env.reset(k_reset), jp.array([vx, 0.0, 0.0]))
+
+        def body(s, _):
+            return env.step(s, act(params, s.obs)), s.obs
+
+        return jax.lax.scan(body, state, None, length=decisions)[1]
+
+    keys = jax.random.split(jax.random.PRNGKey(seed), n_envs)
+    obs = jax.jit(jax.vmap(one))(keys)
+    return obs.reshape(-1, obs.shape[-1])
+
+
+def shift(run: str, n_envs: int = 64, decisions: int = 4, seed: int = 0) -> dict[str, Any]:
+    record = experiment.read_config(run)
+    is_ppo = record["algorithm"] == "ppo"
+    nets, like = policy.policy_networks(record)
+    cfg = rollout.eval_config(randomize=True, base=ml_collections.ConfigDict(record["env"]))
+    env = VkHexEnv(cfg)
+    act = jax.jit(policy.policy_apply(record, nets))
+    periodic = tuple(record["agent"].get("periodic_entries") or ())
+    periodic_mask = jp.array([i in periodic for i in range(layout.ACTION_SIZE)])
+
+    @jax.jit
+    def compare(old, new, obs):
+        a_old, a_new = act(old, obs), act(new, obs)
+        change = action_change(a_old, a_new, periodic_mask)
+        saturated = (jp.abs(a_old) > 0.99).mean(0)
+        if not is_ppo:  # the action's change only
+            nan = jp.full(a_old.shape[-1], jp.nan)
+            return nan, jp.abs(change).mean(0), saturated, nan, nan
+
+        def raw(params):
+            normalizer, pi = params
+            logits = nets.policy_network.apply(normalizer, pi, obs)
+            return nets.parametric_action_distribution.create_dist(logits)
+
+        d_old, d_new = raw(old), raw(new)
+        kl = gaussian_kl(d_old.loc, d_old.scale, d_new.loc, d_new.scale)
+        loc_change = jp.abs(d_new.loc - d_old.loc).mean(0)
+        return kl.mean(0), jp.abs(change).mean(0), saturated, d_old.scale.mean(0), loc_change
+
+    checkpointer = ckpt.Checkpointer(run)
+    steps = checkpointer.steps()
+    checkpointer.close()
+    params = {s: policy.restore_policy_params(run, like, s) for s in steps}
+    names = [
+        name if n == 1 else f"{name}[{k}]" for name, n in layout.ACTION_LAYOUT for k in range(n)
+    ]
+    pairs = []
+    for old, new in zip(steps[:-1], steps[1:], strict=True):
+        obs = _observations(env, act, params[old], n_envs, decisions, seed)
+        kl, da, sat, std, dloc = (np.asarray(x) for x in compare(params[old], params[new], obs))
+        tanh = np.array([i not in periodic for i in range(len(kl))])
+        pairs.append(
+            {
+                "old": old,
+                "new": new,
+                "kl_sum": float(kl.sum()) if is_ppo else None,
+                # the KL's share in tanh entries saturated at most observations
+                "kl_tanh_saturated_share": float(
+                    (kl * tanh * (sat > 0.5)).sum() / max(kl.sum(), 1e-12)
+                )
+                if is_ppo
+                else None,
+                "entries": [
+                    {
+                        "entry": str(names[i]),
+                        "periodic": not bool(tanh[i]),
+                        "kl": float(kl[i]) if is_ppo else None,
+                        "mean_abs_action_change": float(da[i]),
+                        "old_saturated_share": float(sat[i]) if tanh[i] else None,
+                        "old_raw_std": float(std[i]) if is_ppo else None,
+                        # |new - old| of the raw mean; on a periodic entry a whole period
+                        # (2) of it leaves the action as it was
+                        "mean_abs_raw_loc_change": float(dloc[i]) if is_ppo else None,
+                    }
+                    for i in range(len(kl))
+                ],
+            }
+        )
+    return {
+        "run": run,
+        "algorithm": record["algorithm"],
+        "envs": n_envs,
+        "decisions": decisions,
+        "seed": seed,
+        "pairs": pairs,
+    }
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("run")
+    p.add_argument("--envs", type=int, default=64)
+    p.add_argument("--decisions", type=int, default=4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", help="write the result here")
+    a = p.parse_args(argv)
+    out = shift(a.run, a.envs, a.decisions, a.seed)
+    for pr in out["pairs"]:
+        kl = "" if pr["kl_sum"] is None else f"  KL sum {pr['kl_sum']:9.3f}"
+        if pr["kl_sum"] is not None:
+            kl += f"  share in saturated tanh entries {pr['kl_tanh_saturated_share']:.2f}"
+        print(f"{pr['old']:>9,} -> {pr['new']:>9,}{kl}")
+        for e in pr["entries"]:
+            sat = "-" if e["old_saturated_share"] is None else f"{e['old_saturated_share']:.2f}"
+            raw = ""
+            if e["kl"] is not None:
+                raw = (
+                    f"  KL {e['kl']:8.3f}  std {e['old_raw_std']:.3f}"
+                    f"  |d raw loc| {e['mean_abs_raw_loc_change']:.3f}"
+                )
+            print(
+                f"    {e['entry']:>16}  |da| {e['mean_abs_action_change']:.3f}"
+                f"  saturated {sat}{raw}"
+            )
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(out, f, indent=1)
+    return out
+
+
+if __name__ == "__main__":
+    main()
