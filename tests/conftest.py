@@ -68,8 +68,11 @@ SEPARATE = {
     "test_train_cli.py::test_tiny_run_checkpoints_and_reloads[sac]": "train_cli_sac",
     "test_train_cli.py::test_sac_resume": "train_cli_sac",
     "test_train_cli.py::test_ctrl_c": "train_cli_sac",
-    "test_train_cli.py::test_tiny_run_checkpoints_and_reloads[td3]": "train_cli_td3",
-    "test_train_cli.py::test_tiny_run_checkpoints_and_reloads[ddpg]": "train_cli_ddpg",
+    # One unit, so that they run one after the other in one worker: DDPG's run then loads
+    # the evaluation program TD3's wrote to the session cache (the same deterministic actor
+    # on the same env; measured 2026-12-24: its XLA 8.3 s -> 1.0 s, cached).
+    "test_train_cli.py::test_tiny_run_checkpoints_and_reloads[td3]": "train_cli_td3_ddpg",
+    "test_train_cli.py::test_tiny_run_checkpoints_and_reloads[ddpg]": "train_cli_td3_ddpg",
 }
 # Seconds per unit (the train_cli units measured alone on the idle 2-core CPU of
 # 2026-12-22, the rest earlier, nice'd beside a training job); units not listed go after
@@ -80,8 +83,7 @@ COST = {
     "test_rollout_cli.py": 170,
     "test_env.py": 150,
     "test_reproduce.py": 145,
-    "train_cli_td3": 75,
-    "train_cli_ddpg": 70,
+    "train_cli_td3_ddpg": 145,
     "test_offpolicy.py": 110,
     "test_decisions.py": 105,
     "test_benchmarks.py": 90,

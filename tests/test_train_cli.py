@@ -194,12 +194,13 @@ def test_sac_resume_continues_from_saved_step(sac_tiny, tmp_path):
     rows = [json.loads(line) for line in (run / "metrics.jsonl").open()]
     with (run / "metrics.jsonl").open("a") as f:
         f.write(json.dumps({"step": 60, "wall/seconds": 1.0}) + "\n")
-    res = _train("sac", run, *SAC_TINY, "--resume", str(run), "--num_timesteps", "80")
+    # 20 more decisions (one evaluation interval): 40 more ran about 10 s longer.
+    res = _train("sac", run, *SAC_TINY, "--resume", str(run), "--num_timesteps", "60")
     assert "resumed from env step 40" in res.stdout
     assert "dropped 1 rows past env step 40" in res.stdout
     after = [json.loads(line) for line in (run / "metrics.jsonl").open()]
     steps = [r["step"] for r in after]
-    assert steps == sorted(set(steps)) and steps[-1] == 80, steps
+    assert steps == sorted(set(steps)) and steps[-1] == 60, steps
     assert after[: len(rows)] == rows
     walls = [r["wall/seconds"] for r in after]
     assert walls == sorted(walls) and walls[len(rows)] > walls[len(rows) - 1], walls
