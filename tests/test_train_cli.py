@@ -194,7 +194,8 @@ def test_sac_resume_continues_from_saved_step(sac_tiny, tmp_path):
     rows = [json.loads(line) for line in (run / "metrics.jsonl").open()]
     with (run / "metrics.jsonl").open("a") as f:
         f.write(json.dumps({"step": 60, "wall/seconds": 1.0}) + "\n")
-    # 20 more decisions (one evaluation interval): 40 more ran about 10 s longer.
+    # 20 more decisions (one evaluation interval): 40 more ran 2-6 s longer (45.4 / 46.5 s
+    # against 39.8 / 44.3 s, resumes of the tiny run with a warm cache, 2026-12-24).
     res = _train("sac", run, *SAC_TINY, "--resume", str(run), "--num_timesteps", "60")
     assert "resumed from env step 40" in res.stdout
     assert "dropped 1 rows past env step 40" in res.stdout
