@@ -118,19 +118,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     seeds = tuple(range(args.seeds))
     num_steps = env.episode_steps
     t0 = time.time()
-    fixed_run = rollout.make_rollout(env, None, num_steps, randomize=randomize)
-    results: dict[str, list[dict[str, Any]]] = {}
-    for name in FIXED:
-        results[name] = rollout.sweep_actions(
-            env, fixed_run, speeds, _action_for(env, name), seeds=seeds
-        )
+    entries: dict[str, Any] = {name: _action_for(env, name) for name in FIXED}
+    # The fixed gaits and the run's policy in one batch: one compiled rollout.
+    params, act = None, None
     if record is not None:
         nets, like = policy.policy_networks(record)
         params = policy.restore_policy_params(args.run, like, None)
-        run = rollout.make_rollout(
-            env, policy.policy_apply(record, nets), num_steps, randomize=randomize
-        )
-        results["policy"] = rollout.sweep_policy(env, run, speeds, seeds=seeds, params=params)
+        act = policy.policy_apply(record, nets)
+        entries["policy"] = None
+    run = rollout.make_rollout(env, act, num_steps, randomize=randomize)
+    results = rollout.sweep_many(env, run, speeds, entries, seeds=seeds, params=params)
     rows = summary(results)
     print(_table(results, rows))
     print(f"({time.time() - t0:.0f} s)")

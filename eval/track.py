@@ -139,9 +139,12 @@ def track(
     results = []
     for step in steps:
         params = policy.restore_policy_params(run_dir, like, step)
-        walks, rows = _scored(
-            rollout.sweep_policy(env, run, speeds, seeds=seeds, params=params), tolerance
+        # With zero_action the policy's sweeps pass NaN action rows, so that the zero
+        # action's sweep below reuses their compiled rollout instead of compiling its own.
+        sweep = rollout.sweep_policy(
+            env, run, speeds, seeds=seeds, params=params, pass_actions=zero_action
         )
+        walks, rows = _scored(sweep, tolerance)
         results.append(
             {
                 "step": step,
@@ -161,10 +164,14 @@ def track(
         "rows": results[-1]["rows"],
     }
     if zero_action:
-        fixed = rollout.make_rollout(env, None, decisions, randomize=randomize)
-        zeros = rollout.sweep_actions(
-            env, fixed, speeds, lambda v: jp.zeros(env.action_size), seeds=seeds
-        )
+        zeros = rollout.sweep_many(
+            env,
+            run,
+            speeds,
+            {"zero": lambda v: jp.zeros(env.action_size)},
+            seeds=seeds,
+            params=params,
+        )["zero"]
         walks, rows = _scored(zeros, tolerance)
         out["zero_action"] = {"walks": walks, "rows": rows}
     if all_steps:

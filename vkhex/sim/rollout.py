@@ -435,6 +435,7 @@ def sweep_many(
     warmup_seconds: float = 2.0,
     params: Any = None,
     keep_rollouts: bool = False,
+    pass_actions: bool = False,
 ) -> dict[str, list[dict[str, Any]]]:
     """Several fixed gaits and / or the policy at many commanded speeds (+x), all in one
     ``run`` call (one compilation for all of them).
@@ -448,6 +449,9 @@ def sweep_many(
     ``make_rollout``). Returns {name: one row per speed}: cmd (m/s), num_rollouts and
     ``aggregate`` figures over its seeds (with ``keep_rollouts``, also ``rollouts``: the
     ``summarize`` row of each seed, in ``seeds`` order, for paired comparisons).
+    pass_actions: pass ``actions`` (NaN rows for the policy) even when no entry is fixed,
+    so that policy-only calls and calls with fixed entries of the same batch size share
+    one compiled ``run`` (``eval.track --zero-action``).
     """
     out: dict[str, list[dict[str, Any]]] = {}
     keys, commands, actions, owner = [], [], [], []
@@ -472,7 +476,7 @@ def sweep_many(
                 owner.append((name, len(rows) - 1))
     if not keys:
         return out
-    fixed = jp.stack(actions) if any_fixed else None
+    fixed = jp.stack(actions) if any_fixed or pass_actions else None
     traj = jax.tree.map(np.asarray, run(jp.stack(keys), jp.stack(commands), fixed, params=params))
     warmup = warmup_ticks(env, warmup_seconds, traj["done"].shape[0])
     per = summarize(traj, float(np.sum(env.mj_model.body_mass)), env.tick_dt, warmup)
@@ -519,14 +523,15 @@ def sweep_policy(
     seeds: Sequence[int] = (0,),
     warmup_seconds: float = 2.0,
     params: Any = None,
+    pass_actions: bool = False,
 ) -> list[dict[str, Any]]:
     """A policy at many commanded speeds (+x), all in one ``run`` call.
 
     run: ``make_rollout(env, policy, ...)``. Keys as in ``sweep_speeds``
     (``PRNGKey(seed)`` folded with the speed's index), so with ``randomize`` a
     policy and a rhythmic gait at the same speed and seed meet the same model.
-    params: passed to ``run`` (see ``make_rollout``). Returns one row per speed: cmd
-    (m/s), num_rollouts and ``aggregate`` figures.
+    params: passed to ``run`` (see ``make_rollout``); pass_actions: see ``sweep_many``.
+    Returns one row per speed: cmd (m/s), num_rollouts and ``aggregate`` figures.
     """
     rows = sweep_many(
         env,
@@ -536,6 +541,7 @@ def sweep_policy(
         seeds=seeds,
         warmup_seconds=warmup_seconds,
         params=params,
+        pass_actions=pass_actions,
     )
     return rows["policy"]
 
