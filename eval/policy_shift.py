@@ -4,7 +4,8 @@ Gaussian that PPO's KL and ratio see and in the action the robot gets.
     python -m eval.policy_shift RUN [--envs 64] [--decisions 4] [--json PATH]
 
 For each pair of consecutive kept checkpoints (old, new): observations from rollouts of the
-old policy (randomized models, commands uniform in the env's training range), then per
+old policy (the nominal model with the training's sensor noise and pushes, commands uniform
+in the env's training range), then per
 action entry, averaged over those observations, Brax's KL(old || new) of the two raw
 Gaussians (the quantity Brax's PPO logs as ``training/kl_mean``, summed over entries), the
 mean |change| of the deterministic action (the shorter arc on a periodic entry), and the
@@ -49,11 +50,12 @@ def action_change(a_old, a_new, periodic_mask):
     return jp.where(periodic_mask, jp.mod(change + 1.0, 2.0) - 1.0, change)
 
 
-def _observations(env: VkHexEnv, act, params, n_envs: int, decisions: int, seed: int):
-    """[n_envs * decisions, obs] observations of the policy ``act(params, obs)``'s rollouts."""
+def _observations_fn(env: VkHexEnv, act, n_envs: int, decisions: int):
+    """Jitted ``(params, key) -> [n_envs * decisions, obs]``: the observations of the policy
+    ``act(params, obs)``'s rollouts, one compilation for every checkpoint of a run."""
     lo, hi = env.config.command.vx_range
 
-    def one(key):
+    def one(params, key):
         k_reset, k_cmd = jax.random.split(key)
         vx = jax.random.uniform(k_cmd, (), minval=lo, maxval=hi)
         state = env.set_command(env.reset(k_reset), jp.array([vx, 0.0, 0.0]))
@@ -63,9 +65,12 @@ def _observations(env: VkHexEnv, act, params, n_envs: int, decisions: int, seed:
 
         return jax.lax.scan(body, state, None, length=decisions)[1]
 
-    keys = jax.random.split(jax.random.PRNGKey(seed), n_envs)
-    obs = jax.jit(jax.vmap(one))(keys)
-    return obs.reshape(-1, obs.shape[-1])
+    @jax.jit
+    def observations(params, key):
+        obs = jax.vmap(one, in_axes=(None, 0))(params, jax.random.split(key, n_envs))
+        return obs.reshape(-1, obs.shape[-1])
+
+    return observations
 
 
 def shift(run: str, n_envs: int = 64, decisions: int = 4, seed: int = 0) -> dict[str, Any]:
@@ -104,9 +109,10 @@ def shift(run: str, n_envs: int = 64, decisions: int = 4, seed: int = 0) -> dict
     names = [
         name if n == 1 else f"{name}[{k}]" for name, n in layout.ACTION_LAYOUT for k in range(n)
     ]
+    observations = _observations_fn(env, act, n_envs, decisions)
     pairs = []
     for old, new in zip(steps[:-1], steps[1:], strict=True):
-        obs = _observations(env, act, params[old], n_envs, decisions, seed)
+        obs = observations(params[old], jax.random.PRNGKey(seed))
         kl, da, sat, std, dloc = (np.asarray(x) for x in compare(params[old], params[new], obs))
         tanh = np.array([i not in periodic for i in range(len(kl))])
         pairs.append(
