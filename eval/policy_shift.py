@@ -13,7 +13,10 @@ share of observations at which the old action is saturated (|a| > 0.99; tanh ent
 only). The KL needs PPO's checkpoint (it holds the distribution's parameters); for SAC, TD3
 and DDPG runs only the action's change is given. It answers
 whether a large ``training/kl_mean`` is the policy changing what the robot does or the raw
-mean drifting where tanh is flat.
+mean drifting where tanh is flat. The same sums are also given apart for the standing start
+(each rollout's first decision, the state every episode begins in, where no leg has started)
+and for the later decisions (the gait): in PPO runs of the fast preset the start's raw std
+collapses and its KL is hundreds of times the rest's, so it decides the logged mean.
 """
 
 from __future__ import annotations
@@ -48,6 +51,16 @@ def action_change(a_old, a_new, periodic_mask):
     """a_new - a_old per entry; on a periodic entry (the circle [-1, 1)) the shorter arc."""
     change = a_new - a_old
     return jp.where(periodic_mask, jp.mod(change + 1.0, 2.0) - 1.0, change)
+
+
+def split_start(obs, decisions: int) -> dict[str, Any]:
+    """{"start": ..., "running": ...}: ``_observations_fn``'s rows split into each rollout's
+    first decision (the standing start, no leg started) and its later decisions."""
+    per_env = obs.reshape(-1, decisions, obs.shape[-1])
+    return {
+        "start": per_env[:, 0],
+        "running": per_env[:, 1:].reshape(-1, obs.shape[-1]),
+    }
 
 
 def _observations_fn(env: VkHexEnv, act, n_envs: int, decisions: int):
@@ -114,6 +127,17 @@ def shift(run: str, n_envs: int = 64, decisions: int = 4, seed: int = 0) -> dict
     for old, new in zip(steps[:-1], steps[1:], strict=True):
         obs = observations(params[old], jax.random.PRNGKey(seed))
         kl, da, sat, std, dloc = (np.asarray(x) for x in compare(params[old], params[new], obs))
+        by_state = {}
+        for name, part in split_start(obs, decisions).items():
+            p_kl, p_da, _, p_std, _ = (
+                np.asarray(x) for x in compare(params[old], params[new], part)
+            )
+            by_state[name] = {
+                "observations": int(part.shape[0]),
+                "kl_sum": float(p_kl.sum()) if is_ppo else None,
+                "mean_abs_action_change": [float(x) for x in p_da],
+                "old_raw_std": [float(x) for x in p_std] if is_ppo else None,
+            }
         tanh = np.array([i not in periodic for i in range(len(kl))])
         pairs.append(
             {
@@ -140,6 +164,9 @@ def shift(run: str, n_envs: int = 64, decisions: int = 4, seed: int = 0) -> dict
                     }
                     for i in range(len(kl))
                 ],
+                # the same split by state: the standing start (each rollout's first
+                # decision, 1 in episode_length of PPO's batch) and every later decision
+                **by_state,
             }
         )
     return {
@@ -168,6 +195,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         if pr["kl_sum"] is not None:
             kl += f"  share in saturated tanh entries {pr['kl_tanh_saturated_share']:.2f}"
         print(f"{pr['old']:>9,} -> {pr['new']:>9,}{kl}")
+        for part in ("start", "running"):
+            b = pr[part]
+            line = "" if b["kl_sum"] is None else f"KL sum {b['kl_sum']:9.3f}  "
+            da = " ".join(f"{x:.2f}" for x in b["mean_abs_action_change"])
+            std = (
+                ""
+                if b["old_raw_std"] is None
+                else "  std " + " ".join(f"{x:.3f}" for x in b["old_raw_std"])
+            )
+            print(f"    {part:>8} ({b['observations']} obs)  {line}|da| {da}{std}")
         for e in pr["entries"]:
             sat = "-" if e["old_saturated_share"] is None else f"{e['old_saturated_share']:.2f}"
             raw = ""

@@ -524,3 +524,9 @@ def test_policy_shift_kl_is_braxs_and_periodic_changes_take_the_shorter_arc():
     a_new = jp.array([[-0.9, -0.9], [0.5, 0.95]])
     change = np.asarray(policy_shift.action_change(a_old, a_new, mask))
     np.testing.assert_allclose(change, [[-1.8, 0.2], [1.0, -0.1]], atol=1e-6)
+    # rows are env-major (env 0's decisions 0..3, then env 1's): the start split takes
+    # each env's decision 0 only
+    obs = np.arange(2 * 4 * 3, dtype=np.float32).reshape(8, 3)
+    parts = policy_shift.split_start(jp.asarray(obs), decisions=4)
+    np.testing.assert_array_equal(np.asarray(parts["start"]), obs[[0, 4]])
+    np.testing.assert_array_equal(np.asarray(parts["running"]), obs[[1, 2, 3, 5, 6, 7]])
