@@ -16,8 +16,8 @@ whether a large ``training/kl_mean`` is the policy changing what the robot does 
 mean drifting where tanh is flat. The same sums are also given apart for the standing start
 (each rollout's first decision, the state every episode begins in, where no leg has started)
 and for the later decisions (the gait): in PPO runs of the fast preset with 4 passes per
-batch instead of its 16 the start's raw std collapses and its KL is tens to thousands of
-times the rest's, so it decides the logged mean (docs/learning.md, twentieth session).
+batch instead of its 16 the start's raw std collapses and its KL is 3 to 550 times the
+rest's, so it decides the logged mean (docs/learning.md, twentieth session).
 """
 
 from __future__ import annotations
