@@ -19,6 +19,7 @@ long unit starts last. ``pytest -n 0`` runs everything in one process.
 
 from __future__ import annotations
 
+import gc
 import os
 import shutil
 import sys
@@ -45,11 +46,18 @@ os.environ["VKHEX_COMPILE_CACHE"] = _choice
 #   off: XLA's share of the tiny td3 run's three compiles 17.0 s against 30.6 s, the run
 #   44.9 s against 60.8 s (sixth session; fusion emitters off alone 46.8 and 48.5 s, the
 #   baseline 59.8-72.1 s over three runs).
+# - XLA's while-loop-invariant code motion off: the env's nested loops (decision, tick,
+#   substep, solver) made the simplification pipeline iterate to its fixed point once per
+#   nesting level; XLA of a 3-decision make_rollout 8.2 -> 6.6 s, of env.step 8.1 -> 6.2 s
+#   (min of repeated compiles of the same module, 2026-12-25), test_env.py 171 / 157 ->
+#   144 / 136 CPU s (A/B, back to back), the same passes and tolerances (the loops'
+#   invariants are then computed inside them: no run time measurably lost at these sizes).
 # Workers and trainer subprocesses inherit them; a flag the user sets wins.
 FAST_COMPILE = (
     "--xla_backend_optimization_level=0",
     "--xla_cpu_use_fusion_emitters=false",
     "--xla_llvm_disable_expensive_passes=true",
+    "--xla_disable_hlo_passes=while-loop-invariant-code-motion",
 )
 for _flag in FAST_COMPILE:
     if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
@@ -118,6 +126,18 @@ def pytest_collection_modifyitems(config, items):
     for i, item in enumerate(items):
         first_seen.setdefault(units[id(item)], i)
     items.sort(key=lambda it: (-COST.get(units[id(it)], 0), first_seen[units[id(it)]]))
+
+
+def pytest_collection_finish(session):
+    """Python's cyclic GC tuned for tracing, in each worker once the test modules (JAX,
+    MuJoCo, Brax, ...) are imported: those objects frozen out of every collection, and
+    collections less often (default thresholds 700, 10, 10). JAX's tracing allocates
+    millions of short-lived objects, and each collection walked the worker's whole heap;
+    tracing + lowering 4 make_rollout programs in a process holding the earlier ones
+    27.6 -> 23.4 s (alternating settings in one process, 2026-12-25)."""
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(20_000, 20, 50)
 
 
 def pytest_unconfigure(config):
