@@ -45,10 +45,11 @@ TINY = {
         "cpu",
         "--num_envs",
         "8",
-        # Two training steps of 4 x 2 x 4 = 32 decisions (8 envs, a decision 350 physics
-        # steps at -O0): 64 decisions; 256 ran 30 s longer (2026-12-23, 2-core CPU).
+        # One training step of 4 x 2 x 4 = 32 decisions (8 envs, a decision 350 physics
+        # steps at -O0) between the two evaluations: 32 decisions; 64 (two steps) ran
+        # 5-10 s longer (2026-12-25), 256 another 30 s (2026-12-23, 2-core CPU).
         "--num_timesteps",
-        "64",
+        "32",
         "--agent.num_evals=2",
         # Both evaluations (the preset skips the step-0 one), so the test below sees
         # the unroll's compile serve two calls.
@@ -259,10 +260,12 @@ def test_ppo_privileged_policy_item_runs_on_the_plain_observation():
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5, atol=1e-6)
 
 
-def test_ppo_prior_loss_adds_the_pull_and_is_swapped_in_only_while_training():
-    """prior_loss = Brax's loss + w mean(tanh(loc)^2) (loc = the policy's pre-tanh mean,
-    computed here with NumPy), with a gradient into the policy; _loss_with_prior
-    replaces Brax's compute_ppo_loss only inside its block, and not at all for w = 0."""
+def test_ppo_extra_losses_add_their_terms_and_are_swapped_in_only_while_training():
+    """prior_loss = Brax's loss + w mean(tanh(loc)^2) (loc = the policy's pre-tanh mean),
+    std_ceiling_loss = Brax's loss + w mean(sum relu(log(std / c))^2) (std the pre-tanh
+    std), both computed here with NumPy from the network's raw output, each with a
+    gradient into the policy; _loss_with_terms replaces Brax's compute_ppo_loss only
+    inside its block, and not at all with neither term set."""
     import types
 
     import jax
@@ -301,11 +304,42 @@ def test_ppo_prior_loss_adds_the_pull_and_is_swapped_in_only_while_training():
     )(params.policy)
     assert any(float(jp.abs(g).max()) > 0 for g in jax.tree.leaves(grad))
 
+    # The std ceiling: the pre-tanh std is (softplus(raw) + 0.001) * 0.3 / 0.694 (Brax's
+    # tanh-normal scaled to start at init_std; the same parameters as above). A ceiling at
+    # the batch's median std puts about half the entries above it.
+    cfg = dataclasses.replace(cfg, init_std=0.3, periodic_entries=(1, 2))
+    nets = ppo.make_networks(cfg, layout.OBS_SIZE, layout.ACTION_SIZE)
+    raw = logits[..., layout.ACTION_SIZE :]
+    std = (np.log1p(np.exp(raw)) + 0.001) * 0.3 / ppo.BRAX_INIT_STD
+    ceiling = float(np.median(std))
+    excess = np.maximum(np.log(std / ceiling), 0.0)
+    assert 0 < np.count_nonzero(excess) < excess.size
+    want = 3.0 * np.mean(np.sum(excess**2, axis=-1))
+    loss = ppo.std_ceiling_loss(base, ceiling, 3.0)
+    total, metrics = loss(params, normalizer, data, None, nets)
+    assert float(metrics["std_ceiling_loss"]) == pytest.approx(want, rel=1e-4)
+    assert float(metrics["policy_std"]) == pytest.approx(np.mean(std), rel=1e-5)
+    assert float(total) == pytest.approx(2.0 + want, rel=1e-4)
+    grad = jax.grad(lambda pp: loss(params.replace(policy=pp), normalizer, data, None, nets)[0])(
+        params.policy
+    )
+    assert any(float(jp.abs(g).max()) > 0 for g in jax.tree.leaves(grad))
+    # A ceiling above every std adds nothing.
+    total, metrics = ppo.std_ceiling_loss(base, float(std.max()) * 1.01, 3.0)(
+        params, normalizer, data, None, nets
+    )
+    assert float(metrics["std_ceiling_loss"]) == 0.0 and float(total) == 2.0
+
     original = ppo_losses.compute_ppo_loss
-    with ppo._loss_with_prior(0.0):
+    with ppo._loss_with_terms(cfg):
         assert ppo_losses.compute_ppo_loss is original
-    with ppo._loss_with_prior(w):
-        assert ppo_losses.compute_ppo_loss is not original
+    for extra in ({"actor_prior_weight": w}, {"std_ceiling": 0.3}):
+        with ppo._loss_with_terms(dataclasses.replace(cfg, **extra)):
+            assert ppo_losses.compute_ppo_loss is not original
+        assert ppo_losses.compute_ppo_loss is original
+    with pytest.raises(ValueError, match="std_ceiling"):
+        with ppo._loss_with_terms(dataclasses.replace(cfg, std_ceiling=0.0)):
+            pass
     assert ppo_losses.compute_ppo_loss is original
 
 

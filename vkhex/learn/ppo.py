@@ -1,11 +1,17 @@
 """The PPO backend of ``vkhex.learn.experiment.run``: Brax's PPO trainer.
 
-Brax's trainer and loss are used as they are, with one optional addition:
-``actor_prior_weight`` > 0 adds w * mean(a_mode^2) to Brax's PPO loss (``prior_loss``), a
-pull of the policy's mode action toward the gait prior's zero action: the same
-setting as the off-policy trainers', in the units of PPO's loss. Brax's ``ppo.train`` has no
-hook for the loss, so ``_loss_with_prior`` swaps ``brax...ppo.losses.compute_ppo_loss``
-for the wrapped one while ``train`` runs (it reads that attribute when it starts).
+Brax's trainer and loss are used as they are, with two optional additions to Brax's PPO
+loss, each off by default:
+
+- ``actor_prior_weight`` > 0 adds w * mean(a_mode^2) (``prior_loss``), a pull of the
+  policy's mode action toward the gait prior's zero action: the same setting as the
+  off-policy trainers', in the units of PPO's loss;
+- ``std_ceiling`` adds a penalty on the policy's pre-tanh std above that ceiling
+  (``std_ceiling_loss``), a bound on how widely PPO explores (why: the field's comment).
+
+Brax's ``ppo.train`` has no hook for the loss, so ``_loss_with_terms`` swaps
+``brax...ppo.losses.compute_ppo_loss`` for the wrapped one while ``train`` runs (it reads
+that attribute when it starts).
 
 Hyperparameters are named presets (data, not code). Networks follow the
 paper's sizes: policy [256, 256] tanh (Fig. 4, Table 2), value [400, 300].
@@ -121,6 +127,26 @@ class PPOConfig:
     # tanh-squashed (``PeriodicTanhDistribution``; why: vkhex.learn.agents.networks). () =
     # Brax's tanh-normal on all (every run before this key); cpu/fast: the phase offsets.
     periodic_entries: tuple[int, ...] = ()
+    # Not in the paper: a ceiling on the policy's pre-tanh std (``std_ceiling_loss``), None
+    # = Brax's loss. Why it exists: PPO never narrowed its exploration of the gait
+    # pattern. From 0.3 at init the fast preset's lags' std rose to 0.45-1.09 and stayed
+    # there in every run (SAC's entropy target takes its std from 0.3 to 0.10-0.14 by ~300k
+    # decisions), and with the policy's own noise at a std of 0.7 the reward ranks slow
+    # gaits first (stepping in place at 0.1 m/s; eval.gait_landscape --action_noise, and
+    # eval.policy_shift; twentieth session). Below the ceiling PPO moves its std freely.
+    # Measured and off: at 0.3 (fast preset, seeds 0-4, one H100, 319,488 decisions each)
+    # the std held at 0.20-0.26, but no checkpoint of any seed walks (0.13-0.31 m/s at
+    # every command 0.1-0.6; eval return 73-75 against the default's 77-95), and the lags'
+    # unbounded pre-wrap means ran away instead: 5-36 per ~100k decisions against the
+    # default's 0.3-1.0 (the wrapped lags between checkpoints then differ by 0.32-0.63, as
+    # unrelated draws do, 0.5), and the duty sat at 0.27-0.43 whatever the command
+    # (eval/results/{track,policy_shift}_ppo_h100_4096_stdceil03_seed*.json).
+    std_ceiling: float | None = None
+    # w of ``std_ceiling_loss``, per squared log-ratio summed over the 7 entries, in units of
+    # Brax's surrogate on normalised advantages (O(1)): large, so the ceiling acts nearly
+    # as a bound (measured at a ceiling of 0.3: the logged penalty 0-0.006, the batch's
+    # mean std 0.20-0.26).
+    std_ceiling_weight: float = 10.0
 
 
 # Brax's tanh-normal std of a zero network output: softplus(0) + min_std 0.001.
@@ -238,14 +264,42 @@ def prior_loss(base_loss, weight: float):
     return loss
 
 
+def std_ceiling_loss(base_loss, ceiling: float, weight: float):
+    """Brax's PPO loss plus ``weight * mean(sum_i relu(log(std_i / ceiling))^2)``, std the
+    policy's pre-tanh std at the batch's observations, summed over the action entries and
+    averaged over the batch; logged as ``training/std_ceiling_loss``, with the batch's mean
+    std as ``training/policy_std``. Same signature as ``base_loss``."""
+
+    def loss(params, normalizer_params, data, rng, ppo_network, **kwargs):
+        total, metrics = base_loss(params, normalizer_params, data, rng, ppo_network, **kwargs)
+        logits = ppo_network.policy_network.apply(
+            normalizer_params, params.policy, data.observation
+        )
+        std = ppo_network.parametric_action_distribution.create_dist(logits).scale
+        excess = jp.maximum(jp.log(std / ceiling), 0.0)
+        penalty = weight * jp.mean(jp.sum(jp.square(excess), axis=-1))
+        return total + penalty, {
+            **metrics,
+            "std_ceiling_loss": penalty,
+            "policy_std": jp.mean(std),
+        }
+
+    return loss
+
+
 @contextlib.contextmanager
-def _loss_with_prior(weight: float):
-    """Brax's ``compute_ppo_loss`` wrapped by ``prior_loss`` inside the block (w > 0)."""
-    if weight <= 0:
-        yield
-        return
+def _loss_with_terms(cfg: PPOConfig):
+    """Brax's ``compute_ppo_loss`` wrapped by ``prior_loss`` (``actor_prior_weight`` > 0)
+    and ``std_ceiling_loss`` (a ``std_ceiling``) inside the block; Brax's own without."""
     base = ppo_losses.compute_ppo_loss
-    ppo_losses.compute_ppo_loss = prior_loss(base, weight)
+    wrapped = base
+    if cfg.actor_prior_weight > 0:
+        wrapped = prior_loss(wrapped, cfg.actor_prior_weight)
+    if cfg.std_ceiling is not None:
+        if cfg.std_ceiling <= 0:
+            raise ValueError(f"std_ceiling must be positive, got {cfg.std_ceiling}")
+        wrapped = std_ceiling_loss(wrapped, cfg.std_ceiling, cfg.std_ceiling_weight)
+    ppo_losses.compute_ppo_loss = wrapped
     try:
         yield
     finally:
@@ -467,7 +521,7 @@ def train(ctx: experiment.RunContext) -> None:
         ctx.save(offset + step, params, _policy_item(params), must_be_finite=params)
 
     network_factory = functools.partial(make_networks, cfg)
-    with _loss_with_prior(cfg.actor_prior_weight), _one_evaluation_compile(cfg.eval_at_start):
+    with _loss_with_terms(cfg), _one_evaluation_compile(cfg.eval_at_start):
         brax_ppo.train(
             environment=env,
             num_timesteps=cfg.num_timesteps,
