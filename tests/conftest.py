@@ -19,7 +19,6 @@ long unit starts last. ``pytest -n 0`` runs everything in one process.
 
 from __future__ import annotations
 
-import gc
 import os
 import shutil
 import sys
@@ -129,15 +128,13 @@ def pytest_collection_modifyitems(config, items):
 
 
 def pytest_collection_finish(session):
-    """Python's cyclic GC tuned for tracing, in each worker once the test modules (JAX,
-    MuJoCo, Brax, ...) are imported: those objects frozen out of every collection, and
-    collections less often (default thresholds 700, 10, 10). JAX's tracing allocates
-    millions of short-lived objects, and each collection walked the worker's whole heap;
-    tracing + lowering 4 make_rollout programs in a process holding the earlier ones
-    27.6 -> 23.4 s (alternating settings in one process, 2026-12-25)."""
-    gc.collect()
-    gc.freeze()
-    gc.set_threshold(20_000, 20, 50)
+    """Python's cyclic GC tuned for tracing in each worker, once the test modules (JAX,
+    MuJoCo, Brax, ...) are imported (``vkhex.learn.compiles.fewer_gc_passes``): tracing +
+    lowering 4 make_rollout programs in a process holding the earlier ones 27.6 -> 23.4 s
+    (alternating settings in one process, 2026-12-25)."""
+    from vkhex.learn import compiles
+
+    compiles.fewer_gc_passes()
 
 
 def pytest_unconfigure(config):

@@ -77,6 +77,25 @@ def test_help(algo):
     assert "--env.KEY=VALUE" in out.stdout
 
 
+def test_backend_tunes_the_gc_for_tracing():
+    """cli.backend, once the trainer's imports are done, freezes the objects alive and sets
+    compiles.GC_THRESHOLDS (the trainers' tracing; compiles.fewer_gc_passes)."""
+    import gc
+
+    from vkhex.learn import cli, compiles
+
+    before = gc.get_threshold()
+    gc.set_threshold(700, 10, 10)
+    try:
+        for algo in ("ppo", "sac"):
+            gc.set_threshold(700, 10, 10)
+            cli.backend(algo)
+            assert gc.get_threshold() == compiles.GC_THRESHOLDS
+            assert gc.get_freeze_count() > 0
+    finally:
+        gc.set_threshold(*before)
+
+
 def test_env_overrides_parse_and_reject_typos():
     args = experiment.parse_args(
         "sac",

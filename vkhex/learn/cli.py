@@ -14,7 +14,7 @@ import pathlib
 import types
 from collections.abc import Sequence
 
-from vkhex.learn import experiment
+from vkhex.learn import compiles, experiment
 
 
 def backend(algorithm: str) -> types.ModuleType:
@@ -22,12 +22,11 @@ def backend(algorithm: str) -> types.ModuleType:
     if algorithm not in experiment.ALGORITHMS:
         raise ValueError(f"unknown algorithm {algorithm!r}, not in {experiment.ALGORITHMS}")
     if algorithm == "ppo":
-        from vkhex.learn import ppo
-
-        return ppo
-    from vkhex.learn import offpolicy_runner
-
-    return offpolicy_runner
+        from vkhex.learn import ppo as module
+    else:
+        from vkhex.learn import offpolicy_runner as module
+    compiles.fewer_gc_passes()  # the heavy imports are done; tracing comes next
+    return module
 
 
 def run(algorithm: str, argv: Sequence[str] | None = None) -> pathlib.Path | None:

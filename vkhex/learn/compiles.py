@@ -18,6 +18,7 @@ Only outermost functions are reported (JAX times nested jits as part of their ca
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import os
 import threading
@@ -170,3 +171,21 @@ def describe(c: Compile) -> str:
     """``jit(f) 23.4 s (trace 2.1, lower 1.0, XLA 20.3)``; ``XLA cached`` when loaded."""
     xla = f"XLA {c.xla:.1f}{' cached' if c.cached else ''}"
     return f"{c.name} {c.seconds:.1f} s (trace {c.trace:.1f}, lower {c.lower:.1f}, {xla})"
+
+
+# Cyclic-GC thresholds while tracing (CPython's defaults: 700, 10, 10).
+GC_THRESHOLDS = (20_000, 20, 50)
+
+
+def fewer_gc_passes() -> None:
+    """Python's cyclic garbage collector tuned for JAX's tracing: every object alive now
+    (the imported JAX, MuJoCo, Brax, ...) frozen out of later collections, and collections
+    less often. Tracing allocates millions of short-lived objects, and each collection
+    walked the whole heap. Call it once the heavy imports are done (the trainers do, in
+    ``vkhex.learn.cli.backend``). Measured on the 2-core CPU, the tiny PPO run of
+    tests/test_train_cli.py, two A/B pairs (2026-12-25): tracing of its four programs
+    24.5 / 26.6 -> 20.1 / 23.1 s, the run 101 / 104 -> 94 / 97 s."""
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(*GC_THRESHOLDS)
+
