@@ -362,6 +362,75 @@ def test_ppo_extra_losses_add_their_terms_and_are_swapped_in_only_while_training
     assert ppo_losses.compute_ppo_loss is original
 
 
+def test_ppo_wrapped_likelihood_is_the_wrapped_normal_on_the_circle():
+    """With wrapped_likelihood, PPO's log_prob on the periodic entries is the wrapped
+    normal's density (NumPy, 41 periods summed), integrates to 1 over the circle, is the
+    same for the mean or the sample a whole period away, and leaves the tanh entries as
+    Brax's tanh-normal has them."""
+    import jax.numpy as jp
+
+    from vkhex.learn import ppo
+
+    A = layout.ACTION_SIZE
+    cfg = ppo.PPOConfig(init_std=0.3, periodic_entries=(1, 2), wrapped_likelihood=True)
+    wrapped = ppo.make_networks(cfg, layout.OBS_SIZE, A).parametric_action_distribution
+    plain = ppo.make_networks(
+        dataclasses.replace(cfg, wrapped_likelihood=False), layout.OBS_SIZE, A
+    ).parametric_action_distribution
+    rng = np.random.default_rng(7)
+    logits = rng.normal(0.0, 1.5, (64, 2 * A)).astype(np.float32)
+    logits[:, 1:3] *= 4  # raw means a few periods out
+    logits[:, A + 1] = rng.uniform(-3.0, 3.0, 64)  # std ~0.02 to ~1.3
+    x = rng.normal(0.0, 2.0, (64, A)).astype(np.float32)
+    x[:, [0, 3, 4, 5, 6]] = np.clip(x[:, [0, 3, 4, 5, 6]], -3, 3)
+
+    dist = wrapped.create_dist(jp.asarray(logits))
+    loc, scale = np.asarray(dist.loc, np.float64), np.asarray(dist.scale, np.float64)
+    k = 2.0 * np.arange(-20, 21)
+    d = (x[..., None] - loc[..., None] + k) / scale[..., None]
+    e = -0.5 * d**2
+    top = e.max(-1)
+    circle = top + np.log(np.exp(e - top[..., None]).sum(-1)) - np.log(scale)
+    circle -= 0.5 * np.log(2 * np.pi)
+    periodic = np.zeros(A, bool)
+    periodic[[1, 2]] = True
+    gauss = -0.5 * ((x - loc) / scale) ** 2 - np.log(scale) - 0.5 * np.log(2 * np.pi)
+    tanh_ldj = 2.0 * (np.log(2.0) - x - np.log1p(np.exp(-2.0 * x)))
+    want = np.where(periodic, circle, gauss - tanh_ldj).sum(-1)
+    got = np.asarray(wrapped.log_prob(jp.asarray(logits), jp.asarray(x)))
+    np.testing.assert_allclose(got, want, rtol=2e-4, atol=2e-4)
+    # Without the option: the Gaussian of the raw sample on every entry, as before.
+    np.testing.assert_allclose(
+        np.asarray(plain.log_prob(jp.asarray(logits), jp.asarray(x))),
+        (gauss - np.where(periodic, 0.0, tanh_ldj)).sum(-1),
+        rtol=2e-4,
+        atol=2e-4,
+    )
+    # A whole period on the mean (the raw logit) or on the sample changes nothing.
+    shift = np.zeros(2 * A, np.float32)
+    shift[[1, 2]] = [2.0, -4.0]
+    x_shift = x + np.where(periodic, 6.0, 0.0).astype(np.float32)
+    for lg, xs in ((logits + shift, x), (logits, x_shift)):
+        np.testing.assert_allclose(
+            np.asarray(wrapped.log_prob(jp.asarray(lg), jp.asarray(xs))), got, rtol=1e-4, atol=1e-4
+        )
+    # A density on the circle: over [-1, 1) it integrates to 1, for a narrow and a wide std.
+    grid = np.linspace(-1.0, 1.0, 4001)[:-1]
+    for std in (0.05, 0.3, 1.5):
+        dens = np.exp(
+            np.asarray(
+                ppo.wrapped_normal_log_prob(
+                    jp.asarray(grid, jp.float32),
+                    jp.float32(7.3),
+                    jp.full(grid.shape, std, jp.float32),
+                )
+            )
+        )
+        assert dens.sum() * (grid[1] - grid[0]) == pytest.approx(1.0, rel=1e-4)
+    with pytest.raises(ValueError, match="wrapped_likelihood"):
+        ppo.make_networks(ppo.PPOConfig(wrapped_likelihood=True), layout.OBS_SIZE, A)
+
+
 @pytest.mark.slow
 def test_track_and_gait_returns_on_a_tiny_run(sac_tiny):
     """eval.track --all-steps --zero-action on the tiny cpu-preset run with the gait prior

@@ -43,7 +43,7 @@ from flax import linen
 
 from vkhex.learn import experiment, validate
 from vkhex.learn.agents.config import EXPLORATION_STD, PERIODIC_OFFSETS
-from vkhex.learn.agents.networks import periodic_mask, squash
+from vkhex.learn.agents.networks import periodic_mask, squash, wrap_unit
 from vkhex.learn.agents.offpolicy import check_periodic
 from vkhex.learn.agents.wrappers import decision_discount
 from vkhex.sim import env as vkenv
@@ -147,6 +147,16 @@ class PPOConfig:
     # as a bound (measured at a ceiling of 0.3: the logged penalty 0-0.006, the batch's
     # mean std 0.20-0.26).
     std_ceiling_weight: float = 10.0
+    # Not in the paper, and not yet measured in training (off): the periodic entries'
+    # likelihood as the wrapped normal's (``wrapped_normal_log_prob``) instead of the
+    # unwrapped Gaussian's. Why it exists: the environment sees only the wrapped lag, but
+    # PPO's ratio, clip and logged KL are computed on the Gaussian of the raw sample, so
+    # a mean a whole period away reads as a different policy, and a std wider than the
+    # circle still reads as ever more spread; the twenty-first session's runs moved the
+    # lags' pre-wrap means by 5-36 per ~100k decisions (docs/learning.md). With it the
+    # likelihood, and so the ratio and the clip, is the same for means a period apart,
+    # and its gradient in the std vanishes as the wrapped distribution nears uniform.
+    wrapped_likelihood: bool = False
 
 
 # Brax's tanh-normal std of a zero network output: softplus(0) + min_std 0.001.
@@ -226,16 +236,47 @@ class PeriodicTanhBijector:
         return jp.where(self._mask(x), 0.0, tanh_ldj)
 
 
+# Periods on each side of the nearest image summed by ``wrapped_normal_log_prob``: the
+# next one is more than 2 * WRAP_TERMS - 1 = 5 away, e^(-12.5) below the nearest term's
+# density at a std of 1 (PPO's largest lag std measured: 1.09).
+WRAP_TERMS = 3
+
+
+def wrapped_normal_log_prob(x, loc, scale, terms: int = WRAP_TERMS):
+    """log density on the circle [-1, 1) (period 2) of the normal N(loc, scale) wrapped
+    onto it, at x: log sum_k N(wrap(x - loc) + 2k; 0, scale), k = -terms..terms. The same
+    for x or loc moved by a whole period."""
+    d = wrap_unit(x - loc)[..., None] + 2.0 * jp.arange(-terms, terms + 1, dtype=x.dtype)
+    z = d / scale[..., None]
+    return jax.nn.logsumexp(-0.5 * z * z, axis=-1) - jp.log(scale) - 0.5 * math.log(2 * math.pi)
+
+
 class PeriodicTanhDistribution(distribution.NormalTanhDistribution):
     """Brax's tanh-normal with ``PeriodicTanhBijector``. log_prob on a periodic entry is
-    the Gaussian's (see ``agents.networks.tanh_gaussian_log_prob``); its entropy is the
-    Gaussian's capped at log 2, the entropy of the uniform distribution on the circle
+    the Gaussian's of the raw sample (see ``agents.networks.tanh_gaussian_log_prob``), or
+    with ``wrapped`` the wrapped normal's (``wrapped_normal_log_prob``); its entropy is
+    the Gaussian's capped at log 2, the entropy of the uniform distribution on the circle
     [-1, 1), which a wrapped Gaussian approaches (so an entropy bonus cannot grow the
     std without bound)."""
 
-    def __init__(self, event_size: int, periodic: tuple[int, ...], var_scale: float = 1.0):
+    def __init__(
+        self,
+        event_size: int,
+        periodic: tuple[int, ...],
+        var_scale: float = 1.0,
+        wrapped: bool = False,
+    ):
         super().__init__(event_size=event_size, var_scale=var_scale)
         self._postprocessor = PeriodicTanhBijector(periodic)
+        self._wrapped = wrapped
+
+    def log_prob(self, parameters, actions):
+        if not self._wrapped:
+            return super().log_prob(parameters, actions)
+        dist = self.create_dist(parameters)
+        tanh = dist.log_prob(actions) - self._postprocessor.forward_log_det_jacobian(actions)
+        circle = wrapped_normal_log_prob(actions, dist.loc, dist.scale)
+        return jp.sum(jp.where(self._postprocessor._mask(actions), circle, tanh), axis=-1)
 
     def entropy(self, parameters, seed):
         dist = self.create_dist(parameters)
@@ -434,13 +475,17 @@ def make_networks(
         activation=linen.tanh,
         **keys,
     )
+    if cfg.wrapped_likelihood and not cfg.periodic_entries:
+        raise ValueError("wrapped_likelihood needs periodic_entries")
     if cfg.init_std is None and not cfg.periodic_entries:
         return nets
     var_scale = 1.0 if cfg.init_std is None else cfg.init_std / BRAX_INIT_STD
     if any(not 0 <= i < action_size for i in cfg.periodic_entries):
         raise ValueError(f"periodic_entries {cfg.periodic_entries} outside {action_size} actions")
     if cfg.periodic_entries:
-        dist = PeriodicTanhDistribution(action_size, cfg.periodic_entries, var_scale)
+        dist = PeriodicTanhDistribution(
+            action_size, cfg.periodic_entries, var_scale, cfg.wrapped_likelihood
+        )
     else:
         dist = distribution.NormalTanhDistribution(event_size=action_size, var_scale=var_scale)
     return dataclasses.replace(nets, parametric_action_distribution=dist)
