@@ -188,4 +188,3 @@ def fewer_gc_passes() -> None:
     gc.collect()
     gc.freeze()
     gc.set_threshold(*GC_THRESHOLDS)
-

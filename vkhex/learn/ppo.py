@@ -9,6 +9,9 @@ loss, each off by default:
 - ``std_ceiling`` adds a penalty on the policy's pre-tanh std above that ceiling
   (``std_ceiling_loss``), a bound on how widely PPO explores (why: the field's comment).
 
+and one to its action distribution: ``wrapped_likelihood`` takes the periodic entries'
+log-prob as the wrapped normal's (``PeriodicTanhDistribution``).
+
 Brax's ``ppo.train`` has no hook for the loss, so ``_loss_with_terms`` swaps
 ``brax...ppo.losses.compute_ppo_loss`` for the wrapped one while ``train`` runs (it reads
 that attribute when it starts).
@@ -237,8 +240,9 @@ class PeriodicTanhBijector:
 
 
 # Periods on each side of the nearest image summed by ``wrapped_normal_log_prob``: the
-# next one is more than 2 * WRAP_TERMS - 1 = 5 away, e^(-12.5) below the nearest term's
-# density at a std of 1 (PPO's largest lag std measured: 1.09).
+# first image left out is at least 2 * (WRAP_TERMS + 1) - 1 = 7 away, its density e^(-24.5)
+# at a std of 1 (PPO's largest lag std measured: 1.09); at 1.5 about 2e-5 of the nearest term
+# (tests/test_train_cli.py integrates it).
 WRAP_TERMS = 3
 
 
