@@ -142,7 +142,7 @@ class PPOConfig:
     # every command 0.1-0.6; eval return 73-75 against the default's 77-95), and the lags'
     # unbounded pre-wrap means ran away instead: 5-36 per ~100k decisions against the
     # default's 0.3-1.0 (the wrapped lags between checkpoints then differ by 0.32-0.63, as
-    # unrelated draws do, 0.5), and the duty sat at 0.27-0.43 whatever the command
+    # unrelated draws do, 0.5), and the duty sat at 0.27-0.44 whatever the command
     # (eval/results/{track,policy_shift}_ppo_h100_4096_stdceil03_seed*.json).
     std_ceiling: float | None = None
     # w of ``std_ceiling_loss``, per squared log-ratio summed over the 7 entries, in units of
