@@ -18,7 +18,8 @@ from vkhex.learn import compiles, experiment
 
 
 def backend(algorithm: str) -> types.ModuleType:
-    """The trainer module of an algorithm in ``experiment.ALGORITHMS``."""
+    """The trainer module of an algorithm in ``experiment.ALGORITHMS``, imported; then
+    Python's GC is tuned for the tracing that follows (``compiles.fewer_gc_passes``)."""
     if algorithm not in experiment.ALGORITHMS:
         raise ValueError(f"unknown algorithm {algorithm!r}, not in {experiment.ALGORITHMS}")
     if algorithm == "ppo":

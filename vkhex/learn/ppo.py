@@ -46,7 +46,7 @@ from flax import linen
 
 from vkhex.learn import experiment, validate
 from vkhex.learn.agents.config import EXPLORATION_STD, PERIODIC_OFFSETS
-from vkhex.learn.agents.networks import periodic_mask, squash, wrap_unit
+from vkhex.learn.agents.networks import periodic_mask, squash, wrapped_normal_log_prob
 from vkhex.learn.agents.offpolicy import check_periodic
 from vkhex.learn.agents.wrappers import decision_discount
 from vkhex.sim import env as vkenv
@@ -237,22 +237,6 @@ class PeriodicTanhBijector:
     def forward_log_det_jacobian(self, x):
         tanh_ldj = distribution.TanhBijector().forward_log_det_jacobian(x)
         return jp.where(self._mask(x), 0.0, tanh_ldj)
-
-
-# Periods on each side of the nearest image summed by ``wrapped_normal_log_prob``: the
-# first image left out is at least 2 * (WRAP_TERMS + 1) - 1 = 7 away, its density e^(-24.5)
-# at a std of 1 (PPO's largest lag std measured: 1.09); at 1.5 about 2e-5 of the nearest term
-# (tests/test_train_cli.py integrates it).
-WRAP_TERMS = 3
-
-
-def wrapped_normal_log_prob(x, loc, scale, terms: int = WRAP_TERMS):
-    """log density on the circle [-1, 1) (period 2) of the normal N(loc, scale) wrapped
-    onto it, at x: log sum_k N(wrap(x - loc) + 2k; 0, scale), k = -terms..terms. The same
-    for x or loc moved by a whole period."""
-    d = wrap_unit(x - loc)[..., None] + 2.0 * jp.arange(-terms, terms + 1, dtype=x.dtype)
-    z = d / scale[..., None]
-    return jax.nn.logsumexp(-0.5 * z * z, axis=-1) - jp.log(scale) - 0.5 * math.log(2 * math.pi)
 
 
 class PeriodicTanhDistribution(distribution.NormalTanhDistribution):

@@ -125,7 +125,8 @@ def tanh_gaussian_log_prob(
       pre_tanh: u, [..., A] sample before squashing.
       mean, log_std: [..., A] Gaussian parameters.
       periodic: entries squashed by ``wrap_unit`` (Jacobian 1). Their density is the
-        Gaussian's, not the wrapped Gaussian's sum over windings: exact to within
+        Gaussian's, not the wrapped Gaussian's sum over windings
+        (``wrapped_normal_log_prob``, which PPO's option uses): exact to within
         exp(-2 / std^2) relative, i.e. 2e-9 at std 0.45, 2 % at std 0.7 (the period is 2).
     Returns:
       [...] log density of a = squash(u), including the tanh Jacobian.
@@ -137,6 +138,22 @@ def tanh_gaussian_log_prob(
     if periodic:
         log_det = jp.where(periodic_mask(pre_tanh.shape[-1], periodic), 0.0, log_det)
     return jp.sum(gauss - log_det, axis=-1)
+
+
+# Periods on each side of the nearest image summed by ``wrapped_normal_log_prob``: the
+# first image left out is at least 2 * (WRAP_TERMS + 1) - 1 = 7 away, its density e^(-24.5)
+# at a std of 1 (PPO's largest lag std measured: 1.09, vkhex.learn.ppo); at 1.5 about
+# 2e-5 of the nearest term (tests/test_train_cli.py integrates it).
+WRAP_TERMS = 3
+
+
+def wrapped_normal_log_prob(x, loc, scale, terms: int = WRAP_TERMS):
+    """log density on the circle [-1, 1) (period 2) of the normal N(loc, scale) wrapped
+    onto it, at x: log sum_k N(wrap(x - loc) + 2k; 0, scale), k = -terms..terms. The same
+    for x or loc moved by a whole period."""
+    d = wrap_unit(x - loc)[..., None] + 2.0 * jp.arange(-terms, terms + 1, dtype=x.dtype)
+    z = d / jp.asarray(scale)[..., None]
+    return jax.nn.logsumexp(-0.5 * z * z, axis=-1) - jp.log(scale) - 0.5 * math.log(2 * math.pi)
 
 
 @dataclasses.dataclass(frozen=True)
