@@ -6,6 +6,9 @@
 "Walks" = at every commanded speed, no rollout fell and the mean
 speed along the command is within --tolerance (default 15 %) of it, measured per
 100 Hz tick after a 2 s warm-up over --seconds rounded up to whole policy decisions.
+The newest checkpoint's rows also say how steady its gait is from one decision to the
+next (``rollout.summarize``): the S.D. of the decisions' mean speeds and, per action
+entry, the mean change of the action between consecutive decisions.
 
 --all-steps evaluates every checkpoint the run kept (train with --keep_checkpoints N),
 one compilation for all, and reports the first that walks with its training wall
@@ -211,9 +214,11 @@ def main(argv: list[str] | None = None) -> None:
             f"speeds {speeds}  fell at {falls} speeds  walks {c['walks']}"
         )
     for r in out["rows"]:
+        change = " ".join(f"{x:.2f}" for x in r.get("action_change") or ())
         print(
             f"cmd {r['cmd']:.2f} m/s  speed {r['mean_speed']:.3f}  fell {r.get('fell_fraction')}  "
-            f"cot {r.get('cot')}  duty {r.get('duty_factor')}  tracks {r['tracks']}"
+            f"cot {r.get('cot')}  duty {r.get('duty_factor')}  tracks {r['tracks']}  "
+            f"speed S.D. over decisions {r.get('decision_speed_sd')}  |action change| {change}"
         )
     print(f"walks: {out['walks']}")
     if "zero_action" in out:

@@ -149,6 +149,49 @@ def test_summarize_hand_computed():
     assert json.loads(json.dumps(rollout.json_safe(agg)))["cot"] is None
 
 
+def test_summarize_decision_steadiness_hand_computed():
+    """decision_speed_sd and action_change over the whole decisions after the warm-up and
+    before the first fall, the periodic entries' change the short way round."""
+    ticks, n_dec = 2, 5
+    rows = ticks * n_dec
+    traj = {
+        "done": np.zeros((rows, 2), np.float32),
+        "speed": np.zeros((rows, 2)),
+        "power": np.ones((rows, 2)),
+        "duty": np.full((rows, 2, 6), 0.5),
+        "offsets": np.zeros((rows, 2, 6)),
+        "action": np.zeros((rows, 2, 3)),
+    }
+    # Per decision (2 ticks each): mean speeds 0.1, 0.2, 0.4, 0.3, 0.5 (rollout 0).
+    traj["speed"][:, 0] = np.repeat([0.1, 0.2, 0.4, 0.3, 0.5], ticks) + np.tile([-0.01, 0.01], 5)
+    a = np.array(
+        [[0.0, 0.9, 0.1], [0.2, -0.9, 0.1], [0.1, -0.7, 0.4], [0.1, 0.9, 0.4], [0.5, 0.9, 0.0]]
+    )
+    traj["action"][:, 0] = np.repeat(a, ticks, axis=0)
+    traj["action"][:, 1] = np.repeat(a, ticks, axis=0)
+    # Rollout 1 falls in decision 3 (rows 6-7): decisions 3 and 4 are left out.
+    traj["done"][7:, 1] = 1.0
+    # A warm-up of 3 rows: decision 1 starts at row 2 (inside it), so decisions 2-4 count.
+    r0, r1 = rollout.summarize(
+        traj, 1.0, 0.1, warmup_steps=3, ticks_per_decision=ticks, periodic=(1,)
+    )
+    assert r0["decision_speed_sd"] == pytest.approx(np.std([0.4, 0.3, 0.5]))
+    # Entry 1 is an angle: -0.7 -> 0.9 is 0.4 the short way round, 0.9 -> 0.9 is 0.
+    assert r0["action_change"] == pytest.approx([(0.0 + 0.4) / 2, (0.4 + 0.0) / 2, (0.0 + 0.4) / 2])
+    # Rollout 1: only decision 2 lies between the warm-up and the fall: too few.
+    assert np.isnan(r1["decision_speed_sd"]) and all(np.isnan(r1["action_change"]))
+    # Without periodic entries the same change is 1.6 the long way.
+    (r0,) = rollout.summarize(
+        {k: v[:, :1] for k, v in traj.items()}, 1.0, 0.1, 3, ticks_per_decision=ticks
+    )
+    assert r0["action_change"][1] == pytest.approx((1.6 + 0.0) / 2)
+    agg = rollout.aggregate([r0, r0])
+    assert agg["decision_speed_sd"] == pytest.approx(np.std([0.4, 0.3, 0.5]))
+    assert agg["action_change"] == pytest.approx(r0["action_change"])
+    # Without ticks_per_decision summarize leaves them out.
+    assert "action_change" not in rollout.summarize(traj, 1.0, 0.1, 3)[0]
+
+
 def test_tracking_range():
     rows = [
         {"cmd": 0.1, "mean_speed": 0.05, "fell": False},

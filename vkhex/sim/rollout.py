@@ -230,7 +230,12 @@ def _fall_reason(traj: dict[str, np.ndarray], b: int, t: int) -> str | None:
 
 
 def summarize(
-    traj: dict[str, np.ndarray], mass: float, dt: float, warmup_steps: int
+    traj: dict[str, np.ndarray],
+    mass: float,
+    dt: float,
+    warmup_steps: int,
+    ticks_per_decision: int | None = None,
+    periodic: Sequence[int] = (),
 ) -> list[dict[str, float]]:
     """Per-rollout figures from ``make_rollout`` output (arrays [T, B, ...], rows dt s
     apart: ``env.tick_dt`` for make_rollout's ticks; warmup_steps counts rows).
@@ -249,6 +254,14 @@ def summarize(
     holds ``reward/<term>``; they sum to return); clearance_min: the neighbouring legs'
     smallest gap (``terminations.self_clearance``, m; below 0 they touched) over the window
     up to and including the first terminated row, where traj holds ``clearance``.
+
+    With ``ticks_per_decision`` (rows per policy decision; traj's rows then start at a
+    decision) and traj["action"], over the decisions that start after the warm-up and end
+    before the first terminated row: decision_speed_sd, the S.D. (ddof 0) of the
+    decisions' mean speeds (how steadily the gait walks from one decision to the next;
+    nan with fewer than 2), and action_change, per action entry the mean |a_k - a_k-1|
+    over consecutive decisions (the short way round the circle [-1, 1) on the
+    ``periodic`` entries; nan with fewer than 2 decisions).
     """
     traj = {k: np.asarray(v) for k, v in traj.items()}
     out = []
@@ -281,6 +294,13 @@ def summarize(
         if "clearance" in traj:
             gaps = traj["clearance"][min(warmup_steps, end - 1) : end, b]
             row["clearance_min"] = float(np.min(gaps))
+        if ticks_per_decision is not None and "action" in traj:
+            row.update(
+                # end - 1: the fall's row is not a whole decision of walking
+                _decision_steadiness(
+                    traj, b, warmup_steps, end - int(fell), ticks_per_decision, periodic
+                )
+            )
         if "x" in traj:
             x = traj["x"][:, b, 0]
             start = x[warmup_steps - 1] if warmup_steps > 0 else x[0]
@@ -288,6 +308,31 @@ def summarize(
             row["world_speed_x"] = float((x[-1] - start) / span) if span > 0 else float("nan")
         out.append(row)
     return out
+
+
+def _decision_steadiness(
+    traj: dict[str, np.ndarray],
+    b: int,
+    start_row: int,
+    end_row: int,
+    ticks: int,
+    periodic: Sequence[int],
+) -> dict[str, Any]:
+    """``summarize``'s decision_speed_sd and action_change of rollout b: the decisions
+    whose rows lie within [start_row, end_row)."""
+    first = -(-start_row // ticks)  # the first decision starting at or after start_row
+    last = end_row // ticks  # decisions before this one end by end_row
+    k = np.arange(first, last)
+    speeds = np.array([np.mean(traj["speed"][i * ticks : (i + 1) * ticks, b]) for i in k])
+    actions = np.asarray(traj["action"][k * ticks, b], np.float64).reshape(len(k), -1)
+    change = np.diff(actions, axis=0)
+    circular = np.isin(np.arange(actions.shape[-1]), list(periodic))
+    change = np.where(circular, np.mod(change + 1.0, 2.0) - 1.0, change)
+    nan = [float("nan")] * actions.shape[-1]
+    return {
+        "decision_speed_sd": float(np.std(speeds)) if len(k) >= 2 else float("nan"),
+        "action_change": [float(x) for x in np.abs(change).mean(0)] if len(k) >= 2 else nan,
+    }
 
 
 def _mean_sd(values: Sequence[float]) -> tuple[float | None, float | None]:
@@ -309,7 +354,15 @@ def aggregate(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """
     out: dict[str, Any] = {}
     returns = sorted({k for r in rows for k in r if k == "return" or k.startswith("return/")})
-    keys = ("mean_speed", "cot", "duty_factor", "world_speed_x", "clearance_min", *returns)
+    keys = (
+        "mean_speed",
+        "cot",
+        "duty_factor",
+        "world_speed_x",
+        "clearance_min",
+        "decision_speed_sd",
+        *returns,
+    )
     for key in keys:
         if all(key in r for r in rows):
             out[key], out[f"{key}_sd"] = _mean_sd([r[key] for r in rows])
@@ -320,6 +373,9 @@ def aggregate(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     out["fell_fraction"] = float(np.mean(fells)) if fells else 0.0
     reasons = {r.get("fall_reason") for r in rows if r["fell"] and r.get("fall_reason")}
     out["fall_reasons"] = sorted(reasons)
+    if rows and all("action_change" in r for r in rows):
+        change = np.asarray([r["action_change"] for r in rows], dtype=np.float64)
+        out["action_change"] = [float(x) for x in change.mean(0)]
     off = np.asarray([r["phase_offsets"] for r in rows], dtype=np.float64)
     mean_off = (np.angle(np.mean(np.exp(2j * np.pi * off), axis=0)) / (2 * np.pi)) % 1.0
     out["phase_offsets"] = [float(x) for x in mean_off]
@@ -479,7 +535,14 @@ def sweep_many(
     fixed = jp.stack(actions) if any_fixed or pass_actions else None
     traj = jax.tree.map(np.asarray, run(jp.stack(keys), jp.stack(commands), fixed, params=params))
     warmup = warmup_ticks(env, warmup_seconds, traj["done"].shape[0])
-    per = summarize(traj, float(np.sum(env.mj_model.body_mass)), env.tick_dt, warmup)
+    per = summarize(
+        traj,
+        float(np.sum(env.mj_model.body_mass)),
+        env.tick_dt,
+        warmup,
+        ticks_per_decision=env.ticks_per_step,
+        periodic=env.periodic_entries,
+    )
     for name, rows in out.items():
         for r, row in enumerate(rows):
             mine = [p for p, o in zip(per, owner, strict=True) if o == (name, r)]
