@@ -362,6 +362,90 @@ def test_ppo_extra_losses_add_their_terms_and_are_swapped_in_only_while_training
     assert ppo_losses.compute_ppo_loss is original
 
 
+def test_ppo_smoothness_loss_is_the_masked_mean_change_of_the_mode_action():
+    """smoothness_loss = Brax's loss + w sum_t m_t sum_j d_tj^2 / sum_t m_t, d the change
+    of the mode action (tanh of the pre-tanh mean; the mean wrapped onto [-1, 1) on the
+    periodic entries) from observation to next observation, the short way round on the
+    periodic entries, m = discount * (1 - truncation); computed here with NumPy from the
+    network's raw outputs, with a gradient into the policy; swapped in by
+    _loss_with_terms only while its weight is positive, refused when negative."""
+    import types
+
+    import jax
+    import jax.numpy as jp
+    from brax.training.acme import running_statistics
+    from brax.training.agents.ppo import losses as ppo_losses
+
+    from vkhex.learn import ppo
+
+    cfg = ppo.PPOConfig(
+        policy_hidden_sizes=(8,), value_hidden_sizes=(8,), init_std=0.3, periodic_entries=(1, 2)
+    )
+    nets = ppo.make_networks(cfg, layout.OBS_SIZE, layout.ACTION_SIZE)
+    rng = np.random.default_rng(5)
+    shape = (4, 6, layout.OBS_SIZE)
+    obs = jp.asarray(rng.normal(0.5, 2.0, shape), jp.float32)
+    next_obs = jp.asarray(rng.normal(0.5, 2.0, shape), jp.float32)
+    discount = np.ones(shape[:2], np.float32)
+    truncation = np.zeros(shape[:2], np.float32)
+    discount[0, 1] = discount[2, 5] = 0.0  # terminations
+    truncation[1, 3] = 1.0  # a time limit (discount stays 1 there in Brax's data)
+    normalizer = running_statistics.update(
+        running_statistics.init_state(jp.zeros(layout.OBS_SIZE)), obs
+    )
+    params = ppo_losses.PPONetworkParams(
+        policy=nets.policy_network.init(jax.random.PRNGKey(1)),
+        value=nets.value_network.init(jax.random.PRNGKey(2)),
+    )
+    # Scale the last layer up so that the means spread over several periods and the
+    # wrap at the seam matters.
+    params = params.replace(policy=jax.tree.map(lambda x: 8.0 * x, params.policy))
+    data = types.SimpleNamespace(
+        observation=obs,
+        next_observation=next_obs,
+        discount=jp.asarray(discount),
+        extras={"state_extras": {"truncation": jp.asarray(truncation)}},
+    )
+
+    def base(params, normalizer_params, data, rng, ppo_network, **kwargs):
+        return jp.float32(2.0), {"policy_loss": jp.float32(2.0)}
+
+    def np_mode(o):
+        loc = np.asarray(nets.policy_network.apply(normalizer, params.policy, o), np.float64)
+        loc = loc[..., : layout.ACTION_SIZE]
+        wrapped = np.mod(loc + 1.0, 2.0) - 1.0
+        return np.where(np.isin(np.arange(layout.ACTION_SIZE), (1, 2)), wrapped, np.tanh(loc))
+
+    d = np_mode(next_obs) - np_mode(obs)
+    d[..., 1:3] = np.mod(d[..., 1:3] + 1.0, 2.0) - 1.0
+    assert np.abs(np_mode(obs)[..., 1:3]).max() > 0.5  # the means do reach the seam region
+    keep = discount * (1.0 - truncation)
+    want_change = np.sum(keep * np.sum(d**2, axis=-1)) / keep.sum()
+    w = 0.4
+    loss = ppo.smoothness_loss(base, w, (1, 2))
+    total, metrics = loss(params, normalizer, data, None, nets)
+    assert float(metrics["mode_change"]) == pytest.approx(want_change, rel=1e-4)
+    assert float(metrics["smoothness_loss"]) == pytest.approx(w * want_change, rel=1e-4)
+    assert float(total) == pytest.approx(2.0 + w * want_change, rel=1e-4)
+    # The same observation twice: no change, whatever the params.
+    same = types.SimpleNamespace(**{**vars(data), "next_observation": obs})
+    assert float(loss(params, normalizer, same, None, nets)[1]["mode_change"]) == 0.0
+    grad = jax.grad(lambda pp: loss(params.replace(policy=pp), normalizer, data, None, nets)[0])(
+        params.policy
+    )
+    assert any(float(jp.abs(g).max()) > 0 for g in jax.tree.leaves(grad))
+
+    original = ppo_losses.compute_ppo_loss
+    with ppo._loss_with_terms(cfg):
+        assert ppo_losses.compute_ppo_loss is original
+    with ppo._loss_with_terms(dataclasses.replace(cfg, smoothness_weight=w)):
+        assert ppo_losses.compute_ppo_loss is not original
+    assert ppo_losses.compute_ppo_loss is original
+    with pytest.raises(ValueError, match="smoothness_weight"):
+        with ppo._loss_with_terms(dataclasses.replace(cfg, smoothness_weight=-1.0)):
+            pass
+
+
 def test_ppo_wrapped_likelihood_is_the_wrapped_normal_on_the_circle():
     """With wrapped_likelihood, PPO's log_prob on the periodic entries is the wrapped
     normal's density (NumPy, 41 periods summed), integrates to 1 over the circle, is the

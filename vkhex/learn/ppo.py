@@ -7,7 +7,10 @@ loss, each off by default:
   policy's mode action toward the gait prior's zero action: the same setting as the
   off-policy trainers', in the units of PPO's loss;
 - ``std_ceiling`` adds a penalty on the policy's pre-tanh std above that ceiling
-  (``std_ceiling_loss``), a bound on how widely PPO explores (why: the field's comment).
+  (``std_ceiling_loss``), a bound on how widely PPO explores (why: the field's comment);
+- ``smoothness_weight`` > 0 adds a penalty on the change of the policy's mode action
+  from one decision to the next (``smoothness_loss``, a temporal smoothness term on the
+  mean, as in Mysore et al. 2021's CAPS; why: the field's comment).
 
 and one to its action distribution: ``wrapped_likelihood`` takes the periodic entries'
 log-prob as the wrapped normal's (``PeriodicTanhDistribution``).
@@ -46,7 +49,12 @@ from flax import linen
 
 from vkhex.learn import experiment, validate
 from vkhex.learn.agents.config import EXPLORATION_STD, PERIODIC_OFFSETS
-from vkhex.learn.agents.networks import periodic_mask, squash, wrapped_normal_log_prob
+from vkhex.learn.agents.networks import (
+    periodic_mask,
+    squash,
+    wrap_unit,
+    wrapped_normal_log_prob,
+)
 from vkhex.learn.agents.offpolicy import check_periodic
 from vkhex.learn.agents.wrappers import decision_discount
 from vkhex.sim import env as vkenv
@@ -160,6 +168,23 @@ class PPOConfig:
     # likelihood, and so the ratio and the clip, is the same for means a period apart,
     # and its gradient in the std vanishes as the wrapped distribution nears uniform.
     wrapped_likelihood: bool = False
+    # Not in the paper, and not yet measured in training (0 = off): w of
+    # ``smoothness_loss``, w * mean over transitions of sum_j d_j^2, d the change of the
+    # mode action between a decision's observation and the next one's, in units of
+    # Brax's surrogate on normalised advantages (O(1)). Why it exists (twenty-second
+    # session, docs/learning.md): PPO's deterministic policy changes its gait from one
+    # decision to the next, and the change is what costs it the low speeds. Over 12
+    # randomized models after 2 start-up decisions, PPO (wrapped likelihood, H200 seed 0,
+    # newest) moves its mode lags by 0.52-0.56 per decision at 0.1 / 0.3 / 0.6 m/s (a
+    # circle of length 2: unrelated draws differ by 0.5), SAC (seed 0, H200) by 0.02-0.06
+    # at 0.1-0.3; PPO's along-command speed then varies 0.028 m/s (S.D.) between
+    # decisions at a 0.1 command against SAC's 0.006, so its velocity term is flat
+    # (-1.06 to -1.09 per decision for step changes that walk 0.086-0.103 m/s, against
+    # SAC's -0.30 with a peak at the command), and it walks 10-17 % slow. The reward's
+    # own action-rate term cannot fix this in PPO: it is paid on the sampled actions,
+    # whose lag noise (pre-wrap std 0.5-1.2) dwarfs the mean's change, so only a term on
+    # the mean reaches it. d is the short way round the circle on periodic entries.
+    smoothness_weight: float = 0.0
 
 
 # Brax's tanh-normal std of a zero network output: softplus(0) + min_std 0.001.
@@ -316,14 +341,50 @@ def std_ceiling_loss(base_loss, ceiling: float, weight: float):
     return loss
 
 
+def smoothness_loss(base_loss, weight: float, periodic: tuple[int, ...]):
+    """Brax's PPO loss plus ``weight * sum_t m_t sum_j d_tj^2 / max(sum_t m_t, 1)``: d_t
+    the change of the policy's mode action from transition t's observation to its next
+    observation, the short way round (``wrap_unit``) on the ``periodic`` entries; m_t =
+    discount * (1 - truncation), so no pair spans an episode's end (the next observation
+    there is the reset's). Logged as ``training/smoothness_loss``, with the batch's mean
+    sum_j d_j^2 as ``training/mode_change``. Same signature as ``base_loss``."""
+
+    def loss(params, normalizer_params, data, rng, ppo_network, **kwargs):
+        total, metrics = base_loss(params, normalizer_params, data, rng, ppo_network, **kwargs)
+
+        def mode(obs):
+            logits = ppo_network.policy_network.apply(normalizer_params, params.policy, obs)
+            return ppo_network.parametric_action_distribution.mode(logits)
+
+        d = mode(data.next_observation) - mode(data.observation)
+        if periodic:
+            d = jp.where(periodic_mask(d.shape[-1], periodic), wrap_unit(d), d)
+        change = jp.sum(jp.square(d), axis=-1)
+        keep = data.discount * (1.0 - data.extras["state_extras"]["truncation"])
+        mean_change = jp.sum(keep * change) / jp.maximum(jp.sum(keep), 1.0)
+        penalty = weight * mean_change
+        return total + penalty, {
+            **metrics,
+            "smoothness_loss": penalty,
+            "mode_change": mean_change,
+        }
+
+    return loss
+
+
 @contextlib.contextmanager
 def _loss_with_terms(cfg: PPOConfig):
-    """Brax's ``compute_ppo_loss`` wrapped by ``prior_loss`` (``actor_prior_weight`` > 0)
-    and ``std_ceiling_loss`` (a ``std_ceiling``) inside the block; Brax's own without."""
+    """Brax's ``compute_ppo_loss`` wrapped by ``prior_loss`` (``actor_prior_weight`` > 0),
+    ``std_ceiling_loss`` (a ``std_ceiling``) and ``smoothness_loss``
+    (``smoothness_weight`` > 0) inside the block; Brax's own without."""
     base = ppo_losses.compute_ppo_loss
     wrapped = base
     if cfg.actor_prior_weight > 0:
         wrapped = prior_loss(wrapped, cfg.actor_prior_weight)
+    if cfg.smoothness_weight < 0:
+        raise ValueError(f"smoothness_weight must be >= 0, got {cfg.smoothness_weight}")
+    if cfg.smoothness_weight > 0:
+        wrapped = smoothness_loss(wrapped, cfg.smoothness_weight, tuple(cfg.periodic_entries))
     if cfg.std_ceiling is not None:
         if cfg.std_ceiling <= 0:
             raise ValueError(f"std_ceiling must be positive, got {cfg.std_ceiling}")
