@@ -158,7 +158,7 @@ class PPOConfig:
     # as a bound (measured at a ceiling of 0.3: the logged penalty 0-0.006, the batch's
     # mean std 0.20-0.26).
     std_ceiling_weight: float = 10.0
-    # Not in the paper, and not yet measured in training (off): the periodic entries'
+    # Not in the paper, measured and off: the periodic entries'
     # likelihood as the wrapped normal's (``wrapped_normal_log_prob``) instead of the
     # unwrapped Gaussian's. Why it exists: the environment sees only the wrapped lag, but
     # PPO's ratio, clip and logged KL are computed on the Gaussian of the raw sample, so
@@ -167,6 +167,11 @@ class PPOConfig:
     # lags' pre-wrap means by 5-36 per ~100k decisions (docs/learning.md). With it the
     # likelihood, and so the ratio and the clip, is the same for means a period apart,
     # and its gradient in the std vanishes as the wrapped distribution nears uniform.
+    # Measured (fast preset, seeds 0-3, one H200, 745,472 decisions each): newest
+    # checkpoints walk in 3 of 4 (the default: 2 of 3), checkpoints in 12 of 28 (8 of 15),
+    # the misses slow at 0.1-0.35 m/s as before; the lags' std drifted wider (0.51-1.24,
+    # the default's 0.41-0.84) and the wrapped lags still change between checkpoints as
+    # unrelated draws do (0.37-0.58; eval/results/*_ppo_h200_4096_wrapped_seed*.json).
     wrapped_likelihood: bool = False
     # Not in the paper, and not yet measured in training (0 = off): w of
     # ``smoothness_loss``, w * mean over transitions of sum_j d_j^2, d the change of the
@@ -175,7 +180,7 @@ class PPOConfig:
     # session, docs/learning.md): PPO's deterministic policy changes its gait from one
     # decision to the next, and the change is what costs it the low speeds. Over 12
     # randomized models after 2 start-up decisions, PPO (wrapped likelihood, H200 seed 0,
-    # newest) moves its mode lags by 0.52-0.56 per decision at 0.1 / 0.3 / 0.6 m/s (a
+    # newest) moves its mode lags by 0.39-0.56 per decision at 0.1 / 0.3 / 0.6 m/s (a
     # circle of length 2: unrelated draws differ by 0.5), SAC (seed 0, H200) by 0.02-0.06
     # at 0.1-0.3; PPO's along-command speed then varies 0.028 m/s (S.D.) between
     # decisions at a 0.1 command against SAC's 0.006, so its velocity term is flat
