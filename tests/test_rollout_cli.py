@@ -188,6 +188,11 @@ def test_summarize_decision_steadiness_hand_computed():
     agg = rollout.aggregate([r0, r0])
     assert agg["decision_speed_sd"] == pytest.approx(np.std([0.4, 0.3, 0.5]))
     assert agg["action_change"] == pytest.approx(r0["action_change"])
+    # A fall inside the warm-up: no decision counts.
+    early = {k: v[:, 1:].copy() for k, v in traj.items()}
+    early["done"][1:] = 1.0
+    (r,) = rollout.summarize(early, 1.0, 0.1, 3, ticks_per_decision=ticks, periodic=(1,))
+    assert np.isnan(r["decision_speed_sd"]) and all(np.isnan(r["action_change"]))
     # Without ticks_per_decision summarize leaves them out.
     assert "action_change" not in rollout.summarize(traj, 1.0, 0.1, 3)[0]
 

@@ -185,7 +185,7 @@ class PPOConfig:
     # at 0.1-0.3; PPO's along-command speed then varies 0.028 m/s (S.D.) between
     # decisions at a 0.1 command against SAC's 0.006, so its velocity term is flat
     # (-1.06 to -1.09 per decision for step changes that walk 0.086-0.103 m/s, against
-    # SAC's -0.30 with a peak at the command), and it walks 10-17 % slow. The reward's
+    # SAC's -0.30 with a peak at the command), and at 0.1 m/s it walks 0.072-0.091. The reward's
     # own action-rate term cannot fix this in PPO: it is paid on the sampled actions,
     # whose lag noise (pre-wrap std 0.5-1.2) dwarfs the mean's change, so only a term on
     # the mean reaches it. d is the short way round the circle on periodic entries.

@@ -323,15 +323,17 @@ def _decision_steadiness(
     first = -(-start_row // ticks)  # the first decision starting at or after start_row
     last = end_row // ticks  # decisions before this one end by end_row
     k = np.arange(first, last)
+    if len(k) < 2:
+        nan = float("nan")
+        return {"decision_speed_sd": nan, "action_change": [nan] * traj["action"].shape[-1]}
     speeds = np.array([np.mean(traj["speed"][i * ticks : (i + 1) * ticks, b]) for i in k])
-    actions = np.asarray(traj["action"][k * ticks, b], np.float64).reshape(len(k), -1)
+    actions = np.asarray(traj["action"][k * ticks, b], np.float64)
     change = np.diff(actions, axis=0)
     circular = np.isin(np.arange(actions.shape[-1]), list(periodic))
     change = np.where(circular, np.mod(change + 1.0, 2.0) - 1.0, change)
-    nan = [float("nan")] * actions.shape[-1]
     return {
-        "decision_speed_sd": float(np.std(speeds)) if len(k) >= 2 else float("nan"),
-        "action_change": [float(x) for x in np.abs(change).mean(0)] if len(k) >= 2 else nan,
+        "decision_speed_sd": float(np.std(speeds)),
+        "action_change": [float(x) for x in np.abs(change).mean(0)],
     }
 
 
