@@ -46,13 +46,15 @@ def decision_and_ticks():
     command = jp.asarray(COMMAND)
     action = jp.asarray(ACTION)
 
-    s0 = jax.jit(lambda k: dec_env.set_command(dec_env.reset(k), command))(key)
+    # The command an argument, as in tests/test_rollout_cli.py, whose loop test jits this
+    # same reset (and this env's step_trace): one compilation for both modules.
+    s0 = jax.jit(lambda k, c: dec_env.set_command(dec_env.reset(k), c))(key, command)
     s1 = jax.jit(dec_env.step)(s0, action)
 
     # Reset jitted too, as the trainers do (an eager reset's arrays are placed
     # differently, and jit compiles once more for them).
     step = jax.jit(tick_env.step)
-    t = jax.jit(lambda k: tick_env.set_command(tick_env.reset(k), command))(key)
+    t = jax.jit(lambda k, c: tick_env.set_command(tick_env.reset(k), c))(key, command)
     ticks = []
     for _ in range(dec_env.ticks_per_step):
         t = step(t, action)

@@ -394,7 +394,13 @@ def test_make_rollout_matches_a_loop_over_step_trace():
     last tick (nothing falls here), the action repeated on its ticks."""
     from vkhex.sim.env import VkHexEnv
 
-    env = VkHexEnv(rollout.eval_config(initial_gait="tripod"))
+    cfg = rollout.eval_config(initial_gait="tripod")
+    # tests/test_decisions.py's env config (its wider clearance band, so r_clearance is not
+    # 0 here either): the jitted step_trace and reset below are then its programs too, and
+    # the one of the two modules that runs second loads them from the session's
+    # compilation cache.
+    cfg.reward.clearance_band = 0.5
+    env = VkHexEnv(cfg)
     num, ticks = 3, env.ticks_per_step
     base = rollout.rhythmic_action(env, "tripod", 0.25)
     w = 0.05 * jax.random.normal(jax.random.PRNGKey(5), (7, env.observation_size))
