@@ -173,7 +173,7 @@ class PPOConfig:
     # the default's 0.41-0.84) and the wrapped lags still change between checkpoints as
     # unrelated draws do (0.37-0.58; eval/results/*_ppo_h200_4096_wrapped_seed*.json).
     wrapped_likelihood: bool = False
-    # Not in the paper, and not yet measured in training (0 = off): w of
+    # Not in the paper, not yet measured on the GPU (0 = off): w of
     # ``smoothness_loss``, w * mean over transitions of sum_j d_j^2, d the change of the
     # mode action between a decision's observation and the next one's, in units of
     # Brax's surrogate on normalised advantages (O(1)). Why it exists (twenty-second
@@ -189,6 +189,10 @@ class PPOConfig:
     # own action-rate term cannot fix this in PPO: it is paid on the sampled actions,
     # whose lag noise (pre-wrap std 0.5-1.2) dwarfs the mean's change, so only a term on
     # the mean reaches it. d is the short way round the circle on periodic entries.
+    # First check in training (cpu preset, 4,096 decisions, seed 0, one run each; neither
+    # walks yet; docs/results/cpu_s22_smoothness/): w = 1 against 0, the mode lags'
+    # change per decision 0.03-0.06 against 0.34-0.60, the decisions' speed S.D.
+    # 0.007-0.012 m/s against 0.052-0.074, eval return 84.1 against 76.1.
     smoothness_weight: float = 0.0
 
 
