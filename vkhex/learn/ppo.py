@@ -310,21 +310,64 @@ class PeriodicTanhDistribution(distribution.NormalTanhDistribution):
         return jp.sum(per_entry, axis=-1)
 
 
+def with_terms(base_loss, *terms):
+    """Brax's PPO loss (``base_loss``, same signature) plus extra terms, each
+    ``term(logits, policy, data, dist) -> (penalty, metrics)``: logits the policy's output
+    at the batch's observations (the network applied once for all terms), ``policy(obs)``
+    the network at other observations, ``dist`` the action distribution. The penalties
+    add to the loss, their metrics to Brax's (logged as ``training/<name>``)."""
+
+    def loss(params, normalizer_params, data, rng, ppo_network, **kwargs):
+        total, metrics = base_loss(params, normalizer_params, data, rng, ppo_network, **kwargs)
+        policy = functools.partial(
+            ppo_network.policy_network.apply, normalizer_params, params.policy
+        )
+        logits = policy(data.observation)
+        for term in terms:
+            penalty, extra = term(logits, policy, data, ppo_network.parametric_action_distribution)
+            total, metrics = total + penalty, {**metrics, **extra}
+        return total, metrics
+
+    return loss
+
+
+def _prior_term(weight: float):
+    def term(logits, policy, data, dist):
+        penalty = weight * jp.mean(jp.square(dist.mode(logits)))
+        return penalty, {"prior_loss": penalty}
+
+    return term
+
+
+def _std_ceiling_term(ceiling: float, weight: float):
+    def term(logits, policy, data, dist):
+        std = dist.create_dist(logits).scale
+        excess = jp.maximum(jp.log(std / ceiling), 0.0)
+        penalty = weight * jp.mean(jp.sum(jp.square(excess), axis=-1))
+        return penalty, {"std_ceiling_loss": penalty, "policy_std": jp.mean(std)}
+
+    return term
+
+
+def _smoothness_term(weight: float, periodic: tuple[int, ...]):
+    def term(logits, policy, data, dist):
+        d = dist.mode(policy(data.next_observation)) - dist.mode(logits)
+        if periodic:
+            d = jp.where(periodic_mask(d.shape[-1], periodic), wrap_unit(d), d)
+        change = jp.sum(jp.square(d), axis=-1)
+        keep = data.discount * (1.0 - data.extras["state_extras"]["truncation"])
+        mean_change = jp.sum(keep * change) / jp.maximum(jp.sum(keep), 1.0)
+        penalty = weight * mean_change
+        return penalty, {"smoothness_loss": penalty, "mode_change": mean_change}
+
+    return term
+
+
 def prior_loss(base_loss, weight: float):
     """Brax's PPO loss plus ``weight * mean(a_mode^2)``, a_mode = the policy's mode
     action (tanh of the mean for Brax's tanh-normal), over the batch and the 7 action
     entries; logged as ``training/prior_loss``. Same signature as ``base_loss``."""
-
-    def loss(params, normalizer_params, data, rng, ppo_network, **kwargs):
-        total, metrics = base_loss(params, normalizer_params, data, rng, ppo_network, **kwargs)
-        logits = ppo_network.policy_network.apply(
-            normalizer_params, params.policy, data.observation
-        )
-        mode = ppo_network.parametric_action_distribution.mode(logits)
-        penalty = weight * jp.mean(jp.square(mode))
-        return total + penalty, {**metrics, "prior_loss": penalty}
-
-    return loss
+    return with_terms(base_loss, _prior_term(weight))
 
 
 def std_ceiling_loss(base_loss, ceiling: float, weight: float):
@@ -332,22 +375,7 @@ def std_ceiling_loss(base_loss, ceiling: float, weight: float):
     policy's pre-tanh std at the batch's observations, summed over the action entries and
     averaged over the batch; logged as ``training/std_ceiling_loss``, with the batch's mean
     std as ``training/policy_std``. Same signature as ``base_loss``."""
-
-    def loss(params, normalizer_params, data, rng, ppo_network, **kwargs):
-        total, metrics = base_loss(params, normalizer_params, data, rng, ppo_network, **kwargs)
-        logits = ppo_network.policy_network.apply(
-            normalizer_params, params.policy, data.observation
-        )
-        std = ppo_network.parametric_action_distribution.create_dist(logits).scale
-        excess = jp.maximum(jp.log(std / ceiling), 0.0)
-        penalty = weight * jp.mean(jp.sum(jp.square(excess), axis=-1))
-        return total + penalty, {
-            **metrics,
-            "std_ceiling_loss": penalty,
-            "policy_std": jp.mean(std),
-        }
-
-    return loss
+    return with_terms(base_loss, _std_ceiling_term(ceiling, weight))
 
 
 def smoothness_loss(base_loss, weight: float, periodic: tuple[int, ...]):
@@ -357,47 +385,27 @@ def smoothness_loss(base_loss, weight: float, periodic: tuple[int, ...]):
     discount * (1 - truncation), so no pair spans an episode's end (the next observation
     there is the reset's). Logged as ``training/smoothness_loss``, with the batch's mean
     sum_j d_j^2 as ``training/mode_change``. Same signature as ``base_loss``."""
-
-    def loss(params, normalizer_params, data, rng, ppo_network, **kwargs):
-        total, metrics = base_loss(params, normalizer_params, data, rng, ppo_network, **kwargs)
-
-        def mode(obs):
-            logits = ppo_network.policy_network.apply(normalizer_params, params.policy, obs)
-            return ppo_network.parametric_action_distribution.mode(logits)
-
-        d = mode(data.next_observation) - mode(data.observation)
-        if periodic:
-            d = jp.where(periodic_mask(d.shape[-1], periodic), wrap_unit(d), d)
-        change = jp.sum(jp.square(d), axis=-1)
-        keep = data.discount * (1.0 - data.extras["state_extras"]["truncation"])
-        mean_change = jp.sum(keep * change) / jp.maximum(jp.sum(keep), 1.0)
-        penalty = weight * mean_change
-        return total + penalty, {
-            **metrics,
-            "smoothness_loss": penalty,
-            "mode_change": mean_change,
-        }
-
-    return loss
+    return with_terms(base_loss, _smoothness_term(weight, periodic))
 
 
 @contextlib.contextmanager
 def _loss_with_terms(cfg: PPOConfig):
-    """Brax's ``compute_ppo_loss`` wrapped by ``prior_loss`` (``actor_prior_weight`` > 0),
-    ``std_ceiling_loss`` (a ``std_ceiling``) and ``smoothness_loss``
-    (``smoothness_weight`` > 0) inside the block; Brax's own without."""
+    """Brax's ``compute_ppo_loss`` plus the terms of ``prior_loss`` (``actor_prior_weight``
+    > 0), ``smoothness_loss`` (``smoothness_weight`` > 0) and ``std_ceiling_loss`` (a
+    ``std_ceiling``), in one ``with_terms`` wrapper, inside the block; Brax's own without."""
     base = ppo_losses.compute_ppo_loss
-    wrapped = base
+    terms = []
     if cfg.actor_prior_weight > 0:
-        wrapped = prior_loss(wrapped, cfg.actor_prior_weight)
+        terms.append(_prior_term(cfg.actor_prior_weight))
     if cfg.smoothness_weight < 0:
         raise ValueError(f"smoothness_weight must be >= 0, got {cfg.smoothness_weight}")
     if cfg.smoothness_weight > 0:
-        wrapped = smoothness_loss(wrapped, cfg.smoothness_weight, tuple(cfg.periodic_entries))
+        terms.append(_smoothness_term(cfg.smoothness_weight, tuple(cfg.periodic_entries)))
     if cfg.std_ceiling is not None:
         if cfg.std_ceiling <= 0:
             raise ValueError(f"std_ceiling must be positive, got {cfg.std_ceiling}")
-        wrapped = std_ceiling_loss(wrapped, cfg.std_ceiling, cfg.std_ceiling_weight)
+        terms.append(_std_ceiling_term(cfg.std_ceiling, cfg.std_ceiling_weight))
+    wrapped = with_terms(base, *terms) if terms else base
     ppo_losses.compute_ppo_loss = wrapped
     try:
         yield
