@@ -57,6 +57,19 @@ from vkhex.sim import randomize, rewards
 
 _GRAVITY = 9.81
 
+# MJX's step and forward, each jitted on its own. A jitted function called while an outer
+# program traces is traced once per argument signature, its jaxpr then reused by every
+# later program of the process (JAX's trace cache), where a bare call runs MJX's Python
+# again inside each: the env's step, a rollout, a sweep and a trainer's update each
+# contain the physics. XLA inlines the call, so the compiled programs compute the same.
+# Measured (2-core CPU, jax 0.10.2, -O0 flags of tests/conftest.py, 4 envs, one process:
+# vmapped env.step, then a 2-decision scan of it, then step_trace): tracing 4.8 / 3.2 /
+# 3.7 s -> 3.9 / 0.4 / 0.8 s, XLA 8.7 / 7.1 / 8.4 s -> 6.1 / 6.4 / 5.9 s; a 3-decision
+# rollout's final state bitwise equal; test_env + test_decisions + test_paper_eval +
+# test_rollout_cli in one process each, the two trees side by side: 301 -> 239 s.
+_mjx_step = jax.jit(mjx.step)
+_mjx_forward = jax.jit(mjx.forward)
+
 
 def batched_like(tree: Any, key: jax.Array) -> Any:
     """``tree`` unchanged in value, each leaf made a function of ``key``.
@@ -465,7 +478,7 @@ class VkHexEnv(Env):
         qpos = qpos.at[self._root_qadr + 2].set(self._stance_height)
         qpos = qpos.at[self._qadr].set(q_des)
         data = mjx.make_data(self.sys).replace(qpos=qpos, qvel=jp.zeros(self.sys.nv))
-        data = mjx.forward(self.sys, data)
+        data = _mjx_forward(self.sys, data)
 
         sim = SimState(
             data=data,
@@ -669,7 +682,7 @@ class VkHexEnv(Env):
             )
             tau, q_des, qd_des = out.tau, out.q_des, out.qd_des
             ctrl = jp.zeros(self.sys.nu).at[self._act_ids].set(tau)
-            data = mjx.step(self.sys, data.replace(ctrl=ctrl, xfrc_applied=xfrc))
+            data = _mjx_step(self.sys, data.replace(ctrl=ctrl, xfrc_applied=xfrc))
             qd_new = data.qvel[self._vadr]
             per_step = jp.stack(
                 [
