@@ -366,7 +366,8 @@ def test_ppo_smoothness_loss_is_the_masked_mean_change_of_the_mode_action():
     """smoothness_loss = Brax's loss + w sum_t m_t sum_j d_tj^2 / sum_t m_t, d the change
     of the mode action (tanh of the pre-tanh mean; the mean wrapped onto [-1, 1) on the
     periodic entries) from observation to next observation, the short way round on the
-    periodic entries, m = discount * (1 - truncation); computed here with NumPy from the
+    periodic entries, m = discount * (1 - truncation) * [the command held from the
+    observation to the next]; computed here with NumPy from the
     network's raw outputs, with a gradient into the policy; swapped in by
     _loss_with_terms only while its weight is positive, refused when negative."""
     import types
@@ -390,6 +391,12 @@ def test_ppo_smoothness_loss_is_the_masked_mean_change_of_the_mode_action():
     truncation = np.zeros(shape[:2], np.float32)
     discount[0, 1] = discount[2, 5] = 0.0  # terminations
     truncation[1, 3] = 1.0  # a time limit (discount stays 1 there in Brax's data)
+    # The command held from each observation to the next but at three pairs (a redraw).
+    command = layout.slices(layout.OBS_LAYOUT)["target_vel"]
+    next_obs = next_obs.at[..., command].set(obs[..., command])
+    changed = [(0, 4), (3, 0), (3, 2)]
+    for i, j in changed:
+        next_obs = next_obs.at[i, j, command.start].add(0.1)
     normalizer = running_statistics.update(
         running_statistics.init_state(jp.zeros(layout.OBS_SIZE)), obs
     )
@@ -419,7 +426,11 @@ def test_ppo_smoothness_loss_is_the_masked_mean_change_of_the_mode_action():
     d = np_mode(next_obs) - np_mode(obs)
     d[..., 1:3] = np.mod(d[..., 1:3] + 1.0, 2.0) - 1.0
     assert np.abs(np_mode(obs)[..., 1:3]).max() > 0.5  # the means do reach the seam region
-    keep = discount * (1.0 - truncation)
+    held = np.ones(shape[:2], np.float32)
+    for i, j in changed:
+        held[i, j] = 0.0
+    np.testing.assert_array_equal(np.asarray(ppo.held_command(obs, next_obs)), held)
+    keep = discount * (1.0 - truncation) * held
     want_change = np.sum(keep * np.sum(d**2, axis=-1)) / keep.sum()
     w = 0.4
     loss = ppo.smoothness_loss(base, w, (1, 2))

@@ -47,6 +47,7 @@ from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.ppo import train as brax_ppo
 from flax import linen
 
+from vkhex import layout
 from vkhex.learn import experiment, validate
 from vkhex.learn.agents.config import EXPLORATION_STD, PERIODIC_OFFSETS
 from vkhex.learn.agents.networks import (
@@ -173,7 +174,7 @@ class PPOConfig:
     # the default's 0.41-0.84) and the wrapped lags still change between checkpoints as
     # unrelated draws do (0.37-0.58; eval/results/*_ppo_h200_4096_wrapped_seed*.json).
     wrapped_likelihood: bool = False
-    # Not in the paper, not yet measured on the GPU (0 = off): w of
+    # Not in the paper, off (0): w of
     # ``smoothness_loss``, w * mean over transitions of sum_j d_j^2, d the change of the
     # mode action between a decision's observation and the next one's, in units of
     # Brax's surrogate on normalised advantages (O(1)). Why it exists (twenty-second
@@ -193,6 +194,20 @@ class PPOConfig:
     # walks yet; docs/results/cpu_s22_smoothness/): w = 1 against 0, the mode lags'
     # change per decision 0.03-0.06 against 0.34-0.60, the decisions' speed S.D.
     # 0.007-0.012 m/s against 0.052-0.074, eval return 84.1 against 76.1.
+    # On the GPU (twenty-third session, fast preset, 4096 envs, seeds 0-2, one H100,
+    # 425,984-532,480 decisions each, docs/results/gpu_s23_h100/) w = 1 with the penalty
+    # on every pair: **0 of 3 walk at any checkpoint** (the default: 3 of 3 have a walking
+    # checkpoint): the gait held (the mode's change per decision 0.01-0.03 at every
+    # command) but the speeds narrowed to 0.13-0.40 m/s at every checkpoint, 0.17-0.29 at
+    # the newest, duty 0.26-0.36 at 0.1-0.6 m/s: it stopped following the command. The
+    # pairs that span a command change (one per 10 s episode, the command redrawn at 5 s)
+    # are where the task asks the action to change most: SAC's mode action changes by
+    # 3.25 (squared, summed) across a redraw against 0.12 under a held command, PPO with
+    # the term by 0.119 (docs/results/cpu_s23_smoothness_held/), so the penalty paid the
+    # policy to ignore the command. Now pairs whose next observation carries another
+    # command than their own are left out (``held_command``): on the CPU A/B above the
+    # held-pair change stays 0.044 (0.037 unmasked) and the answer to a redraw is 1.37
+    # (0.37). Not yet measured on the GPU.
     smoothness_weight: float = 0.0
 
 
@@ -349,6 +364,21 @@ def _std_ceiling_term(ceiling: float, weight: float):
     return term
 
 
+# The commanded velocity's entries of the policy observation (the paper's 17 come first
+# whatever follows them).
+_COMMAND = layout.slices(layout.OBS_LAYOUT)["target_vel"]
+
+
+def held_command(observation: Any, next_observation: Any) -> jax.Array:
+    """1.0 where a transition's next observation carries the same command as its
+    observation, else 0.0: [...] of the batch's leading axes. A dict observation (env
+    ``privileged_critic``) is read at its policy's "state"."""
+    if isinstance(observation, Mapping):
+        observation, next_observation = observation["state"], next_observation["state"]
+    same = observation[..., _COMMAND] == next_observation[..., _COMMAND]
+    return jp.all(same, axis=-1).astype(jp.float32)
+
+
 def _smoothness_term(weight: float, periodic: tuple[int, ...]):
     def term(logits, policy, data, dist):
         d = dist.mode(policy(data.next_observation)) - dist.mode(logits)
@@ -356,6 +386,7 @@ def _smoothness_term(weight: float, periodic: tuple[int, ...]):
             d = jp.where(periodic_mask(d.shape[-1], periodic), wrap_unit(d), d)
         change = jp.sum(jp.square(d), axis=-1)
         keep = data.discount * (1.0 - data.extras["state_extras"]["truncation"])
+        keep = keep * held_command(data.observation, data.next_observation)
         mean_change = jp.sum(keep * change) / jp.maximum(jp.sum(keep), 1.0)
         penalty = weight * mean_change
         return penalty, {"smoothness_loss": penalty, "mode_change": mean_change}
@@ -382,9 +413,11 @@ def smoothness_loss(base_loss, weight: float, periodic: tuple[int, ...]):
     """Brax's PPO loss plus ``weight * sum_t m_t sum_j d_tj^2 / max(sum_t m_t, 1)``: d_t
     the change of the policy's mode action from transition t's observation to its next
     observation, the short way round (``wrap_unit``) on the ``periodic`` entries; m_t =
-    discount * (1 - truncation), so no pair spans an episode's end (the next observation
-    there is the reset's). Logged as ``training/smoothness_loss``, with the batch's mean
-    sum_j d_j^2 as ``training/mode_change``. Same signature as ``base_loss``."""
+    discount * (1 - truncation) * held_command, so no pair spans an episode's end (the next
+    observation there is the reset's) or a change of command (where the task asks the
+    action to change: with those pairs in, PPO learned to ignore the command). Logged as
+    ``training/smoothness_loss``, with the batch's mean sum_j d_j^2 over the kept pairs as
+    ``training/mode_change``. Same signature as ``base_loss``."""
     return with_terms(base_loss, _smoothness_term(weight, periodic))
 
 
