@@ -430,6 +430,9 @@ def test_ppo_smoothness_loss_is_the_masked_mean_change_of_the_mode_action():
     for i, j in changed:
         held[i, j] = 0.0
     np.testing.assert_array_equal(np.asarray(ppo.held_command(obs, next_obs)), held)
+    # A privileged critic's dict observation: read at the policy's "state".
+    as_dict = [{"state": o, "privileged_state": -o} for o in (obs, next_obs)]
+    np.testing.assert_array_equal(np.asarray(ppo.held_command(*as_dict)), held)
     keep = discount * (1.0 - truncation) * held
     want_change = np.sum(keep * np.sum(d**2, axis=-1)) / keep.sum()
     w = 0.4

@@ -198,8 +198,8 @@ class PPOConfig:
     # 425,984-532,480 decisions each, docs/results/gpu_s23_h100/) w = 1 with the penalty
     # on every pair: **0 of 3 walk at any checkpoint** (the default: 3 of 3 have a walking
     # checkpoint): the gait held (the mode's change per decision 0.01-0.03 at every
-    # command) but the speeds narrowed to 0.13-0.40 m/s at every checkpoint, 0.17-0.29 at
-    # the newest, duty 0.26-0.36 at 0.1-0.6 m/s: it stopped following the command. The
+    # command) but the speeds stayed within 0.10-0.45 m/s over commands 0.1-0.6 at every
+    # checkpoint, the newest' duty 0.26-0.36 at any command: it stopped following it. The
     # pairs that span a command change (one per 10 s episode, the command redrawn at 5 s)
     # are where the task asks the action to change most: SAC's mode action changes by
     # 3.25 (squared, summed) across a redraw against 0.12 under a held command, PPO with
