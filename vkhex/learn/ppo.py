@@ -207,7 +207,9 @@ class PPOConfig:
     # policy to ignore the command. Now pairs whose next observation carries another
     # command than their own are left out (``held_command``): on the CPU A/B above the
     # held-pair change stays 0.044 (0.037 unmasked) and the answer to a redraw is 1.37
-    # (0.37). Not yet measured on the GPU.
+    # (0.37); at the cpu preset's full budget 0.022 / 1.17 (0.017 / 0.23), speeds
+    # 0.15-0.39 m/s over 0.1-0.6 (0.18-0.35), still not walking. Not yet measured on the
+    # GPU.
     smoothness_weight: float = 0.0
 
 
