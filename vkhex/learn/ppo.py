@@ -47,7 +47,6 @@ from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.ppo import train as brax_ppo
 from flax import linen
 
-from vkhex import layout
 from vkhex.learn import experiment, validate
 from vkhex.learn.agents.config import EXPLORATION_STD, PERIODIC_OFFSETS
 from vkhex.learn.agents.networks import (
@@ -58,6 +57,7 @@ from vkhex.learn.agents.networks import (
 )
 from vkhex.learn.agents.offpolicy import check_periodic
 from vkhex.learn.agents.wrappers import decision_discount
+from vkhex.robot import observation
 from vkhex.sim import env as vkenv
 
 
@@ -366,18 +366,13 @@ def _std_ceiling_term(ceiling: float, weight: float):
     return term
 
 
-# The commanded velocity's entries of the policy observation (the paper's 17 come first
-# whatever follows them).
-_COMMAND = layout.slices(layout.OBS_LAYOUT)["target_vel"]
-
-
-def held_command(observation: Any, next_observation: Any) -> jax.Array:
+def held_command(obs: Any, next_obs: Any) -> jax.Array:
     """1.0 where a transition's next observation carries the same command as its
     observation, else 0.0: [...] of the batch's leading axes. A dict observation (env
     ``privileged_critic``) is read at its policy's "state"."""
-    if isinstance(observation, Mapping):
-        observation, next_observation = observation["state"], next_observation["state"]
-    same = observation[..., _COMMAND] == next_observation[..., _COMMAND]
+    if isinstance(obs, Mapping):
+        obs, next_obs = obs["state"], next_obs["state"]
+    same = observation.part(obs, "target_vel") == observation.part(next_obs, "target_vel")
     return jp.all(same, axis=-1).astype(jp.float32)
 
 
