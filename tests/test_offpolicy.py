@@ -842,6 +842,10 @@ def test_initial_exploration_std_follows_init_std():
         assert float(np.std(np.asarray(pre))) == pytest.approx(want, rel=0.05)
     assert ppo.PRESETS["fast"].init_std == ppo.PRESETS["cpu"].init_std == EXPLORATION_STD
     assert ppo.PRESETS["paper"].init_std is None
+    # The smoothness term: on in the from-scratch presets, off in the paper's.
+    assert ppo.PRESETS["fast"].smoothness_weight == ppo.PRESETS["cpu"].smoothness_weight
+    assert ppo.PRESETS["cpu"].smoothness_weight == ppo.SMOOTHNESS_WEIGHT > 0
+    assert ppo.PRESETS["paper"].smoothness_weight == 0
 
 
 def test_ppo_periodic_distribution_wraps_and_caps_entropy():

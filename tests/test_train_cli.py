@@ -192,6 +192,9 @@ def test_tiny_run_checkpoints_and_reloads(algo, tmp_path, request):
         # evaluations (it compiled again at the second before ppo._one_evaluation_compile).
         log = res.stdout + res.stderr
         assert log.count("compiled jit(generate_eval_unroll)") == 1, log[-3000:]
+        # The cpu preset's smoothness term ran in the loss (it logs the mode's change).
+        rows = [json.loads(line) for line in (run / "metrics.jsonl").open()]
+        assert any("training/mode_change" in r for r in rows), rows
     record = json.loads((run / "config.json").read_text())
     assert record["algorithm"] == algo
     assert (run / "metrics.jsonl").read_text().strip()

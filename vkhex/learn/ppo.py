@@ -1,7 +1,7 @@
 """The PPO backend of ``vkhex.learn.experiment.run``: Brax's PPO trainer.
 
-Brax's trainer and loss are used as they are, with two optional additions to Brax's PPO
-loss, each off by default:
+Brax's trainer and loss are used as they are, with optional additions to Brax's PPO
+loss (off in the "paper" preset; the `fast` / `cpu` presets turn the smoothness term on):
 
 - ``actor_prior_weight`` > 0 adds w * mean(a_mode^2) (``prior_loss``), a pull of the
   policy's mode action toward the gait prior's zero action: the same setting as the
@@ -174,7 +174,7 @@ class PPOConfig:
     # the default's 0.41-0.84) and the wrapped lags still change between checkpoints as
     # unrelated draws do (0.37-0.58; eval/results/*_ppo_h200_4096_wrapped_seed*.json).
     wrapped_likelihood: bool = False
-    # Not in the paper, off (0): w of
+    # Not in the paper, off in "paper", 1 in `fast` / `cpu` (SMOOTHNESS_WEIGHT): w of
     # ``smoothness_loss``, w * mean over transitions of sum_j d_j^2, d the change of the
     # mode action between a decision's observation and the next one's, in units of
     # Brax's surrogate on normalised advantages (O(1)). Why it exists (twenty-second
@@ -208,10 +208,20 @@ class PPOConfig:
     # command than their own are left out (``held_command``): on the CPU A/B above the
     # held-pair change stays 0.044 (0.037 unmasked) and the answer to a redraw is 1.37
     # (0.37); at the cpu preset's full budget 0.022 / 1.17 (0.017 / 0.23), speeds
-    # 0.15-0.39 m/s over 0.1-0.6 (0.18-0.35), still not walking. Not yet measured on the
-    # GPU.
+    # 0.15-0.39 m/s over 0.1-0.6 (0.18-0.35), still not walking. On the GPU with the
+    # mask (twenty-fourth session, fast preset, seeds 0-2, one H200, 212,992-319,488
+    # decisions in the 262 s each had; docs/results/gpu_s24_h200/): newest checkpoints walk
+    # in 2 of 3 (as the default's 2 of 3), checkpoints in 4 of 8; every newest adapts its
+    # duty 0.15-0.16 -> 0.52-0.55 (the default: 2 of 3), the mode's change per decision
+    # 0.00-0.05 (0.42-0.58) and the decisions' speed S.D. <= 0.032 m/s at every command;
+    # held-pair change 0.009-0.022, redraw 2.3-9.7 (SAC's 0.12 / 3.25). So the `fast` and
+    # `cpu` presets turn it on (w = 1); "paper" keeps it off.
     smoothness_weight: float = 0.0
 
+
+# Not in the paper: the `fast` / `cpu` presets' w of ``smoothness_loss`` (the mode
+# action's change under a held command; why and what it measured: the field's comment).
+SMOOTHNESS_WEIGHT = 1.0
 
 # Brax's tanh-normal std of a zero network output: softplus(0) + min_std 0.001.
 BRAX_INIT_STD = math.log(2.0) + 0.001
@@ -250,6 +260,7 @@ PRESETS: dict[str, PPOConfig] = {
         init_std=EXPLORATION_STD,
         periodic_entries=PERIODIC_OFFSETS,
         eval_at_start=False,
+        smoothness_weight=SMOOTHNESS_WEIGHT,
     ),
     # The 2-core CPU default: few envs, short unrolls, about 15 minutes (20k decisions
     # of a gait cycle: the physics of the 40k half-cycle decisions it trained before).
@@ -265,6 +276,7 @@ PRESETS: dict[str, PPOConfig] = {
         init_std=EXPLORATION_STD,
         periodic_entries=PERIODIC_OFFSETS,
         eval_at_start=False,
+        smoothness_weight=SMOOTHNESS_WEIGHT,
     ),
 }
 
