@@ -663,6 +663,42 @@ def test_td3_single_steps_update_targets_only_with_the_actor():
         np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7)
 
 
+def test_sac_deploy_average_keeps_the_actors_polyak_average():
+    """With deploy_average SAC keeps tau-averaged actor params (NumPy: t' = (1 - tau) t +
+    tau a after each gradient step, from t = the initial actor) and deploys them with the
+    normalizer; without it the slot stays empty and the online actor is deployed."""
+    cfg = _toy_config(
+        "sac",
+        num_envs=4,
+        learning_starts=0,
+        actor_hidden_sizes=(8,),
+        critic_hidden_sizes=(8,),
+        deploy_average=True,
+        tau=0.2,
+    )
+    init_fn, train_chunk = make_train(PointMass(), cfg)
+    s0 = init_fn(jax.random.PRNGKey(0))
+    want = [np.asarray(x) for x in jax.tree.leaves(s0.actor_params)]
+    s = s0
+    for _ in range(3):
+        s, _ = train_chunk(s, 1)  # one vectorized step, one gradient step
+        actor = [np.asarray(x) for x in jax.tree.leaves(s.actor_params)]
+        want = [(1 - cfg.tau) * t + cfg.tau * a for t, a in zip(want, actor, strict=True)]
+    got = jax.tree.leaves(s.target_actor_params)
+    for x, y in zip(got, want, strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(got[0], jax.tree.leaves(s.actor_params)[0])
+    norm, deployed = s.deployed_policy_params(True)
+    assert norm is s.normalizer and deployed is s.target_actor_params
+    assert s.deployed_policy_params(False)[1] is s.actor_params
+
+    plain = dataclasses.replace(cfg, deploy_average=False)
+    init_plain, _ = make_train(PointMass(), plain)
+    assert init_plain(jax.random.PRNGKey(0)).target_actor_params == {}
+    assert PRESETS["paper"].deploy_average is False
+    assert PRESETS["cpu"].deploy_average and PRESETS["fast"].deploy_average
+
+
 def test_train_chunk_compiles_once_and_keeps_types():
     run = _run("sac")
     assert run["cache_size"] == 1  # CHUNKS calls, one trace

@@ -142,7 +142,8 @@ def train(ctx: experiment.RunContext) -> None:
 
     def checkpoint_fn(step: int, state: offpolicy.TrainState) -> None:
         saved = state if with_buffer else _strip_buffer(state)
-        policy = agents.actor_policy_params(state.policy_params, actor_obs_size)
+        deployed = state.deployed_policy_params(cfg.deploy_average)
+        policy = agents.actor_policy_params(deployed, actor_obs_size)
         params = (state.actor_params, state.critic_params, state.log_alpha, state.normalizer)
         ctx.save(step, saved, policy, must_be_finite=params)
         ctx.interrupt.check()

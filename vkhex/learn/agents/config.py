@@ -99,6 +99,18 @@ class OffPolicyConfig:
     actor_search_std: float = 0.1
     # Not in Table 2: running mean/std normalization of observations (vkhex addition).
     normalize_observations: bool = True
+    # Not in Table 2: the policy that is evaluated, checkpointed and exported is the
+    # actor's Polyak average (rate tau per actor update) instead of the online actor:
+    # TD3 / DDPG's own target actor; SAC, which has none, keeps one in the same slot
+    # (TrainState.target_actor_params). Exploration and the losses are unchanged. Why
+    # (issue 12, twenty-fourth session): the off-policy learners' misses are a newest
+    # checkpoint's steady speed error at one or two low commands while the checkpoints
+    # around it walk (TD3 cpu seed 1: walks at 32k / 36k, 19-20 % slow at 0.15-0.2 m/s at
+    # 40k; seed 2: 15 % fast at 0.1 at 32k); the target actors saved in those checkpoints
+    # walk at all six (walking test, randomized, 3 seeds), the misses included
+    # (eval/results/target_actor_td3_cpu_relvel_step019.json,
+    # docs/results/cpu_s24_target_actor/). False = the plain algorithms.
+    deploy_average: bool = False
     # Evaluation with the deterministic policy on a separate env, every eval_every env steps.
     eval_every: int = 10_000
     num_eval_envs: int = 16
@@ -194,6 +206,7 @@ PRESETS: dict[str, OffPolicyConfig] = {
         periodic_entries=PERIODIC_OFFSETS,
         eval_every=4_000,
         num_eval_envs=8,
+        deploy_average=True,
     ),
     # Thousands of GPU envs, from scratch: large batches, many updates per vectorized
     # decision (a decision of 2048 envs is 717k physics steps, against a few ms per
@@ -217,6 +230,7 @@ PRESETS: dict[str, OffPolicyConfig] = {
         periodic_entries=PERIODIC_OFFSETS,
         eval_every=102_400,
         num_eval_envs=256,
+        deploy_average=True,
     ),
 }
 

@@ -83,7 +83,9 @@ class TrainState:
 
     actor_params: Params
     critic_params: Params
-    target_actor_params: Params  # TD3/DDPG only; {} for SAC
+    # The actor's Polyak average: TD3 / DDPG's target actor; SAC keeps it only with
+    # cfg.deploy_average ({} otherwise), as the policy it deploys.
+    target_actor_params: Params
     target_critic_params: Params
     log_alpha: jax.Array  # float32 []; fixed at log(alpha) when alpha is not tuned
     actor_opt_state: optax.OptState
@@ -99,7 +101,13 @@ class TrainState:
 
     @property
     def policy_params(self) -> PolicyParams:
+        """(normalizer, online actor)."""
         return (self.normalizer, self.actor_params)
+
+    def deployed_policy_params(self, average: bool) -> PolicyParams:
+        """The policy evaluated, checkpointed and exported: (normalizer, the actor's Polyak
+        average) with ``average`` (OffPolicyConfig.deploy_average), else ``policy_params``."""
+        return (self.normalizer, self.target_actor_params) if average else self.policy_params
 
 
 # Keys of the per-gradient-step metrics, and which update count each is averaged over.
@@ -201,6 +209,7 @@ def make_trainer(
     nets = networks_from_config(cfg, obs_size, action_size, actor_obs_size)
     check_periodic(cfg.periodic_entries, env)
     is_sac = cfg.algorithm == "sac"
+    keeps_average = not is_sac or cfg.deploy_average
     rho = float(cfg.exploration_correlation)
     if not 0.0 <= rho < 1.0:
         raise ValueError(f"exploration_correlation must be in [0, 1), got {rho}")
@@ -239,7 +248,7 @@ def make_trainer(
         return TrainState(
             actor_params=actor_params,
             critic_params=critic_params,
-            target_actor_params={} if is_sac else actor_params,
+            target_actor_params=actor_params if keeps_average else {},
             target_critic_params=critic_params,
             log_alpha=log_alpha,
             actor_opt_state=actor_tx.init(actor_params),
@@ -302,6 +311,10 @@ def make_trainer(
         actor_params, actor_opt_state = _apply_gradients(
             actor_tx, grad, ts.actor_opt_state, ts.actor_params
         )
+        if cfg.deploy_average:
+            ts = ts.replace(
+                target_actor_params=losses.polyak(ts.target_actor_params, actor_params, cfg.tau)
+            )
         ts = ts.replace(
             actor_params=actor_params,
             critic_params=critic_params,
@@ -622,7 +635,10 @@ def train(
     def run_eval(step: int) -> Metrics:
         if evaluate is None:
             return {}
-        result = evaluate(state.policy_params, jax.random.fold_in(eval_key, step))
+        result = evaluate(
+            state.deployed_policy_params(config.deploy_average),
+            jax.random.fold_in(eval_key, step),
+        )
         return {k: float(v) for k, v in jax.device_get(result).items()}
 
     metrics: Metrics = {}
@@ -656,5 +672,6 @@ def train(
             progress_fn(step, metrics)
         if checkpoint_fn is not None:
             checkpoint_fn(step, state)
-    params = actor_policy_params(state.policy_params, actor_obs_size)
+    deployed = state.deployed_policy_params(config.deploy_average)
+    params = actor_policy_params(deployed, actor_obs_size)
     return make_inference_fn(nets), params, metrics
