@@ -198,6 +198,25 @@ def test_tiny_run_checkpoints_and_reloads(algo, tmp_path, request):
     record = json.loads((run / "config.json").read_text())
     assert record["algorithm"] == algo
     assert (run / "metrics.jsonl").read_text().strip()
+    if algo != "ppo":
+        # The checkpoint's policy is the actor's Polyak average with deploy_average (the
+        # cpu preset: this SAC run), the online actor without it (the paper preset: TD3 /
+        # DDPG here), read from the same checkpoint's training state.
+        import jax
+        import orbax.checkpoint as ocp
+
+        newest = max((run / "checkpoints").iterdir(), key=lambda p: int(p.name))
+        with ocp.PyTreeCheckpointer() as raw:
+            saved = raw.restore(newest / "policy")[1]
+            state = raw.restore(newest / "state")
+        deployed = record["agent"]["deploy_average"]
+        assert deployed == (algo == "sac")
+        want = state["target_actor_params" if deployed else "actor_params"]
+        other = state["actor_params" if deployed else "target_actor_params"]
+        saved, want, other = (jax.tree.leaves(t) for t in (saved, want, other))
+        for x, y in zip(saved, want, strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        assert not all(np.array_equal(x, y) for x, y in zip(saved, other, strict=True))
     pi = policy.load_policy(run)
     obs_size = layout.size(layout.obs_layout_for(record["env"]))
     assert obs_size == (17 if record["preset"] == "paper" else 53)

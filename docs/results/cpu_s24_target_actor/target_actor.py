@@ -5,6 +5,10 @@ misses? Issue 12's test (0.1-0.6 m/s every 0.05 within 15 %, no fall, randomized
 3 seeds, 8 s).
 
     PYTHONPATH=. python docs/results/cpu_s24_target_actor/target_actor.py OUT.json RUN [RUN ...]
+
+Run on /tmp/c18/{td3_s0,td3_s1,td3_s2,ddpg_s1,ddpg_s2} (the eighteenth session's cpu runs,
+docs/results/cpu_relvel_step019/training/); merged:
+eval/results/target_actor_td3_ddpg_cpu_relvel_step019.json.
 """
 
 import json

@@ -106,9 +106,10 @@ class OffPolicyConfig:
     # (issue 12, twenty-fourth session): the off-policy learners' misses are a newest
     # checkpoint's steady speed error at one or two low commands while the checkpoints
     # around it walk (TD3 cpu seed 1: walks at 32k / 36k, 19-20 % slow at 0.15-0.2 m/s at
-    # 40k; seed 2: 15 % fast at 0.1 at 32k); the target actors saved in those checkpoints
-    # walk at all six (walking test, randomized, 3 seeds), the misses included
-    # (eval/results/target_actor_td3_cpu_relvel_step019.json,
+    # 40k; seed 2: 15 % fast at 0.1 at 32k); the target actors saved in the checkpoints
+    # of TD3 seeds 0-2 and DDPG seeds 1 / 2 (cpu, 32k / 36k / 40k) walk at 15 of 15
+    # (walking test, randomized, 3 seeds), the online actors at 13 of 15
+    # (eval/results/target_actor_td3_ddpg_cpu_relvel_step019.json,
     # docs/results/cpu_s24_target_actor/). False = the plain algorithms.
     deploy_average: bool = False
     # Evaluation with the deterministic policy on a separate env, every eval_every env steps.
