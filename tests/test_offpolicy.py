@@ -696,7 +696,7 @@ def test_sac_deploy_average_keeps_the_actors_polyak_average():
     init_plain, _ = make_train(PointMass(), plain)
     assert init_plain(jax.random.PRNGKey(0)).target_actor_params == {}
     assert PRESETS["paper"].deploy_average is False
-    assert PRESETS["cpu"].deploy_average and PRESETS["fast"].deploy_average
+    assert PRESETS["cpu"].deploy_average and not PRESETS["fast"].deploy_average
 
 
 def test_train_chunk_compiles_once_and_keeps_types():

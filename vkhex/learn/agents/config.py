@@ -110,7 +110,8 @@ class OffPolicyConfig:
     # of TD3 seeds 0-2 and DDPG seeds 1 / 2 (cpu, 32k / 36k / 40k) walk at 15 of 15
     # (walking test, randomized, 3 seeds), the online actors at 13 of 15
     # (eval/results/target_actor_td3_ddpg_cpu_relvel_step019.json,
-    # docs/results/cpu_s24_target_actor/). False = the plain algorithms.
+    # docs/results/cpu_s24_target_actor/). False = the plain algorithms; on in the cpu
+    # preset (fast: not yet measured on the GPU).
     deploy_average: bool = False
     # Evaluation with the deterministic policy on a separate env, every eval_every env steps.
     eval_every: int = 10_000
@@ -231,7 +232,8 @@ PRESETS: dict[str, OffPolicyConfig] = {
         periodic_entries=PERIODIC_OFFSETS,
         eval_every=102_400,
         num_eval_envs=256,
-        deploy_average=True,
+        # deploy_average stays off here until measured on the GPU (its evidence is the
+        # cpu preset's; the GPU runs keep no training state to probe their target actors).
     ),
 }
 
