@@ -311,12 +311,13 @@ def make_trainer(
         actor_params, actor_opt_state = _apply_gradients(
             actor_tx, grad, ts.actor_opt_state, ts.actor_params
         )
+        # SAC has no target actor; with deploy_average the slot holds the deployed average.
+        average = ts.target_actor_params
         if cfg.deploy_average:
-            ts = ts.replace(
-                target_actor_params=losses.polyak(ts.target_actor_params, actor_params, cfg.tau)
-            )
+            average = losses.polyak(average, actor_params, cfg.tau)
         ts = ts.replace(
             actor_params=actor_params,
+            target_actor_params=average,
             critic_params=critic_params,
             target_critic_params=losses.polyak(ts.target_critic_params, critic_params, cfg.tau),
             log_alpha=log_alpha,
