@@ -45,14 +45,15 @@ TINY = {
         "cpu",
         "--num_envs",
         "8",
-        # One training step of 4 x 2 x 4 = 32 decisions (8 envs, a decision 350 physics
-        # steps at -O0) between the two evaluations: 32 decisions; 64 (two steps) ran
-        # 5-10 s longer (2026-12-25), 256 another 30 s (2026-12-23, 2-core CPU).
+        # Two epochs of one training step of 4 x 2 x 4 = 32 decisions (8 envs, a decision
+        # 350 physics steps at -O0), an evaluation before, between and after them, so
+        # the test below sees the epoch's and the unroll's compiles serve every call; one
+        # epoch ran 5-10 s shorter (2026-12-25), 256 decisions another 30 s (2026-12-23,
+        # 2-core CPU).
         "--num_timesteps",
-        "32",
-        "--agent.num_evals=2",
-        # Both evaluations (the preset skips the step-0 one), so the test below sees
-        # the unroll's compile serve two calls.
+        "64",
+        "--agent.num_evals=3",
+        # Every evaluation (the preset skips the step-0 one).
         "--agent.eval_at_start=True",
         "--agent.num_eval_envs=2",
         "--agent.batch_size=4",
@@ -186,12 +187,25 @@ def test_tiny_run_checkpoints_and_reloads(algo, tmp_path, request):
         run = request.getfixturevalue("sac_tiny")
     else:
         run = tmp_path / algo
-        res = _train(algo, run)
+        compile_log = tmp_path / "compiles.jsonl"
+        # A compile cache of its own, so that a program compiled twice in this run (the
+        # same HLO traced again for inputs of another form) reads as a cache hit.
+        env = {
+            **os.environ,
+            "VKHEX_COMPILE_LOG": str(compile_log),
+            "VKHEX_COMPILE_CACHE": str(tmp_path / "cache"),
+        }
+        res = _train(algo, run, env=env)
     if algo == "ppo":
-        # Brax's evaluation unroll, the largest program, compiles once for the two
-        # evaluations (it compiled again at the second before ppo._one_evaluation_compile).
+        # Brax's evaluation unroll, the largest program, compiles once for the three
+        # evaluations (it compiled again at the second before ppo._one_evaluation_compile),
+        # and its pmapped training epoch once for the two epochs (lowered and compiled
+        # again at the second before ppo._device_put_replicated took pmap's output form).
         log = res.stdout + res.stderr
         assert log.count("compiled jit(generate_eval_unroll)") == 1, log[-3000:]
+        rows = [json.loads(line) for line in compile_log.open()]
+        again = [r for r in rows if r["phase"] == "xla" and r["cached"]]
+        assert not again, again
         # The cpu preset's smoothness term ran in the loss (it logs the mode's change).
         rows = [json.loads(line) for line in (run / "metrics.jsonl").open()]
         assert any("training/mode_change" in r for r in rows), rows
@@ -306,7 +320,7 @@ def test_ppo_extra_losses_add_their_terms_and_are_swapped_in_only_while_training
     std_ceiling_loss = Brax's loss + w mean(sum relu(log(std / c))^2) (std the pre-tanh
     std), both computed here with NumPy from the network's raw output, each with a
     gradient into the policy; _loss_with_terms replaces Brax's compute_ppo_loss only
-    inside its block, and not at all with neither term set."""
+    inside its block."""
     import types
 
     import jax
@@ -372,8 +386,6 @@ def test_ppo_extra_losses_add_their_terms_and_are_swapped_in_only_while_training
     assert float(metrics["std_ceiling_loss"]) == 0.0 and float(total) == 2.0
 
     original = ppo_losses.compute_ppo_loss
-    with ppo._loss_with_terms(cfg):
-        assert ppo_losses.compute_ppo_loss is original
     for extra in ({"actor_prior_weight": w}, {"std_ceiling": 0.3}):
         with ppo._loss_with_terms(dataclasses.replace(cfg, **extra)):
             assert ppo_losses.compute_ppo_loss is not original
@@ -472,14 +484,104 @@ def test_ppo_smoothness_loss_is_the_masked_mean_change_of_the_mode_action():
     assert any(float(jp.abs(g).max()) > 0 for g in jax.tree.leaves(grad))
 
     original = ppo_losses.compute_ppo_loss
-    with ppo._loss_with_terms(cfg):
-        assert ppo_losses.compute_ppo_loss is original
     with ppo._loss_with_terms(dataclasses.replace(cfg, smoothness_weight=w)):
         assert ppo_losses.compute_ppo_loss is not original
     assert ppo_losses.compute_ppo_loss is original
     with pytest.raises(ValueError, match="smoothness_weight"):
         with ppo._loss_with_terms(dataclasses.replace(cfg, smoothness_weight=-1.0)):
             pass
+
+
+def test_ppo_rollout_metrics_are_the_batch_reward_and_fall_rate_and_always_logged():
+    """rollout_metrics: the batch's mean reward per decision and the fraction of its
+    transitions that end in a termination (discount 0, not a truncation), against NumPy;
+    _loss_with_terms logs them with every preset (no penalty: the loss is Brax's)."""
+    import types
+
+    import jax.numpy as jp
+    from brax.training.agents.ppo import losses as ppo_losses
+
+    from vkhex.learn import ppo
+
+    rng = np.random.default_rng(6)
+    reward = rng.normal(1.0, 2.0, (4, 6)).astype(np.float32)
+    discount = np.ones((4, 6), np.float32)
+    truncation = np.zeros((4, 6), np.float32)
+    discount[0, 1] = discount[2, 5] = discount[3, 3] = 0.0  # episode ends
+    truncation[3, 3] = 1.0  # that one the time limit (Brax: discount 0, truncation 1)
+    data = types.SimpleNamespace(
+        reward=jp.asarray(reward),
+        discount=jp.asarray(discount),
+        extras={"state_extras": {"truncation": jp.asarray(truncation)}},
+        observation=jp.zeros((4, 6, layout.OBS_SIZE)),
+    )
+    m = ppo.rollout_metrics(data)
+    assert float(m["rollout_reward"]) == pytest.approx(float(np.mean(reward)), rel=1e-6)
+    assert float(m["rollout_fall"]) == pytest.approx(2 / 24, rel=1e-6)
+
+    original = ppo_losses.compute_ppo_loss
+
+    def base(params, normalizer_params, data, rng, ppo_network, **kwargs):
+        return jp.float32(2.0), {"policy_loss": jp.float32(2.0)}
+
+    cfg = ppo.PPOConfig(policy_hidden_sizes=(8,), value_hidden_sizes=(8,))
+    nets = ppo.make_networks(cfg, layout.OBS_SIZE, layout.ACTION_SIZE)
+    import jax
+    from brax.training.acme import running_statistics
+
+    params = ppo_losses.PPONetworkParams(
+        policy=nets.policy_network.init(jax.random.PRNGKey(1)),
+        value=nets.value_network.init(jax.random.PRNGKey(2)),
+    )
+    normalizer = running_statistics.init_state(jp.zeros(layout.OBS_SIZE))
+    ppo_losses.compute_ppo_loss = base
+    try:
+        with ppo._loss_with_terms(cfg):  # the paper's loss: no extra term set
+            total, metrics = ppo_losses.compute_ppo_loss(params, normalizer, data, None, nets)
+        assert ppo_losses.compute_ppo_loss is base
+    finally:
+        ppo_losses.compute_ppo_loss = original
+    assert float(total) == 2.0
+    assert float(metrics["rollout_fall"]) == pytest.approx(2 / 24, rel=1e-6)
+    assert float(metrics["rollout_reward"]) == pytest.approx(float(np.mean(reward)), rel=1e-6)
+
+
+def test_ppo_replicated_training_state_has_the_pmapped_epochs_output_form():
+    """The jax.device_put_replicated shim puts Brax's training state in the form Brax's
+    pmapped epoch returns it (a mesh axis named after its pmap axis, strong types), so
+    the epoch is lowered once for its first call and every later one; put on a mesh axis
+    of another name (the shim before), it was lowered again at the second call."""
+    import jax
+    import jax.numpy as jp
+    from brax.training.agents.ppo import train as brax_ppo
+
+    from vkhex.learn import compiles, ppo
+
+    def epoch_lowerings(put) -> int:
+        epoch = jax.pmap(
+            lambda s: jax.tree.map(lambda a: a + 1, s), axis_name=brax_ppo._PMAP_AXIS_NAME
+        )
+        state = {"count": jp.asarray(0), "w": jp.ones((3,)), "scale": 0.5}
+        state = put(state, jax.local_devices())
+        watch = compiles.CompileWatch().start()
+        try:
+            epoch(epoch(epoch(state)))
+        finally:
+            watch.stop()
+        # pmap compiles its function as jit(_fun), Brax's training epoch included.
+        return sum(1 for c in watch.done if c.name == "jit(_fun)")
+
+    assert epoch_lowerings(ppo._device_put_replicated) == 1
+
+    def other_axis(x, devices):
+        mesh = jax.sharding.Mesh(np.array(devices), ("devices",))
+        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("devices"))
+        return jax.tree.map(
+            lambda a: jax.device_put(jp.broadcast_to(jp.asarray(a), (1, *jp.shape(a))), sharding),
+            x,
+        )
+
+    assert epoch_lowerings(other_axis) == 2
 
 
 def test_ppo_wrapped_likelihood_is_the_wrapped_normal_on_the_circle():

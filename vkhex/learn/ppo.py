@@ -62,13 +62,26 @@ from vkhex.sim import env as vkenv
 
 
 def _device_put_replicated(x: Any, devices: Any) -> Any:
-    """jax.device_put_replicated, removed in jax 0.10: a leading device axis, sharded."""
-    mesh = jax.sharding.Mesh(np.array(devices), ("devices",))
-    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("devices"))
-    n = len(devices)
-    return jax.tree.map(
-        lambda a: jax.device_put(jp.broadcast_to(jp.asarray(a), (n, *jp.shape(a))), sharding), x
+    """jax.device_put_replicated, removed in jax 0.10: a leading device axis, sharded.
+
+    Each array is put strongly typed on a mesh whose axis has the name of Brax PPO's pmap
+    axis, the form in which its pmapped training epoch returns the training state (a pmap
+    output's NamedSharding names its mesh axis after the pmap's ``axis_name``). Put in any
+    other form (the old shim's axis "devices"), the first epoch's state differs from
+    every later one's and the epoch is lowered and compiled a second time at its second
+    call (measured on the 2-core CPU: 3.2 s; one H200: 11.5-13.6 s, the XLA half a cache
+    load)."""
+    mesh = jax.sharding.Mesh(np.array(devices), (brax_ppo._PMAP_AXIS_NAME,))
+    sharding = jax.sharding.NamedSharding(
+        mesh, jax.sharding.PartitionSpec(brax_ppo._PMAP_AXIS_NAME)
     )
+
+    def put(a: Any) -> jax.Array:
+        a = jp.asarray(a)
+        a = jp.asarray(a, dtype=a.dtype)  # strong type, as a pmap output has
+        return jax.device_put(jp.broadcast_to(a, (len(devices), *a.shape)), sharding)
+
+    return jax.tree.map(put, x)
 
 
 # Brax 0.14.2's PPO still calls jax.device_put_replicated, which jax 0.10 (the
@@ -122,6 +135,15 @@ class PPOConfig:
     # the unroll then compiles at the first evaluation after training (the same compile,
     # later), and the learning curve starts at the first epoch instead of step 0.
     eval_at_start: bool = True
+    # Brax's evaluator (run_evals): after each epoch a separate unroll of num_eval_envs
+    # envs for one episode, whose eval/* metrics make the progress line's return and the
+    # learning curves. False skips it: checkpoints and progress still come num_evals times
+    # a run, with the training batch's own figures (``rollout_metrics``: reward per
+    # decision, fall rate). Why it is offered: that unroll is a second program as large as
+    # the training epoch; measured on one H200 (fast preset, 4096 envs, cold cache,
+    # twenty-fourth session) its first call took 52-67 s (XLA 45-53 s) and each later one
+    # 5 s, against 20 s per training epoch, so a 262 s run trained 2-3 epochs.
+    run_evals: bool = True
     seed: int = 0
     # w of ``prior_loss``: 0 = Brax's loss exactly (the paper has no such term). In
     # units of Brax's clipped surrogate on normalised advantages (O(1)). Why it
@@ -360,6 +382,20 @@ def with_terms(base_loss, *terms):
     return loss
 
 
+def rollout_metrics(data) -> dict[str, jax.Array]:
+    """What the training batch says of the stochastic policy (logged as ``training/<name>``
+    with Brax's loss metrics, no penalty): ``rollout_reward``, the mean reward per
+    decision (before ``reward_scaling``); ``rollout_fall``, the fraction of transitions
+    that end in a termination (discount 0 and not a time-limit truncation)."""
+    truncation = data.extras["state_extras"]["truncation"]
+    fall = (1.0 - data.discount) * (1.0 - truncation)
+    return {"rollout_reward": jp.mean(data.reward), "rollout_fall": jp.mean(fall)}
+
+
+def _rollout_term(logits, policy, data, dist):
+    return jp.zeros(()), rollout_metrics(data)
+
+
 def _prior_term(weight: float):
     def term(logits, policy, data, dist):
         penalty = weight * jp.mean(jp.square(dist.mode(logits)))
@@ -434,9 +470,10 @@ def smoothness_loss(base_loss, weight: float, periodic: tuple[int, ...]):
 def _loss_with_terms(cfg: PPOConfig):
     """Brax's ``compute_ppo_loss`` plus the terms of ``prior_loss`` (``actor_prior_weight``
     > 0), ``smoothness_loss`` (``smoothness_weight`` > 0) and ``std_ceiling_loss`` (a
-    ``std_ceiling``), in one ``with_terms`` wrapper, inside the block; Brax's own without."""
+    ``std_ceiling``), in one ``with_terms`` wrapper that also logs ``rollout_metrics``,
+    inside the block; Brax's own after it."""
     base = ppo_losses.compute_ppo_loss
-    terms = []
+    terms = [_rollout_term]
     if cfg.actor_prior_weight > 0:
         terms.append(_prior_term(cfg.actor_prior_weight))
     if cfg.smoothness_weight < 0:
@@ -447,7 +484,7 @@ def _loss_with_terms(cfg: PPOConfig):
         if cfg.std_ceiling <= 0:
             raise ValueError(f"std_ceiling must be positive, got {cfg.std_ceiling}")
         terms.append(_std_ceiling_term(cfg.std_ceiling, cfg.std_ceiling_weight))
-    wrapped = with_terms(base, *terms) if terms else base
+    wrapped = with_terms(base, *terms)
     ppo_losses.compute_ppo_loss = wrapped
     try:
         yield
@@ -699,6 +736,7 @@ def train(ctx: experiment.RunContext) -> None:
             num_evals=cfg.num_evals,
             num_eval_envs=cfg.num_eval_envs,
             deterministic_eval=cfg.deterministic_eval,
+            run_evals=cfg.run_evals,
             seed=cfg.seed,
             progress_fn=progress_fn,
             policy_params_fn=policy_params_fn,

@@ -81,6 +81,11 @@ def _extras(metrics: dict[str, float]) -> tuple[str, ...]:
         out.append(f"return {ret:.1f}")
     if ep_len is not None:
         out.append(f"ep_len {ep_len:.0f}")
+    if ret is None and "training/rollout_reward" in metrics:
+        # No evaluation (PPO run_evals=False): the training batch's own figures.
+        out.append(f"reward/decision {metrics['training/rollout_reward']:.3f}")
+        if "training/rollout_fall" in metrics:
+            out.append(f"falls {100 * metrics['training/rollout_fall']:.2f}%")
     return tuple(out)
 
 
