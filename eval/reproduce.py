@@ -317,7 +317,10 @@ def load_curves(run_dirs: Sequence[str], s: Settings) -> dict[str, Any]:
         c = r["curve"]
         r["curve"] = {k: c[k] for k in ("steps", "episode_reward", "wall_seconds")}
         if not c["steps"]:
-            unreadable.append({"run_dir": str(d), "why": "metrics.jsonl holds no evaluation"})
+            why = "metrics.jsonl holds no evaluation"
+            if (r.get("algorithm"), r.get("preset")) == ("ppo", "fast"):
+                why += " (PPO's fast preset runs none: train with --agent.run_evals=True)"
+            unreadable.append({"run_dir": str(d), "why": why})
             continue
         runs.append(r)
     return {"runs": runs, "unreadable": unreadable}

@@ -882,6 +882,9 @@ def test_initial_exploration_std_follows_init_std():
     assert ppo.PRESETS["fast"].smoothness_weight == ppo.PRESETS["cpu"].smoothness_weight
     assert ppo.PRESETS["cpu"].smoothness_weight == ppo.SMOOTHNESS_WEIGHT > 0
     assert ppo.PRESETS["paper"].smoothness_weight == 0
+    # Brax's evaluator: off in `fast` only (time to a gait; training is the same).
+    assert not ppo.PRESETS["fast"].run_evals
+    assert ppo.PRESETS["cpu"].run_evals and ppo.PRESETS["paper"].run_evals
 
 
 def test_ppo_periodic_distribution_wraps_and_caps_entropy():

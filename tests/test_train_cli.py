@@ -546,6 +546,43 @@ def test_ppo_rollout_metrics_are_the_batch_reward_and_fall_rate_and_always_logge
     assert float(metrics["rollout_reward"]) == pytest.approx(float(np.mean(reward)), rel=1e-6)
 
 
+def test_ppo_run_evals_false_reaches_brax_and_builds_no_evaluator(monkeypatch):
+    """``run_evals`` is handed to Brax's train, and with False Brax's evaluator (whose
+    constructor compiles and runs a reset of the evaluation envs) is replaced, while
+    Brax trains, by one that builds nothing and refuses to evaluate; Brax's own is back
+    afterwards and in a run with evaluations."""
+    import types
+
+    from brax.training import acting
+    from brax.training.agents.ppo import train as brax_ppo
+
+    from vkhex.learn import ppo
+    from vkhex.sim import env as vkenv
+
+    seen = []
+
+    def fake_train(**kwargs):
+        seen.append((kwargs["run_evals"], acting.Evaluator))
+        evaluator = acting.Evaluator(None, None, num_eval_envs=2, episode_length=3)
+        if not kwargs["run_evals"]:
+            with pytest.raises(AssertionError, match="run_evals=False"):
+                evaluator.run_evaluation({}, {})
+
+    monkeypatch.setattr(brax_ppo, "train", fake_train)
+    monkeypatch.setattr(acting.Evaluator, "__init__", lambda self, *a, **k: None)
+    original = acting.Evaluator
+    for preset in ("fast", "cpu"):
+        ctx = types.SimpleNamespace(
+            agent_config=ppo.PRESETS[preset],
+            env_config=vkenv.default_config(),
+            resume_dir=None,
+            begin=lambda total, start: None,
+        )
+        ppo.train(ctx)
+        assert acting.Evaluator is original
+    assert seen == [(False, ppo._NoEvaluator), (True, original)]
+
+
 def test_ppo_replicated_training_state_has_the_pmapped_epochs_output_form():
     """The jax.device_put_replicated shim puts Brax's training state in the form Brax's
     pmapped epoch returns it (a mesh axis named after its pmap axis, strong types), so

@@ -142,7 +142,12 @@ class PPOConfig:
     # decision, fall rate). Why it is offered: that unroll is a second program as large as
     # the training epoch; measured on one H200 (fast preset, 4096 envs, cold cache,
     # twenty-fourth session) its first call took 52-67 s (XLA 45-53 s) and each later one
-    # 5 s, against 20 s per training epoch, so a 262 s run trained 2-3 epochs.
+    # 5 s, against 20 s per training epoch, so a 262 s run trained 2-3 epochs. Training is
+    # the same without it: the evaluator draws from a key of its own (measured, cpu preset,
+    # 2 epochs: the checkpointed policies of runs with and without it are bit-identical).
+    # Off in `fast` (time to a gait), on in `cpu` (its compile is 30 s of a 15-minute run)
+    # and `paper` (Fig. 8's evaluation curves; a run without evaluations has none,
+    # ``eval.reproduce`` lists it as such).
     run_evals: bool = True
     seed: int = 0
     # w of ``prior_loss``: 0 = Brax's loss exactly (the paper has no such term). In
@@ -282,6 +287,7 @@ PRESETS: dict[str, PPOConfig] = {
         init_std=EXPLORATION_STD,
         periodic_entries=PERIODIC_OFFSETS,
         eval_at_start=False,
+        run_evals=False,
         smoothness_weight=SMOOTHNESS_WEIGHT,
     ),
     # The 2-core CPU default: few envs, short unrolls, about 15 minutes (20k decisions
@@ -536,6 +542,34 @@ def _one_evaluation_compile(eval_at_start: bool = True):
         acting.Evaluator.run_evaluation = original
 
 
+class _NoEvaluator:
+    """Brax's ``acting.Evaluator`` for a run without evaluations (``run_evals=False``).
+
+    Brax builds its evaluator whatever ``run_evals`` says, and the constructor compiles and
+    runs a jitted reset of the evaluation envs (measured: 14 s on the 2-core CPU, 18-23 s
+    on one H200, cold cache) that such a run never uses. This one builds nothing; Brax
+    calls no method of it when ``run_evals`` is False, and any call fails loudly."""
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        pass
+
+    def run_evaluation(self, *args: Any, **kwargs: Any):
+        raise AssertionError("run_evals=False: Brax asked for an evaluation")
+
+
+@contextlib.contextmanager
+def _evaluator(run_evals: bool):
+    """Inside the block Brax's PPO builds ``_NoEvaluator`` when ``run_evals`` is False,
+    its own ``acting.Evaluator`` otherwise."""
+    original = acting.Evaluator
+    if not run_evals:
+        acting.Evaluator = _NoEvaluator
+    try:
+        yield
+    finally:
+        acting.Evaluator = original
+
+
 def preset_names() -> tuple[str, ...]:
     return tuple(PRESETS)
 
@@ -711,7 +745,11 @@ def train(ctx: experiment.RunContext) -> None:
         ctx.save(offset + step, params, _policy_item(params), must_be_finite=params)
 
     network_factory = functools.partial(make_networks, cfg)
-    with _loss_with_terms(cfg), _one_evaluation_compile(cfg.eval_at_start):
+    with (
+        _loss_with_terms(cfg),
+        _one_evaluation_compile(cfg.eval_at_start),
+        _evaluator(cfg.run_evals),
+    ):
         brax_ppo.train(
             environment=env,
             num_timesteps=cfg.num_timesteps,
