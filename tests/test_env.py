@@ -88,6 +88,38 @@ def test_reset_and_step_shapes_and_metric_keys(wrapped, random_rollout):
     assert w.observation_size == env_obs_size == 53 and w.action_size == 7
 
 
+def test_reset_with_kinematics_steps_as_a_full_forward_pass_would(wrapped, monkeypatch):
+    """The env's reset runs MJX's kinematics, not its whole forward pass (collisions,
+    solver): the observation and every later step are the same as from a reset through
+    mjx.forward, bit for bit (randomized models, random actions): the first step's state
+    whole, and after the episode's auto-reset its observation, reward and done."""
+    w, reset, step = wrapped
+    keys = jax.random.split(jax.random.PRNGKey(5), BATCH)
+    ours = reset(keys)
+    monkeypatch.setattr(vkenv, "_mjx_kinematics", jax.jit(mjx.forward))
+    full = jax.jit(lambda k: w.reset(k))(keys)
+    assert not np.array_equal(
+        np.asarray(ours.pipeline_state.data.qacc), np.asarray(full.pipeline_state.data.qacc)
+    )
+    np.testing.assert_array_equal(np.asarray(ours.obs), np.asarray(full.obs))
+    action = jax.random.uniform(jax.random.PRNGKey(6), (BATCH, layout.ACTION_SIZE), minval=-1)
+    for i in range(2):  # episode_length 2: the second step auto-resets
+        ours, full = step(ours, action), step(full, action)
+        for name in ("obs", "reward", "done"):
+            np.testing.assert_array_equal(
+                np.asarray(getattr(ours, name)), np.asarray(getattr(full, name)), err_msg=name
+            )
+        if i == 0:
+            for a, b in zip(
+                jax.tree.leaves(ours.pipeline_state),
+                jax.tree.leaves(full.pipeline_state),
+                strict=True,
+            ):
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert np.all(np.asarray(ours.done) == 1)
+    assert step._cache_size() == 1
+
+
 def test_step_does_not_retrace(random_rollout):
     _, cache_sizes = random_rollout
     assert cache_sizes[-1] == 1, cache_sizes[:5]

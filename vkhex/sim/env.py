@@ -68,7 +68,15 @@ _GRAVITY = 9.81
 # rollout's final state bitwise equal; test_env + test_decisions + test_paper_eval +
 # test_rollout_cli in one process each, the two trees side by side: 301 -> 239 s.
 _mjx_step = jax.jit(mjx.step)
-_mjx_forward = jax.jit(mjx.forward)
+# A reset needs only the pose (the observation reads the torso's xmat; every other field
+# is recomputed by the first step's forward pass, which reads only qpos, qvel, controls,
+# applied forces and the solver's warm start, none of them set by a forward pass): MJX's
+# kinematics instead of its whole forward pass (collisions, the constraint solver).
+# Measured (2-core CPU, jitted reset of Brax's training wrappers, 4 randomized envs, cold):
+# compile 8.5 s (XLA 5.4) -> 2.3 s (XLA 1.2); observations, rewards and later states bitwise
+# equal (tests/test_env.py). A pre-step state's forward-only fields (contacts, qacc, ...)
+# are then unset.
+_mjx_kinematics = jax.jit(mjx.kinematics)
 
 
 def batched_like(tree: Any, key: jax.Array) -> Any:
@@ -478,7 +486,7 @@ class VkHexEnv(Env):
         qpos = qpos.at[self._root_qadr + 2].set(self._stance_height)
         qpos = qpos.at[self._qadr].set(q_des)
         data = mjx.make_data(self.sys).replace(qpos=qpos, qvel=jp.zeros(self.sys.nv))
-        data = _mjx_forward(self.sys, data)
+        data = _mjx_kinematics(self.sys, data)
 
         sim = SimState(
             data=data,
