@@ -20,6 +20,7 @@ Table 3 (uniform), as vkhex reads it:
 
 from __future__ import annotations
 
+import types
 from collections.abc import Callable
 
 import jax
@@ -46,6 +47,17 @@ def _ids(mj_model: mujoco.MjModel, kind: mujoco.mjtObj, names: tuple[str, ...]) 
     return jp.array([mujoco.mj_name2id(mj_model, kind, n) for n in names], dtype=jp.int32)
 
 
+# The model fields a draw changes (and reads).
+_FIELDS = (
+    "body_ipos",
+    "body_mass",
+    "body_inertia",
+    "actuator_ctrlrange",
+    "actuator_forcerange",
+    "geom_friction",
+)
+
+
 def make_randomization_fn(
     mj_model: mujoco.MjModel, cfg: ml_collections.ConfigDict
 ) -> Callable[[mjx.Model, jax.Array], tuple[mjx.Model, mjx.Model]]:
@@ -62,7 +74,8 @@ def make_randomization_fn(
     nbody = mj_model.nbody
     nu = mj_model.nu
 
-    def randomize_one(sys: mjx.Model, rng: jax.Array) -> tuple:
+    def randomize_one(sys: dict[str, jax.Array], rng: jax.Array) -> tuple:
+        sys = types.SimpleNamespace(**sys)
         k_com, k_mass, k_inertia, k_torque, k_fric = jax.random.split(rng, 5)
         ipos = sys.body_ipos.at[torso].add(
             jax.random.uniform(k_com, (3,), minval=-cfg.com_offset, maxval=cfg.com_offset)
@@ -86,10 +99,14 @@ def make_randomization_fn(
         friction = sys.geom_friction.at[friction_geoms, 0].set(mu)
         return ipos, mass, inertia, ctrlrange, forcerange, friction
 
+    # One program for the whole batch's draws. Brax calls the randomizer eagerly, where
+    # the vmapped draws ran op by op (measured, 2-core CPU, 4096 models, cold: 39 compiles
+    # of single operations, 3.5 s).
+    sample = jax.jit(jax.vmap(randomize_one, in_axes=(None, 0)))
+
     def randomize(sys: mjx.Model, rng: jax.Array) -> tuple[mjx.Model, mjx.Model]:
-        ipos, mass, inertia, ctrlrange, forcerange, friction = jax.vmap(
-            randomize_one, in_axes=(None, 0)
-        )(sys, rng)
+        base = {name: getattr(sys, name) for name in _FIELDS}
+        ipos, mass, inertia, ctrlrange, forcerange, friction = sample(base, rng)
         fields = dict(
             body_ipos=ipos,
             body_mass=mass,
