@@ -57,7 +57,7 @@ from vkhex.sim import randomize, rewards
 
 _GRAVITY = 9.81
 
-# MJX's step and forward, each jitted on its own. A jitted function called while an outer
+# MJX's step and kinematics, each jitted on its own. A jitted function called while an outer
 # program traces is traced once per argument signature, its jaxpr then reused by every
 # later program of the process (JAX's trace cache), where a bare call runs MJX's Python
 # again inside each: the env's step, a rollout, a sweep and a trainer's update each

@@ -101,7 +101,7 @@ def make_randomization_fn(
 
     # One program for the whole batch's draws. Brax calls the randomizer eagerly, where
     # the vmapped draws ran op by op (measured, 2-core CPU, 4096 models, cold: 39 compiles
-    # of single operations, 3.5 s).
+    # of single operations, 2.2 s; as one program 1.4 s, the draws bitwise the same).
     sample = jax.jit(jax.vmap(randomize_one, in_axes=(None, 0)))
 
     def randomize(sys: mjx.Model, rng: jax.Array) -> tuple[mjx.Model, mjx.Model]:
