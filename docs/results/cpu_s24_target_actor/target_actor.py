@@ -12,6 +12,7 @@ eval/results/target_actor_td3_ddpg_cpu_relvel_step019.json.
 """
 
 import json
+import os
 import sys
 
 import jax
@@ -23,7 +24,12 @@ from vkhex.learn import checkpoint as ckpt
 from vkhex.learn import experiment, policy
 from vkhex.sim import rollout
 
-SPEEDS = [0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6]
+# SPEEDS=0.125,0.175,... in the environment: other commands (the twenty-fifth session's
+# off-grid check).
+SPEEDS = [
+    float(v)
+    for v in os.environ.get("SPEEDS", "0.1,0.15,0.2,0.25,0.3,0.35,0.4,0.45,0.5,0.55,0.6").split(",")
+]
 
 
 def main(out_path: str, runs: list[str]) -> None:
