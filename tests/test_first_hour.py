@@ -66,6 +66,10 @@ def test_progress_line_fits_the_terminal_width():
     assert "ETA 3m12s" in wide and "return 4082.1" in wide
     line = progress.format_line("sac", 0, 100, 80, stage="compiling ...", stage_seconds=23.4)
     assert "compiling ... 23 s" in line
+    # A PPO run without evaluations (run_evals=False) shows its training batch instead.
+    rows = {"training/rollout_reward": 5.0104, "training/rollout_fall": 0.0012}
+    assert progress._extras(rows) == ("reward/decision 5.010", "falls 0.12%")
+    assert progress._extras({**rows, "eval/episode_reward": 88.1}) == ("return 88.1",)
 
 
 class _Clock:
