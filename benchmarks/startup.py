@@ -39,15 +39,16 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-# The training function's compile, as (name of a compile that must have ended first, name):
-# Brax's PPO pmaps its training epoch (compiled as "_fun", like its pmapped init before
-# the env's "reset"; the step-0 evaluation's "generate_eval_unroll", when the preset runs
-# it, compiles between the two); the off-policy chunk is "train_chunk".
+# The training function's compile, as (name, which of the XLA compiles of that name): Brax's
+# PPO pmaps both the training envs' reset and its training epoch, each compiled as "_fun",
+# the reset first (the evaluation envs' "reset" and the step-0 evaluation's
+# "generate_eval_unroll", in the presets that evaluate, compile between the two); the
+# off-policy chunk is "train_chunk".
 TRAIN_FN = {
-    "ppo": ("reset", "_fun"),
-    "sac": (None, "train_chunk"),
-    "td3": (None, "train_chunk"),
-    "ddpg": (None, "train_chunk"),
+    "ppo": ("_fun", 2),
+    "sac": ("train_chunk", 1),
+    "td3": ("train_chunk", 1),
+    "ddpg": ("train_chunk", 1),
 }
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -87,18 +88,11 @@ def _functions(rows: list[dict[str, Any]], t0: float) -> list[dict[str, Any]]:
 
 def _training_compiled(rows: list[dict[str, Any]], target: tuple) -> list[dict[str, Any]]:
     """The XLA rows of the training function (see TRAIN_FN), in order."""
-    after, name = target
-    seen = after is None
-    out = []
-    for r in rows:
-        if r["phase"] != "xla":
-            continue
-        fun = r["fun"].split("(", 1)[-1].rstrip(")")
-        if not seen and fun == after:
-            seen = True
-        elif seen and fun == name:
-            out.append(r)
-    return out
+    name, nth = target
+    xla = [
+        r for r in rows if r["phase"] == "xla" and r["fun"].split("(", 1)[-1].rstrip(")") == name
+    ]
+    return xla[nth - 1 :]
 
 
 def run_once(
@@ -225,7 +219,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "machine": None,  # filled in after the runs (a JAX process of its own)
         "algorithm": args.algorithm,
         "trainer_flags": flags,
-        "training_function": TRAIN_FN[args.algorithm][1],
+        "training_function": TRAIN_FN[args.algorithm][0],
         "runs": [],
     }
     for mode in args.runs.split(","):

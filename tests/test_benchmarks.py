@@ -121,3 +121,22 @@ def test_gpu_scripts_parse(script):
     path = BENCHMARKS / script
     proc = subprocess.run(["bash", "-n", str(path)], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_startup_finds_ppos_training_epoch_with_and_without_evaluations():
+    """benchmarks.startup stops at the training function's compile: for PPO the second
+    pmapped "_fun" (the first is the training envs' reset), whether or not the preset's
+    evaluation compiles ("reset", "generate_eval_unroll") come between them."""
+    from benchmarks import startup
+
+    def rows(*names):
+        return [{"fun": f"jit({n})", "phase": "xla", "t": float(i)} for i, n in enumerate(names)]
+
+    evaluating = rows("_uniform", "_fun", "reset", "generate_eval_unroll", "_fun")
+    plain = rows("randomize_one", "_fun", "_fun")
+    for log in (evaluating, plain):
+        found = startup._training_compiled(log, startup.TRAIN_FN["ppo"])
+        assert [r["t"] for r in found] == [log[-1]["t"]]
+    assert startup._training_compiled(rows("_fun", "reset"), startup.TRAIN_FN["ppo"]) == []
+    chunk = rows("init_fn", "evaluate", "train_chunk")
+    assert startup._training_compiled(chunk, startup.TRAIN_FN["sac"]) == chunk[-1:]
