@@ -188,13 +188,15 @@ def test_tiny_run_checkpoints_and_reloads(algo, tmp_path, request):
     else:
         run = tmp_path / algo
         compile_log = tmp_path / "compiles.jsonl"
-        # A compile cache of its own, so that a program compiled twice in this run (the
-        # same HLO traced again for inputs of another form) reads as a cache hit.
-        env = {
-            **os.environ,
-            "VKHEX_COMPILE_LOG": str(compile_log),
-            "VKHEX_COMPILE_CACHE": str(tmp_path / "cache"),
-        }
+        env = None
+        if algo == "ppo":
+            # A compile cache of its own, so that a program compiled twice in this run
+            # (the same HLO traced again for inputs of another form) reads as a cache hit.
+            env = {
+                **os.environ,
+                "VKHEX_COMPILE_LOG": str(compile_log),
+                "VKHEX_COMPILE_CACHE": str(tmp_path / "cache"),
+            }
         res = _train(algo, run, env=env)
     if algo == "ppo":
         # Brax's evaluation unroll, the largest program, compiles once for the three
