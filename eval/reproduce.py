@@ -318,8 +318,8 @@ def load_curves(run_dirs: Sequence[str], s: Settings) -> dict[str, Any]:
         r["curve"] = {k: c[k] for k in ("steps", "episode_reward", "wall_seconds")}
         if not c["steps"]:
             why = "metrics.jsonl holds no evaluation"
-            if (r.get("algorithm"), r.get("preset")) == ("ppo", "fast"):
-                why += " (PPO's fast preset runs none: train with --agent.run_evals=True)"
+            if r.get("algorithm") == "ppo":
+                why += " (PPO with run_evals=False, the fast preset's: --agent.run_evals=True)"
             unreadable.append({"run_dir": str(d), "why": why})
             continue
         runs.append(r)
